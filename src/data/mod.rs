@@ -1,0 +1,85 @@
+//! Raw recordings: readers for NGSIM, highD, INTERACTION, CommonRoad and column-mapped
+//! CSV files, all producing one internal [`Recording`] model in metres and seconds.
+
+mod assemble;
+pub mod columns;
+pub mod commonroad;
+pub mod highd;
+pub mod interaction;
+pub mod ngsim;
+mod recording;
+mod table;
+
+pub use assemble::{RowOrder, TrackRow, TrackRows};
+pub use recording::{CoordFrame, Recording, Track, VehicleClass};
+
+use std::fmt::Display;
+use std::path::Path;
+
+/// Metres per foot.
+pub const FEET: f64 = 0.3048;
+
+/// An input error that names the file, the line (when known) and the problem.
+pub fn input_error(path: &Path, line: Option<u64>, msg: impl Display) -> anyhow::Error {
+    match line {
+        Some(l) => anyhow::anyhow!("{}:{}: {}", path.display(), l, msg),
+        None => anyhow::anyhow!("{}: {}", path.display(), msg),
+    }
+}
+
+/// Parses one numeric cell, rejecting empty cells, non-numbers, NaN and infinities.
+pub fn parse_number(cell: &[u8], path: &Path, line: u64, column: &str) -> anyhow::Result<f64> {
+    let text = trim_ascii(cell);
+    match fast_float2::parse::<f64, _>(text) {
+        Ok(v) if v.is_finite() => Ok(v),
+        Ok(v) => Err(input_error(
+            path,
+            Some(line),
+            format!("column {column}: value {v} is not finite"),
+        )),
+        Err(_) if text.is_empty() => Err(input_error(
+            path,
+            Some(line),
+            format!("column {column}: empty cell where a number is required"),
+        )),
+        Err(_) => Err(input_error(
+            path,
+            Some(line),
+            format!(
+                "column {column}: '{}' is not a number",
+                String::from_utf8_lossy(text)
+            ),
+        )),
+    }
+}
+
+/// Parses a numeric cell that must hold an integer (such as "510" or "510.0").
+pub fn parse_integer(cell: &[u8], path: &Path, line: u64, column: &str) -> anyhow::Result<i64> {
+    let v = parse_number(cell, path, line, column)?;
+    if v.fract() != 0.0 || v.abs() > 9.0e15 {
+        return Err(input_error(
+            path,
+            Some(line),
+            format!("column {column}: {v} is not an integer"),
+        ));
+    }
+    Ok(v as i64)
+}
+
+fn trim_ascii(mut s: &[u8]) -> &[u8] {
+    while let [first, rest @ ..] = s {
+        if first.is_ascii_whitespace() {
+            s = rest;
+        } else {
+            break;
+        }
+    }
+    while let [rest @ .., last] = s {
+        if last.is_ascii_whitespace() {
+            s = rest;
+        } else {
+            break;
+        }
+    }
+    s
+}

@@ -1,0 +1,196 @@
+//! NGSIM readers: the classic 18-column whitespace text and the DOT portal CSV export
+//! (25 columns with a header, unsorted rows, several locations and periods mixed).
+//!
+//! NGSIM positions are in feet and refer to the vehicle's front centre; `Local_X` is
+//! lateral (from the left-most road edge), `Local_Y` longitudinal. Both layouts give
+//! a road-frame [`Recording`] in metres at 10 Hz.
+
+use super::table::Table;
+use super::{
+    input_error, parse_number, CoordFrame, Recording, RowOrder, TrackRow, TrackRows, VehicleClass,
+    FEET,
+};
+use anyhow::{Context, Result};
+use std::collections::BTreeSet;
+use std::path::Path;
+
+/// NGSIM sampling rate.
+pub const NGSIM_RATE_HZ: f64 = 10.0;
+
+/// Names of the 18 columns of the classic text layout, in order.
+pub const CLASSIC_COLUMNS: [&str; 18] = [
+    "Vehicle_ID",
+    "Frame_ID",
+    "Total_Frames",
+    "Global_Time",
+    "Local_X",
+    "Local_Y",
+    "Global_X",
+    "Global_Y",
+    "v_Length",
+    "v_Width",
+    "v_Class",
+    "v_Vel",
+    "v_Acc",
+    "Lane_ID",
+    "Preceding",
+    "Following",
+    "Space_Headway",
+    "Time_Headway",
+];
+
+/// Reads an NGSIM file in either layout; `location` selects one site of a DOT export
+/// (`us-101`, `i-80`, `lankershim`, `peachtree`).
+pub fn read(path: &Path, location: Option<&str>) -> Result<Recording> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let first_line = bytes
+        .split(|&b| b == b'\n')
+        .find(|l| !l.iter().all(u8::is_ascii_whitespace))
+        .ok_or_else(|| input_error(path, None, "the file is empty"))?;
+    let recording = if first_line.iter().any(u8::is_ascii_alphabetic) {
+        drop(bytes);
+        read_dot_csv(path, location)?
+    } else {
+        if location.is_some() {
+            return Err(input_error(
+                path,
+                None,
+                "--location applies only to the DOT CSV export; this is the classic text layout",
+            ));
+        }
+        read_classic(path, &bytes)?
+    };
+    recording.check_speeds("NGSIM feet")?;
+    Ok(recording)
+}
+
+fn class_of(code: f64) -> VehicleClass {
+    match code as i64 {
+        1 => VehicleClass::Motorcycle,
+        2 => VehicleClass::Car,
+        3 => VehicleClass::Truck,
+        _ => VehicleClass::Unknown,
+    }
+}
+
+fn read_classic(path: &Path, bytes: &[u8]) -> Result<Recording> {
+    let mut rows = TrackRows::new(path, RowOrder::GroupedByVehicle);
+    let mut fields = [0.0f64; 18];
+    for (i, raw) in bytes.split(|&b| b == b'\n').enumerate() {
+        let line = i as u64 + 1;
+        let mut n = 0;
+        for cell in raw
+            .split(|b| b.is_ascii_whitespace())
+            .filter(|c| !c.is_empty())
+        {
+            if n == 18 {
+                return Err(input_error(
+                    path,
+                    Some(line),
+                    "more than 18 fields: not an NGSIM trajectory row",
+                ));
+            }
+            fields[n] = parse_number(cell, path, line, CLASSIC_COLUMNS[n])?;
+            n += 1;
+        }
+        if n == 0 {
+            continue;
+        }
+        if n != 18 {
+            return Err(input_error(
+                path,
+                Some(line),
+                format!("{n} fields, expected 18 (truncated or malformed line)"),
+            ));
+        }
+        for (k, name) in [(0, "Vehicle_ID"), (1, "Frame_ID"), (13, "Lane_ID")] {
+            if fields[k].fract() != 0.0 {
+                return Err(input_error(
+                    path,
+                    Some(line),
+                    format!("column {name}: {} is not an integer", fields[k]),
+                ));
+            }
+        }
+        rows.push(TrackRow {
+            line,
+            group: 0,
+            id: fields[0] as i64,
+            frame: fields[1] as i64,
+            x: fields[4] * FEET,
+            y: fields[5] * FEET,
+            lane: fields[13] as i32,
+            heading: f32::NAN,
+            length: (fields[8] * FEET) as f32,
+            width: (fields[9] * FEET) as f32,
+            class: class_of(fields[10]),
+        });
+    }
+    rows.finish("ngsim", NGSIM_RATE_HZ, CoordFrame::Road)
+}
+
+fn read_dot_csv(path: &Path, location: Option<&str>) -> Result<Recording> {
+    let mut table = Table::open(path)?;
+    let c_id = table.column("Vehicle_ID")?;
+    let c_frame = table.column("Frame_ID")?;
+    let c_time = table.column("Global_Time")?;
+    let c_x = table.column("Local_X")?;
+    let c_y = table.column("Local_Y")?;
+    let c_len = table.column("v_Length")?;
+    let c_wid = table.column("v_Width")?;
+    let c_class = table.column("v_Class")?;
+    let c_lane = table.column("Lane_ID")?;
+    let c_loc = table.column("Location")?;
+    let wanted = location.map(|l| l.trim().to_ascii_lowercase());
+    let mut seen = BTreeSet::new();
+    let mut rows = TrackRows::new(path, RowOrder::Any);
+    while table.next_record()? {
+        let loc = String::from_utf8_lossy(table.text(c_loc))
+            .trim()
+            .to_ascii_lowercase();
+        if !seen.contains(&loc) {
+            seen.insert(loc.clone());
+        }
+        if let Some(w) = &wanted {
+            if &loc != w {
+                continue;
+            }
+        }
+        let frame = table.integer(c_frame)?;
+        let global_time = table.integer(c_time)?;
+        rows.push(TrackRow {
+            line: table.line(),
+            // Global_Time = 100·Frame_ID + C with one C per 15-minute period: the period
+            // keeps vehicle ids (unique only within a period) apart.
+            group: global_time - 100 * frame,
+            id: table.integer(c_id)?,
+            frame,
+            x: table.number(c_x)? * FEET,
+            y: table.number(c_y)? * FEET,
+            lane: table.integer(c_lane)? as i32,
+            heading: f32::NAN,
+            length: (table.number(c_len)? * FEET) as f32,
+            width: (table.number(c_wid)? * FEET) as f32,
+            class: class_of(table.number(c_class)?),
+        });
+    }
+    let found = seen.iter().cloned().collect::<Vec<_>>().join(", ");
+    match &wanted {
+        None if seen.len() > 1 => {
+            return Err(input_error(
+                path,
+                None,
+                format!("the file mixes several locations ({found}); select one with --location"),
+            ))
+        }
+        Some(w) if rows.is_empty() => {
+            return Err(input_error(
+                path,
+                None,
+                format!("no rows for --location {w} (locations in the file: {found})"),
+            ))
+        }
+        _ => {}
+    }
+    rows.finish("ngsim", NGSIM_RATE_HZ, CoordFrame::Road)
+}

@@ -1,0 +1,350 @@
+//! The `grtp` command line.
+
+use anyhow::{bail, Context, Result};
+use clap::{Args, Parser, Subcommand};
+use grtp::data::columns::{ColumnMap, CsvOptions, Units};
+use grtp::data::CoordFrame;
+use grtp::ingest::{ingest, Format, ReaderOptions};
+use grtp::scenes::SceneParams;
+use grtp::store;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// Lifelong vehicle trajectory prediction with generative replay.
+#[derive(Parser)]
+#[command(name = "grtp", version, about)]
+struct Cli {
+    /// Hide progress bars.
+    #[arg(long, short, global = true)]
+    quiet: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Simulate traffic with a built-in preset and write it in a real raw format.
+    Simulate(SimulateArgs),
+    /// Read raw recordings, cut prediction scenes and write one task.
+    Ingest(IngestArgs),
+    /// Print the counts and statistics of a task.
+    Inspect(InspectArgs),
+    /// Simulate, ingest and inspect the five built-in presets (the demo).
+    Demo(DemoArgs),
+}
+
+#[derive(Args)]
+struct SimulateArgs {
+    /// Preset: us-dense, us-congested, autobahn, urban-merge, us-dense-late.
+    #[arg(long)]
+    preset: String,
+    /// Recorded minutes.
+    #[arg(long, default_value_t = 10.0)]
+    minutes: f64,
+    /// Seed of every random choice.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Output directory.
+    #[arg(long)]
+    out: PathBuf,
+}
+
+#[derive(Args)]
+struct IngestArgs {
+    /// Raw input format.
+    #[arg(long, value_enum)]
+    format: Format,
+    /// Input files (highD: any of the three files of a recording).
+    #[arg(required = true)]
+    files: Vec<PathBuf>,
+    /// Task directory to write.
+    #[arg(long)]
+    out: PathBuf,
+    /// Task name (default: the directory name).
+    #[arg(long)]
+    name: Option<String>,
+    /// Replace an existing task directory.
+    #[arg(long)]
+    force: bool,
+    /// NGSIM DOT CSV export: location to keep (us-101, i-80, lankershim, peachtree).
+    #[arg(long)]
+    location: Option<String>,
+    /// Column map for --format csv, e.g. id=Vehicle_ID,frame=Frame_ID,x=Local_X,y=Local_Y,lane=Lane_ID
+    /// (keys: id, frame|time, x, y, lane, length, width, class, heading, group).
+    #[arg(long)]
+    columns: Option<ColumnMap>,
+    /// Units of positions and sizes for --format csv: m or ft.
+    #[arg(long)]
+    units: Option<Units>,
+    /// Frame rate of --format csv in Hz.
+    #[arg(long, default_value_t = 10.0)]
+    rate: f64,
+    /// Coordinates of --format csv: road (x lateral, y longitudinal) or map (rotate
+    /// scenes into the target's heading).
+    #[arg(long, value_enum, default_value = "road")]
+    coords: Coords,
+    #[command(flatten)]
+    scenes: SceneArgs,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum Coords {
+    Road,
+    Map,
+}
+
+#[derive(Args)]
+struct SceneArgs {
+    /// Keep scenes with this many vehicles, target included: MIN..MAX or N.
+    #[arg(long, value_parser = parse_range)]
+    vehicles: Option<(usize, usize)>,
+    /// Keep scenes whose window starts at or after this time (s, or e.g. 7.5min).
+    #[arg(long, value_parser = parse_seconds)]
+    from: Option<f64>,
+    /// Keep scenes whose window ends at or before this time (s, or e.g. 7.5min).
+    #[arg(long, value_parser = parse_seconds)]
+    to: Option<f64>,
+    /// Lane width (m) for lane assignment by lateral offset (INTERACTION, CommonRoad,
+    /// CSV without lanes).
+    #[arg(long, default_value_t = 3.7)]
+    lane_width: f64,
+    /// One scene every N steps of 0.2 s.
+    #[arg(long, default_value_t = 1)]
+    scene_stride: usize,
+    /// Clamp lane ids above N to N (CS-LSTM uses 6 for US-101).
+    #[arg(long)]
+    max_lane: Option<i32>,
+}
+
+#[derive(Args)]
+struct InspectArgs {
+    /// Task directory.
+    task: PathBuf,
+    /// Print JSON instead of a table.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args)]
+struct DemoArgs {
+    /// Working directory for the demo's files.
+    #[arg(long, default_value = "demo-run")]
+    out: PathBuf,
+    /// Simulated minutes per preset.
+    #[arg(long, default_value_t = 10.0)]
+    minutes: f64,
+    /// Seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+}
+
+fn parse_range(s: &str) -> Result<(usize, usize), String> {
+    let parse = |t: &str| {
+        t.trim()
+            .parse::<usize>()
+            .map_err(|_| format!("'{t}' is not a count"))
+    };
+    match s.split_once("..").or_else(|| s.split_once('-')) {
+        Some((a, b)) => Ok((parse(a)?, parse(b.trim_start_matches('='))?)),
+        None => parse(s).map(|n| (n, n)),
+    }
+}
+
+fn parse_seconds(s: &str) -> Result<f64, String> {
+    let t = s.trim();
+    let (num, scale) = if let Some(m) = t.strip_suffix("min") {
+        (m, 60.0)
+    } else if let Some(v) = t.strip_suffix('s') {
+        (v, 1.0)
+    } else {
+        (t, 1.0)
+    };
+    match num.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v * scale),
+        _ => Err(format!(
+            "'{s}' is not a time (seconds, or minutes with 'min')"
+        )),
+    }
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Simulate(a) => {
+            let out = grtp::sim::simulate(&a.preset, a.minutes, a.seed, &a.out, !cli.quiet)?;
+            println!(
+                "{}: {} rows, {} vehicles, {:.0} s in {} format → {}",
+                out.preset,
+                out.rows,
+                out.vehicles,
+                out.simulated_s,
+                out.format,
+                a.out.display()
+            );
+            Ok(())
+        }
+        Command::Ingest(a) => run_ingest(a, cli.quiet),
+        Command::Inspect(a) => run_inspect(&a.task, a.json),
+        Command::Demo(a) => run_demo(a, cli.quiet),
+    }
+}
+
+fn scene_params(a: &SceneArgs) -> SceneParams {
+    SceneParams {
+        vehicles: a.vehicles,
+        from_s: a.from,
+        to_s: a.to,
+        lane_width_m: a.lane_width,
+        scene_stride: a.scene_stride,
+        max_lane: a.max_lane,
+        ..SceneParams::default()
+    }
+}
+
+fn run_ingest(a: IngestArgs, quiet: bool) -> Result<()> {
+    let csv = match (a.format, a.columns) {
+        (Format::Csv, Some(columns)) => Some(CsvOptions {
+            columns,
+            units: a
+                .units
+                .context("--format csv needs --units m or --units ft")?,
+            rate_hz: a.rate,
+            frame: match a.coords {
+                Coords::Road => CoordFrame::Road,
+                Coords::Map => CoordFrame::Map,
+            },
+        }),
+        (Format::Csv, None) => bail!(
+            "--format csv needs --columns (e.g. id=Vehicle_ID,frame=Frame_ID,x=Local_X,y=Local_Y)"
+        ),
+        (_, Some(_)) => bail!("--columns applies only to --format csv"),
+        (_, None) => {
+            if a.units.is_some() {
+                bail!(
+                    "--units applies only to --format csv (the other formats define their units)"
+                );
+            }
+            None
+        }
+    };
+    if a.location.is_some() && a.format != Format::Ngsim {
+        bail!("--location applies only to --format ngsim");
+    }
+    let reader = ReaderOptions {
+        format: a.format,
+        location: a.location,
+        csv,
+    };
+    let params = scene_params(&a.scenes);
+    let name = a.name.unwrap_or_else(|| {
+        a.out
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| "task".into())
+    });
+    let (mut manifest, scenes) = ingest(&a.files, &reader, &params, &name, quiet)?;
+    store::write_task(&a.out, &mut manifest, &scenes, a.force)?;
+    let c = manifest.counts;
+    println!(
+        "{}: {} scenes (train {}, val {}, test {}), {:.2} neighbours per scene → {}",
+        name,
+        c.train + c.val + c.test,
+        c.train,
+        c.val,
+        c.test,
+        manifest.summary.mean_neighbours,
+        a.out.display()
+    );
+    Ok(())
+}
+
+fn run_inspect(dir: &std::path::Path, json: bool) -> Result<()> {
+    let task = store::read_task(dir)?;
+    let m = &task.manifest;
+    if json {
+        let v = serde_json::json!({
+            "name": m.name,
+            "train": m.counts.train,
+            "val": m.counts.val,
+            "test": m.counts.test,
+            "sources": m.sources,
+            "scene_params": m.scene_params,
+            "summary": m.summary,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(());
+    }
+    let s = &m.summary;
+    println!("task {}  ({} source file(s))", m.name, m.sources.len());
+    println!(
+        "  scenes      train {:>8}  val {:>8}  test {:>8}",
+        m.counts.train, m.counts.val, m.counts.test
+    );
+    println!(
+        "  neighbours  {:.2} per scene, {} vehicle rows",
+        s.mean_neighbours, s.vehicle_rows
+    );
+    println!("  vehicles per scene:");
+    let max = s
+        .vehicles_histogram
+        .values()
+        .copied()
+        .max()
+        .unwrap_or(1)
+        .max(1);
+    for (n, c) in &s.vehicles_histogram {
+        println!(
+            "    {n:>3}  {c:>8}  {}",
+            "#".repeat((40 * c / max) as usize)
+        );
+    }
+    let row = |label: &str, st: &store::SceneStats| {
+        println!(
+            "  {label:<18} mean {:>7.2}  p5 {:>7.2}  p50 {:>7.2}  p95 {:>7.2}",
+            st.mean, st.p5, st.p50, st.p95
+        )
+    };
+    row("speed (m/s)", &s.speed_mps);
+    row("accel (m/s²)", &s.acceleration_mps2);
+    println!(
+        "  lane changes       {:.1} % of scenes",
+        100.0 * s.lane_change_share
+    );
+    Ok(())
+}
+
+fn run_demo(a: DemoArgs, quiet: bool) -> Result<()> {
+    let params = SceneParams::default();
+    for (i, preset) in grtp::sim::PRESETS.iter().enumerate() {
+        let raw = a.out.join("raw").join(preset);
+        let sim = grtp::sim::simulate(preset, a.minutes, a.seed + i as u64, &raw, !quiet)?;
+        let format = match sim.format.as_str() {
+            "ngsim" => Format::Ngsim,
+            "highd" => Format::Highd,
+            "interaction" => Format::Interaction,
+            other => bail!("simulator wrote unknown format {other}"),
+        };
+        let reader = ReaderOptions {
+            format,
+            location: None,
+            csv: None,
+        };
+        let task_dir = a.out.join("tasks").join(preset);
+        let files = vec![sim.files[0].clone()];
+        let (mut manifest, scenes) = ingest(&files, &reader, &params, preset, quiet)?;
+        store::write_task(&task_dir, &mut manifest, &scenes, true)?;
+        println!();
+        run_inspect(&task_dir, false)?;
+    }
+    Ok(())
+}

@@ -1,0 +1,301 @@
+//! The task store: one directory per task holding `scenes.safetensors` (all scene
+//! tensors) and `manifest.json` (sources with hashes, parameters, counts, units).
+//! Written atomically; read back with full consistency checks.
+
+mod stats;
+
+pub use stats::{SceneStats, Summary};
+
+use crate::scenes::{SceneParams, SceneSet, Split};
+use anyhow::{bail, ensure, Context, Result};
+use safetensors::{Dtype, SafeTensors};
+use serde::{Deserialize, Serialize};
+use sha2::{Digest, Sha256};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// Version of the store layout written by this build.
+pub const STORE_VERSION: u32 = 1;
+/// Name of the tensor file inside a task directory.
+pub const TENSORS_FILE: &str = "scenes.safetensors";
+/// Name of the manifest inside a task directory.
+pub const MANIFEST_FILE: &str = "manifest.json";
+
+/// One raw input file of a task.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SourceFile {
+    /// Path as given on the command line.
+    pub path: PathBuf,
+    /// Reader used.
+    pub format: String,
+    /// SHA-256 of the file's bytes (for highD, of the tracks file).
+    pub sha256: String,
+    /// File size in bytes.
+    pub bytes: u64,
+    /// Data rows read.
+    pub rows: u64,
+    /// Contiguous tracks read.
+    pub tracks: u64,
+    /// Native frame rate (Hz).
+    pub frame_rate_hz: f64,
+    /// Scenes extracted from this file.
+    pub scenes: u64,
+}
+
+/// Scene counts per split.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq, Eq)]
+pub struct Counts {
+    /// Training scenes.
+    pub train: u64,
+    /// Validation scenes.
+    pub val: u64,
+    /// Test scenes.
+    pub test: u64,
+}
+
+/// The self-description of a task.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct Manifest {
+    /// Store layout version.
+    pub store_version: u32,
+    /// Task name (the directory name by default).
+    pub name: String,
+    /// grtp version that wrote it.
+    pub created_by: String,
+    /// Input files.
+    pub sources: Vec<SourceFile>,
+    /// Reader settings (format, units, columns, location, ...).
+    pub reader: serde_json::Value,
+    /// Scene extraction parameters.
+    pub scene_params: SceneParams,
+    /// Units of every stored quantity.
+    pub units: BTreeMap<String, String>,
+    /// Scene counts per split.
+    pub counts: Counts,
+    /// Summary statistics of the scenes.
+    pub summary: Summary,
+    /// SHA-256 of the tensor file.
+    pub tensors_sha256: String,
+}
+
+/// A task loaded from the store.
+#[derive(Debug, Clone)]
+pub struct Task {
+    /// Its manifest.
+    pub manifest: Manifest,
+    /// Its scenes, grouped by split (train, val, test).
+    pub scenes: SceneSet,
+}
+
+impl Task {
+    /// Range of scene indices of one split.
+    pub fn split_range(&self, split: Split) -> std::ops::Range<usize> {
+        let c = self.manifest.counts;
+        let (a, b) = (c.train as usize, (c.train + c.val) as usize);
+        match split {
+            Split::Train => 0..a,
+            Split::Val => a..b,
+            Split::Test => b..self.scenes.len(),
+        }
+    }
+}
+
+/// Units of the stored tensors, as recorded in every manifest.
+pub fn standard_units() -> BTreeMap<String, String> {
+    [
+        ("position", "m, scene frame: x lateral (to the target's right), y longitudinal, relative to the target at the current step"),
+        ("time", "s"),
+        ("size", "m (length, width)"),
+        ("condition", "(lane offset -1/0/+1, (cell - 6) / 6)"),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v.to_string()))
+    .collect()
+}
+
+/// SHA-256 of a byte slice as lower-case hex.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+fn le_bytes<T: Copy, const N: usize>(v: &[T], f: impl Fn(T) -> [u8; N]) -> Vec<u8> {
+    v.iter().flat_map(|&x| f(x)).collect()
+}
+
+/// Serialises the scenes (which must be grouped by split) to safetensors bytes.
+pub fn encode_scenes(s: &SceneSet, window: usize) -> Result<Vec<u8>> {
+    use safetensors::tensor::TensorView;
+    let (n, v) = (s.len(), s.grid.len());
+    let data: Vec<(&str, Dtype, Vec<usize>, Vec<u8>)> = vec![
+        (
+            "offsets",
+            Dtype::U32,
+            vec![n + 1],
+            le_bytes(&s.offsets, u32::to_le_bytes),
+        ),
+        (
+            "windows",
+            Dtype::F32,
+            vec![v, window, 2],
+            le_bytes(&s.windows, f32::to_le_bytes),
+        ),
+        ("grid", Dtype::U8, vec![v], s.grid.clone()),
+        (
+            "condition",
+            Dtype::F32,
+            vec![v, 2],
+            le_bytes(&s.condition, f32::to_le_bytes),
+        ),
+        (
+            "size",
+            Dtype::F32,
+            vec![v, 2],
+            le_bytes(&s.size, f32::to_le_bytes),
+        ),
+        (
+            "vehicle_id",
+            Dtype::I64,
+            vec![v],
+            le_bytes(&s.vehicle_id, i64::to_le_bytes),
+        ),
+        ("split", Dtype::U8, vec![n], s.split.clone()),
+        (
+            "source",
+            Dtype::U32,
+            vec![n],
+            le_bytes(&s.source, u32::to_le_bytes),
+        ),
+        (
+            "time_s",
+            Dtype::F32,
+            vec![n],
+            le_bytes(&s.time_s, f32::to_le_bytes),
+        ),
+        ("lane_changes", Dtype::U8, vec![n], s.lane_changes.clone()),
+    ];
+    let views = data
+        .iter()
+        .map(|(name, dt, shape, bytes)| Ok((*name, TensorView::new(*dt, shape.clone(), bytes)?)))
+        .collect::<Result<Vec<_>, safetensors::SafeTensorError>>()?;
+    Ok(safetensors::serialize(views, None)?)
+}
+
+/// Writes a task directory atomically.
+pub fn write_task(
+    dir: &Path,
+    manifest: &mut Manifest,
+    scenes: &SceneSet,
+    overwrite: bool,
+) -> Result<()> {
+    let bytes = encode_scenes(scenes, manifest.scene_params.window())?;
+    manifest.tensors_sha256 = sha256_hex(&bytes);
+    let json = serde_json::to_vec_pretty(manifest)?;
+    crate::atomic::write_dir(dir, overwrite, |tmp| {
+        std::fs::write(tmp.join(TENSORS_FILE), &bytes)
+            .with_context(|| format!("cannot write {}", tmp.display()))?;
+        std::fs::write(tmp.join(MANIFEST_FILE), &json)
+            .with_context(|| format!("cannot write {}", tmp.display()))?;
+        Ok(())
+    })
+}
+
+/// Reads a task directory, checking the tensor hash and every shape.
+pub fn read_task(dir: &Path) -> Result<Task> {
+    let mpath = dir.join(MANIFEST_FILE);
+    if !dir.is_dir() {
+        bail!(
+            "{}: not a task directory (make one with `grtp ingest`)",
+            dir.display()
+        );
+    }
+    let text = std::fs::read(&mpath).with_context(|| format!("cannot read {}", mpath.display()))?;
+    let manifest: Manifest = serde_json::from_slice(&text)
+        .with_context(|| format!("{}: not a valid grtp task manifest", mpath.display()))?;
+    ensure!(
+        manifest.store_version == STORE_VERSION,
+        "{}: store version {} is not supported (this grtp reads version {STORE_VERSION})",
+        mpath.display(),
+        manifest.store_version
+    );
+    let tpath = dir.join(TENSORS_FILE);
+    let bytes =
+        std::fs::read(&tpath).with_context(|| format!("cannot read {}", tpath.display()))?;
+    ensure!(
+        sha256_hex(&bytes) == manifest.tensors_sha256,
+        "{}: contents do not match the manifest's hash (file damaged or replaced)",
+        tpath.display()
+    );
+    let st = SafeTensors::deserialize(&bytes)
+        .with_context(|| format!("{}: not a safetensors file", tpath.display()))?;
+    let window = manifest.scene_params.window();
+    let get = |name: &str, dtype: Dtype, shape: &[Option<usize>]| -> Result<Vec<u8>> {
+        let t = st
+            .tensor(name)
+            .with_context(|| format!("{}: tensor '{name}' missing", tpath.display()))?;
+        ensure!(
+            t.dtype() == dtype,
+            "{}: tensor '{name}' has dtype {:?}, expected {dtype:?}",
+            tpath.display(),
+            t.dtype()
+        );
+        ensure!(
+            t.shape().len() == shape.len()
+                && t.shape()
+                    .iter()
+                    .zip(shape)
+                    .all(|(a, b)| b.is_none_or(|b| *a == b)),
+            "{}: tensor '{name}' has shape {:?}",
+            tpath.display(),
+            t.shape()
+        );
+        Ok(t.data().to_vec())
+    };
+    let f32s = |b: Vec<u8>| {
+        b.chunks_exact(4)
+            .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+            .collect::<Vec<_>>()
+    };
+    let u32s = |b: Vec<u8>| {
+        b.chunks_exact(4)
+            .map(|c| u32::from_le_bytes(c.try_into().unwrap()))
+            .collect::<Vec<_>>()
+    };
+    let offsets = u32s(get("offsets", Dtype::U32, &[None])?);
+    ensure!(!offsets.is_empty(), "{}: empty offsets", tpath.display());
+    let (n, v) = (offsets.len() - 1, *offsets.last().unwrap() as usize);
+    let scenes = SceneSet {
+        windows: f32s(get(
+            "windows",
+            Dtype::F32,
+            &[Some(v), Some(window), Some(2)],
+        )?),
+        grid: get("grid", Dtype::U8, &[Some(v)])?,
+        condition: f32s(get("condition", Dtype::F32, &[Some(v), Some(2)])?),
+        size: f32s(get("size", Dtype::F32, &[Some(v), Some(2)])?),
+        vehicle_id: get("vehicle_id", Dtype::I64, &[Some(v)])?
+            .chunks_exact(8)
+            .map(|c| i64::from_le_bytes(c.try_into().unwrap()))
+            .collect(),
+        split: get("split", Dtype::U8, &[Some(n)])?,
+        source: u32s(get("source", Dtype::U32, &[Some(n)])?),
+        time_s: f32s(get("time_s", Dtype::F32, &[Some(n)])?),
+        lane_changes: get("lane_changes", Dtype::U8, &[Some(n)])?,
+        offsets,
+    };
+    let c = manifest.counts;
+    ensure!(
+        (c.train + c.val + c.test) as usize == n,
+        "{}: manifest counts {} scenes, tensors hold {n}",
+        mpath.display(),
+        c.train + c.val + c.test
+    );
+    ensure!(
+        scenes.offsets.windows(2).all(|w| w[0] < w[1]),
+        "{}: scene offsets are not increasing",
+        tpath.display()
+    );
+    Ok(Task { manifest, scenes })
+}
