@@ -201,6 +201,6 @@ pub fn read(path: &Path, opts: &CsvOptions) -> Result<Recording> {
         if opts.units == Units::M { "m" } else { "ft" }
     );
     let rec = rows.finish("csv", opts.rate_hz, opts.frame)?;
-    rec.check_speeds(&units)?;
+    rec.check_units(&units)?;
     Ok(rec)
 }

@@ -213,6 +213,6 @@ pub fn read(path: &Path) -> Result<Recording> {
         return Err(input_error(path, None, "no dynamic obstacle with states"));
     }
     let rec = rows.finish("commonroad", 1.0 / step, CoordFrame::Map)?;
-    rec.check_speeds("CommonRoad metres")?;
+    rec.check_units("CommonRoad metres")?;
     Ok(rec)
 }

@@ -108,7 +108,7 @@ pub fn read(path: &Path) -> Result<Recording> {
     }
     let mut rec = rows.finish("highd", rate, CoordFrame::Road)?;
     renumber_lanes(&mut rec);
-    rec.check_speeds("highD metres")?;
+    rec.check_units("highD metres")?;
     Ok(rec)
 }
 

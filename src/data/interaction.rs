@@ -49,6 +49,6 @@ pub fn read(path: &Path) -> Result<Recording> {
         });
     }
     let rec = rows.finish("interaction", INTERACTION_RATE_HZ, CoordFrame::Map)?;
-    rec.check_speeds("INTERACTION metres")?;
+    rec.check_units("INTERACTION metres")?;
     Ok(rec)
 }

@@ -60,7 +60,7 @@ pub fn read(path: &Path, location: Option<&str>) -> Result<Recording> {
         }
         read_classic(path, &bytes)?
     };
-    recording.check_speeds("NGSIM feet")?;
+    recording.check_units("NGSIM feet")?;
     Ok(recording)
 }
 

@@ -91,40 +91,69 @@ pub struct Recording {
 }
 
 impl Recording {
-    /// Checks that speeds are physically plausible; an implausible speed almost always
-    /// means the units were declared wrongly (feet read as metres).
-    pub fn check_speeds(&self, units_hint: &str) -> anyhow::Result<()> {
-        let mut speeds: Vec<f64> = Vec::new();
-        for t in &self.tracks {
-            let stride = ((self.frame_rate_hz / 5.0).round() as usize).max(1);
-            let dt = stride as f64 / self.frame_rate_hz;
-            let mut i = stride;
-            while i < t.len() {
-                let dx = t.x[i] - t.x[i - stride];
-                let dy = t.y[i] - t.y[i - stride];
-                speeds.push((dx * dx + dy * dy).sqrt() / dt);
-                i += stride;
-            }
-        }
-        if speeds.len() < 20 {
-            return Ok(());
-        }
-        let k = speeds.len() * 95 / 100;
-        let (_, p95, _) = speeds.select_nth_unstable_by(k, f64::total_cmp);
-        let p95 = *p95;
-        if p95 > 70.0 {
-            return Err(super::input_error(
+    /// Checks that speeds, vehicle sizes and the road's width are physically
+    /// plausible; implausible values almost always mean the units were declared wrongly
+    /// (feet read as metres). `units_hint` names the declared units in the message.
+    pub fn check_units(&self, units_hint: &str) -> anyhow::Result<()> {
+        let fail = |what: String| {
+            Err(super::input_error(
                 &self.source,
                 None,
                 format!(
-                    "95th-percentile speed is {:.1} m/s ({:.0} km/h), which road traffic does not reach: \
-                     the positions are probably not in the units declared ({units_hint}); \
-                     feet data declared as metres looks like this (try --units ft)",
-                    p95,
-                    p95 * 3.6
+                    "{what}: the positions are probably not in the units declared ({units_hint}); \
+                     feet data declared as metres looks like this (try --units ft)"
                 ),
+            ))
+        };
+        let stride = ((self.frame_rate_hz / 5.0).round() as usize).max(1);
+        let dt = stride as f64 / self.frame_rate_hz;
+        let mut speeds = Vec::new();
+        for t in &self.tracks {
+            for i in (stride..t.len()).step_by(stride) {
+                let (dx, dy) = (t.x[i] - t.x[i - stride], t.y[i] - t.y[i - stride]);
+                speeds.push(dx.hypot(dy) / dt);
+            }
+        }
+        if let Some(v) = quantile(&mut speeds, 0.95).filter(|&v| v > 70.0) {
+            return fail(format!(
+                "95th-percentile speed is {v:.1} m/s ({:.0} km/h), which road traffic does not reach",
+                v * 3.6
             ));
+        }
+        let mut lengths: Vec<f64> = self
+            .tracks
+            .iter()
+            .map(|t| t.length_m as f64)
+            .filter(|&l| l > 0.0)
+            .collect();
+        if let Some(l) = quantile(&mut lengths, 0.5).filter(|&l| l > 9.0) {
+            return fail(format!("the median vehicle is {l:.1} m long"));
+        }
+        if self.frame == CoordFrame::Road {
+            let mut xs: Vec<f64> = self
+                .tracks
+                .iter()
+                .flat_map(|t| t.x.iter().step_by(10).copied())
+                .collect();
+            if let (Some(lo), Some(hi)) = (quantile(&mut xs, 0.005), quantile(&mut xs, 0.995)) {
+                if hi - lo > 48.0 {
+                    return fail(format!(
+                        "vehicles spread over {:.0} m laterally, more than 13 lanes of 3.7 m",
+                        hi - lo
+                    ));
+                }
+            }
         }
         Ok(())
     }
+}
+
+/// The `q` quantile of `v` (reordered in place), or None when there are fewer than 20
+/// values.
+fn quantile(v: &mut [f64], q: f64) -> Option<f64> {
+    if v.len() < 20 {
+        return None;
+    }
+    let k = ((v.len() - 1) as f64 * q).round() as usize;
+    Some(*v.select_nth_unstable_by(k, f64::total_cmp).1)
 }

@@ -122,14 +122,14 @@ fn us_dense() -> Preset {
         ramp: Some(Ramp {
             start: 0.0,
             end: 300.0,
-            demand_veh_h: 650.0,
+            demand_veh_h: 500.0,
         }),
         zone: Some(Zone {
             start: 520.0,
             end: 640.0,
             speed: 14.0,
         }),
-        demand_veh_h_lane: 1750.0,
+        demand_veh_h_lane: 1450.0,
         truck_share: 0.02,
         motorcycle_share: 0.01,
         car_v0: [18.0, 26.0],
@@ -138,7 +138,7 @@ fn us_dense() -> Preset {
         time_headway: [1.0, 1.6],
         politeness: 0.3,
         threshold: 0.15,
-        b_safe: 3.0,
+        b_safe: 2.0,
         keep_right_bias: 0.0,
         mandatory_bias: 6.0,
         trucks_keep_right: false,
@@ -261,11 +261,11 @@ fn us_dense_late() -> Preset {
     Preset {
         name: "us-dense-late",
         description: "the us-dense site at another time of day: ~20 % lower demand, higher speeds, more trucks",
-        demand_veh_h_lane: 1400.0,
+        demand_veh_h_lane: 1150.0,
         ramp: Some(Ramp {
             start: 0.0,
             end: 300.0,
-            demand_veh_h: 520.0,
+            demand_veh_h: 380.0,
         }),
         zone: Some(Zone {
             start: 520.0,

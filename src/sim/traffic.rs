@@ -29,6 +29,10 @@ const ZONE_APPROACH_DECEL: f64 = 1.0;
 const MIN_GAP: f64 = 1.0;
 /// Fraction of the desired time headway a queued vehicle accepts at its entry.
 const ENTRY_HEADWAY_FACTOR: f64 = 0.8;
+/// Speed (m/s) from which a lane change runs at its full lateral rate.
+const LANE_CHANGE_FULL_SPEED: f64 = 5.0;
+/// Lateral rate of a lane change at standstill (keeps merges from deadlocking).
+const LANE_CHANGE_MIN_RATE: f64 = 0.5;
 /// Share of drivers who open gaps for merging ramp vehicles.
 const YIELD_SHARE: f64 = 0.6;
 
@@ -591,13 +595,16 @@ impl Traffic {
         }
     }
 
-    /// Progresses lane changes along a cosine lateral profile.
+    /// Progresses lane changes along a cosine lateral profile, slowed down below
+    /// `LANE_CHANGE_FULL_SPEED` (to `LANE_CHANGE_MIN_RATE` at standstill) so slow
+    /// vehicles do not move sideways unrealistically fast.
     fn move_laterally(&mut self, dt: f64) {
         for me in &mut self.vehicles {
             let Some(mut ch) = me.change else {
                 continue;
             };
-            ch.elapsed += dt;
+            let rate = (me.v / LANE_CHANGE_FULL_SPEED).clamp(LANE_CHANGE_MIN_RATE, 1.0);
+            ch.elapsed += dt * rate;
             let dur = me.driver.lc_duration;
             let delta = ch.to_lat - ch.from_lat;
             if ch.elapsed >= dur {
@@ -608,8 +615,8 @@ impl Traffic {
             } else {
                 let phase = PI * ch.elapsed / dur;
                 me.lat = ch.from_lat + delta * (1.0 - phase.cos()) / 2.0;
-                me.lat_v = delta * PI / (2.0 * dur) * phase.sin();
-                me.lat_a = delta * PI * PI / (2.0 * dur * dur) * phase.cos();
+                me.lat_v = rate * delta * PI / (2.0 * dur) * phase.sin();
+                me.lat_a = rate * rate * delta * PI * PI / (2.0 * dur * dur) * phase.cos();
                 me.change = Some(ch);
             }
         }

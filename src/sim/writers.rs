@@ -36,6 +36,9 @@ pub(crate) const INTERACTION_ANGLE: f64 = 0.6;
 /// Map position of the road's origin (left edge at s = 0) in the INTERACTION frame (m).
 pub(crate) const INTERACTION_ORIGIN: (f64, f64) = (1000.0, 950.0);
 
+/// Longitudinal speed floor (m/s) of the INTERACTION lane-change yaw.
+const YAW_MIN_SPEED: f64 = 3.0;
+
 /// Appends `x` with `decimals` fixed decimals, never as `-0.000`.
 fn num(out: &mut String, x: f64, decimals: usize) {
     let half_ulp = 0.5 * 10f64.powi(-(decimals as i32));
@@ -346,7 +349,10 @@ fn interaction(tracks: &[Track]) -> String {
             let (vu, vw) = (s.v, -s.lat_v);
             let x = INTERACTION_ORIGIN.0 + u * cos - w * sin;
             let y = INTERACTION_ORIGIN.1 + u * sin + w * cos;
-            let psi = (INTERACTION_ANGLE + vw.atan2(vu) + std::f64::consts::PI)
+            // Body heading: road angle + lane-change yaw; a creeping vehicle's
+            // body does not turn sideways, so the yaw uses a floored speed.
+            let yaw = (vw / vu.max(YAW_MIN_SPEED)).atan();
+            let psi = (INTERACTION_ANGLE + yaw + std::f64::consts::PI)
                 .rem_euclid(std::f64::consts::TAU)
                 - std::f64::consts::PI;
             let _ = write!(out, "{},{},{},car", t.id, s.frame, 100 * u64::from(s.frame));
