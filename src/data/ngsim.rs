@@ -47,7 +47,8 @@ pub fn read(path: &Path, location: Option<&str>) -> Result<Recording> {
         .split(|&b| b == b'\n')
         .find(|l| !l.iter().all(u8::is_ascii_whitespace))
         .ok_or_else(|| input_error(path, None, "the file is empty"))?;
-    let recording = if first_line.iter().any(u8::is_ascii_alphabetic) {
+    let header = String::from_utf8_lossy(first_line).to_ascii_lowercase();
+    let recording = if header.contains(',') && header.contains("vehicle_id") {
         drop(bytes);
         read_dot_csv(path, location)?
     } else {

@@ -130,17 +130,22 @@ impl Recording {
             return fail(format!("the median vehicle is {l:.1} m long"));
         }
         if self.frame == CoordFrame::Road {
-            let mut xs: Vec<f64> = self
-                .tracks
-                .iter()
-                .flat_map(|t| t.x.iter().step_by(10).copied())
-                .collect();
-            if let (Some(lo), Some(hi)) = (quantile(&mut xs, 0.005), quantile(&mut xs, 0.995)) {
-                if hi - lo > 48.0 {
-                    return fail(format!(
-                        "vehicles spread over {:.0} m laterally, more than 13 lanes of 3.7 m",
-                        hi - lo
-                    ));
+            let mut groups: Vec<i64> = self.tracks.iter().map(|t| t.group).collect();
+            groups.dedup();
+            for g in groups {
+                let mut xs: Vec<f64> = self
+                    .tracks
+                    .iter()
+                    .filter(|t| t.group == g)
+                    .flat_map(|t| t.x.iter().step_by(10).copied())
+                    .collect();
+                if let (Some(lo), Some(hi)) = (quantile(&mut xs, 0.005), quantile(&mut xs, 0.995)) {
+                    if hi - lo > 48.0 {
+                        return fail(format!(
+                            "vehicles spread over {:.0} m laterally, more than 13 lanes of 3.7 m",
+                            hi - lo
+                        ));
+                    }
                 }
             }
         }

@@ -8,6 +8,7 @@
 
 mod presets;
 mod record;
+mod road;
 mod traffic;
 mod writers;
 

@@ -235,10 +235,10 @@ fn urban_merge() -> Preset {
         ramp: Some(Ramp {
             start: 0.0,
             end: 130.0,
-            demand_veh_h: 550.0,
+            demand_veh_h: 450.0,
         }),
         zone: None,
-        demand_veh_h_lane: 800.0,
+        demand_veh_h_lane: 700.0,
         truck_share: 0.03,
         motorcycle_share: 0.0,
         car_v0: [10.0, 14.0],

@@ -2,7 +2,8 @@
 //! neighbours in the lane it is reported in (the lane containing its centre),
 //! collected into per-vehicle tracks with dataset-style ids.
 
-use super::traffic::{Class, Traffic};
+use super::road::{Class, Vehicle};
+use super::traffic::Traffic;
 
 /// First side slot of the left lane: preceding, alongside, following follow in order.
 const LEFT: usize = 0;
@@ -136,7 +137,7 @@ impl Recorder {
     }
 
     /// Appends `sample` to the track of vehicle `me`, creating the track if new.
-    fn push(&mut self, dir: usize, me: &super::traffic::Vehicle, sample: Sample) {
+    fn push(&mut self, dir: usize, me: &Vehicle, sample: Sample) {
         let index = &mut self.index[dir];
         let id = me.id as usize;
         if index.len() <= id {

@@ -1,11 +1,9 @@
-//! The microscopic model of one driving direction: road geometry, vehicle classes,
-//! IDM car following, MOBIL lane changes, Poisson spawning and time stepping.
-//!
-//! Coordinates: `s` is the longitudinal position of the front bumper (m), lanes are
-//! numbered 1 (left-most) … n, and `lat` is the distance of the vehicle centre from
-//! the left road edge (m, growing to the right).
+//! The microscopic model of one driving direction: Poisson spawning, IDM car
+//! following with gap clamping, MOBIL lane changes with merge cooperation, and
+//! time stepping (coordinates as in [`super::road`]).
 
 use super::presets::Preset;
+use super::road::{idm, Class, Driver, LaneChange, Road, Vehicle};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Exp, StandardNormal};
@@ -13,8 +11,6 @@ use std::cmp::Ordering;
 use std::collections::VecDeque;
 use std::f64::consts::PI;
 
-/// Hardest deceleration IDM may command (m/s²).
-const MAX_DECEL: f64 = 9.0;
 /// Correlation time of the acceleration noise (s).
 const NOISE_TAU: f64 = 2.0;
 /// Time between two MOBIL decisions of one vehicle (s).
@@ -23,8 +19,6 @@ const DECISION_INTERVAL: f64 = 1.0;
 const RAMP_DECISION_INTERVAL: f64 = 0.3;
 /// Arrivals waiting at one entry beyond this are dropped (demand above capacity).
 const MAX_QUEUE: usize = 60;
-/// Deceleration drivers plan with when approaching a speed-limit zone (m/s²).
-const ZONE_APPROACH_DECEL: f64 = 1.0;
 /// Minimal net gap (m) a lane change or a spawn needs on either side.
 const MIN_GAP: f64 = 1.0;
 /// Fraction of the desired time headway a queued vehicle accepts at its entry.
@@ -35,155 +29,6 @@ const LANE_CHANGE_FULL_SPEED: f64 = 5.0;
 const LANE_CHANGE_MIN_RATE: f64 = 0.5;
 /// Share of drivers who open gaps for merging ramp vehicles.
 const YIELD_SHARE: f64 = 0.6;
-
-/// Vehicle class.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum Class {
-    /// Motorcycle (~2.2 m × 0.8 m).
-    Motorcycle,
-    /// Passenger car (4–5 m × 1.8 m).
-    Car,
-    /// Truck (10–16 m × 2.5 m).
-    Truck,
-}
-
-impl Class {
-    /// NGSIM `v_Class` code.
-    pub(crate) fn ngsim_code(self) -> u8 {
-        match self {
-            Class::Motorcycle => 1,
-            Class::Car => 2,
-            Class::Truck => 3,
-        }
-    }
-}
-
-/// Per-driver IDM parameters.
-#[derive(Debug, Clone, Copy)]
-struct Driver {
-    /// Desired speed (m/s).
-    v0: f64,
-    /// Desired time headway (s).
-    t: f64,
-    /// Maximal acceleration (m/s²).
-    a: f64,
-    /// Comfortable deceleration (m/s²).
-    b: f64,
-    /// Standstill gap (m).
-    s0: f64,
-    /// Duration of a lane change (s).
-    lc_duration: f64,
-    /// Whether the driver opens gaps for vehicles merging from the ramp.
-    yields: bool,
-}
-
-/// A lane change in progress.
-#[derive(Debug, Clone, Copy)]
-struct LaneChange {
-    from_lane: u8,
-    from_lat: f64,
-    to_lat: f64,
-    elapsed: f64,
-}
-
-/// One vehicle on the road.
-#[derive(Debug, Clone)]
-pub(crate) struct Vehicle {
-    /// Internal id, counting spawns from 0.
-    pub id: u32,
-    /// Simulation step in which the vehicle entered.
-    pub spawn_step: u64,
-    /// Vehicle class.
-    pub class: Class,
-    /// Length (m).
-    pub length: f64,
-    /// Width (m).
-    pub width: f64,
-    /// Front-bumper position (m).
-    pub s: f64,
-    /// Speed (m/s).
-    pub v: f64,
-    /// Acceleration realised in the last step (m/s²).
-    pub a: f64,
-    /// Centre distance from the left road edge (m).
-    pub lat: f64,
-    /// Lateral velocity (m/s, positive to the right).
-    pub lat_v: f64,
-    /// Lateral acceleration (m/s², positive to the right).
-    pub lat_a: f64,
-    /// Lane the vehicle is in or changing into.
-    lane: u8,
-    change: Option<LaneChange>,
-    driver: Driver,
-    noise: f64,
-    offset: f64,
-    next_decision: f64,
-}
-
-impl Vehicle {
-    /// Lanes the vehicle occupies (both lanes during a lane change).
-    fn lanes(&self) -> [Option<u8>; 2] {
-        [Some(self.lane), self.change.map(|c| c.from_lane)]
-    }
-}
-
-/// Road geometry of one direction.
-#[derive(Debug, Clone)]
-pub(crate) struct Road {
-    /// Length (m).
-    pub length: f64,
-    /// Number of main lanes.
-    pub main_lanes: u8,
-    /// Lane width (m).
-    pub lane_width: f64,
-    /// Start and end of the ramp lane (lane `main_lanes + 1`).
-    pub ramp: Option<(f64, f64)>,
-    zone: Option<(f64, f64, f64)>,
-}
-
-impl Road {
-    /// Number of lanes including the ramp lane.
-    pub(crate) fn total_lanes(&self) -> u8 {
-        self.main_lanes + u8::from(self.ramp.is_some())
-    }
-
-    /// Id of the ramp lane, if any.
-    pub(crate) fn ramp_lane(&self) -> Option<u8> {
-        self.ramp.map(|_| self.main_lanes + 1)
-    }
-
-    /// The lane containing lateral position `lat`.
-    pub(crate) fn lane_of(&self, lat: f64) -> u8 {
-        let lane = (lat / self.lane_width).floor() + 1.0;
-        lane.clamp(1.0, f64::from(self.total_lanes())) as u8
-    }
-
-    /// Lateral position of the centre of `lane`.
-    fn centre(&self, lane: u8) -> f64 {
-        (f64::from(lane) - 0.5) * self.lane_width
-    }
-
-    /// Desired-speed cap at `s` (the zone, approached with a comfortable deceleration).
-    fn speed_cap(&self, s: f64) -> f64 {
-        match self.zone {
-            Some((start, _, speed)) if s < start => {
-                (speed * speed + 2.0 * ZONE_APPROACH_DECEL * (start - s)).sqrt()
-            }
-            Some((_, end_, speed)) if s <= end_ => speed,
-            _ => f64::INFINITY,
-        }
-    }
-}
-
-/// IDM acceleration with desired speed `v0` behind a leader at net `gap` driving `vl`.
-fn idm(d: &Driver, v0: f64, v: f64, lead: Option<(f64, f64)>) -> f64 {
-    let free = 1.0 - (v / v0.max(0.1)).powi(4);
-    let interaction = lead.map_or(0.0, |(gap, vl)| {
-        let s_star = d.s0 + (v * d.t + v * (v - vl) / (2.0 * (d.a * d.b).sqrt())).max(0.0);
-        (s_star / gap.max(0.05)).powi(2)
-    });
-    (d.a * (free - interaction)).max(-MAX_DECEL)
-}
 
 /// An arrived vehicle waiting for a safe gap at its entry.
 struct Pending {
@@ -411,27 +256,31 @@ impl Traffic {
         acc
     }
 
-    /// Acceleration a yielding driver in the lane next to the ramp accepts to let
-    /// the nearest ramp vehicle ahead merge (never harder than its comfortable
-    /// deceleration); unbounded when it does not yield.
-    fn yield_accel(&self, i: usize) -> f64 {
+    /// Merge cooperation between the ramp lane and its neighbour: a ramp vehicle
+    /// adapts to the nearest neighbour-lane vehicle ahead (so it can slot in behind
+    /// it), and a yielding neighbour-lane driver opens a gap for the nearest ramp
+    /// vehicle ahead. Never brakes harder than the driver's comfortable
+    /// deceleration; unbounded when there is no one to cooperate with.
+    fn merge_accel(&self, i: usize) -> f64 {
         let me = &self.vehicles[i];
         let (Some(ramp_lane), Some((start, end))) = (self.road.ramp_lane(), self.road.ramp) else {
             return f64::INFINITY;
         };
-        if !me.driver.yields
-            || me.change.is_some()
-            || me.lane + 1 != ramp_lane
-            || me.s < start - 30.0
-            || me.s > end
-        {
+        if me.change.is_some() || me.s < start - 30.0 || me.s > end {
             return f64::INFINITY;
         }
-        let list = &self.lists[usize::from(ramp_lane - 1)];
+        let other = if me.lane == ramp_lane {
+            ramp_lane - 1
+        } else if me.lane + 1 == ramp_lane && me.driver.yields {
+            ramp_lane
+        } else {
+            return f64::INFINITY;
+        };
+        let list = &self.lists[usize::from(other - 1)];
         let pos = list.partition_point(|&j| self.vehicles[j].s - self.vehicles[j].length <= me.s);
         match list.get(pos) {
             Some(&j) if self.vehicles[j].change.is_none() => {
-                self.accel_behind(i, Some(j), me.lane).max(-me.driver.b)
+                self.accel_behind(i, Some(j), other).max(-me.driver.b)
             }
             _ => f64::INFINITY,
         }
@@ -532,7 +381,7 @@ impl Traffic {
                     acc = acc.min(self.accel_behind(i, l, lane));
                 }
             }
-            acc = acc.min(self.yield_accel(i));
+            acc = acc.min(self.merge_accel(i));
             leaders.push(lead);
             let z: f64 = StandardNormal.sample(&mut self.rng);
             let me = &mut self.vehicles[i];

@@ -4,7 +4,7 @@
 
 use super::presets::Preset;
 use super::record::{Sample, Track};
-use super::traffic::Class;
+use super::road::Class;
 use crate::atomic::write_file;
 use anyhow::Result;
 use std::fmt::Write as _;

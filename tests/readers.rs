@@ -1,0 +1,250 @@
+//! Readers and the task store on simulator output and on hand-made files in the
+//! formats' real layouts.
+
+mod common;
+
+use grtp::data;
+use grtp::ingest::{ingest, Format, ReaderOptions};
+use grtp::scenes::{extract, SceneParams};
+use grtp::store;
+use std::fmt::Write as _;
+
+fn reader(format: Format) -> ReaderOptions {
+    ReaderOptions {
+        format,
+        location: None,
+        csv: None,
+    }
+}
+
+/// A DOT-portal-style CSV: 25 columns, rows shuffled, two sites and two US-101 periods
+/// whose vehicle ids repeat.
+fn dot_csv() -> String {
+    let mut rows = Vec::new();
+    for (loc, c) in [
+        ("us-101", 1118846978900u64),
+        ("us-101", 1118847842000),
+        ("lankershim", 1118847000000),
+    ] {
+        for v in 1..=4u64 {
+            for f in 1..=100u64 {
+                rows.push(format!(
+                    "{v},{f},100,{},{:.3},{:.3},6451149.7,1873296.9,15.0,6.0,2,40.0,0.0,{},,,,,,,0,0,0.0,0.0,{loc}",
+                    c + 100 * f,
+                    6.0 + 12.0 * v as f64,
+                    30.0 * v as f64 + 3.0 * f as f64,
+                    v
+                ));
+            }
+        }
+    }
+    // Deterministic shuffle.
+    let n = rows.len();
+    for i in 0..n {
+        rows.swap(i, (i * 7919 + 13) % n);
+    }
+    let mut s = String::from(
+        "Vehicle_ID,Frame_ID,Total_Frames,Global_Time,Local_X,Local_Y,Global_X,Global_Y,v_length,v_Width,v_Class,v_Vel,v_Acc,Lane_ID,O_Zone,D_Zone,Int_ID,Section_ID,Direction,Movement,Preceding,Following,Space_Headway,Time_Headway,Location\n",
+    );
+    for r in rows {
+        writeln!(s, "{r}").unwrap();
+    }
+    s
+}
+
+#[test]
+fn ngsim_dot_export_needs_location_and_separates_periods() {
+    let d = tempfile::tempdir().unwrap();
+    let f = d.path().join("ngsim.csv");
+    std::fs::write(&f, dot_csv()).unwrap();
+    let err = format!("{:#}", data::ngsim::read(&f, None).unwrap_err());
+    assert!(
+        err.contains("lankershim, us-101") && err.contains("--location"),
+        "{err}"
+    );
+    let err = format!("{:#}", data::ngsim::read(&f, Some("i-80")).unwrap_err());
+    assert!(err.contains("no rows for --location i-80"), "{err}");
+    let rec = data::ngsim::read(&f, Some("US-101")).unwrap();
+    // 4 vehicles × 2 periods: the ids repeat but the periods keep them apart.
+    assert_eq!(rec.tracks.len(), 8);
+    assert_eq!(
+        rec.tracks
+            .iter()
+            .map(|t| t.group)
+            .collect::<std::collections::BTreeSet<_>>()
+            .len(),
+        2
+    );
+    for t in &rec.tracks {
+        assert_eq!(t.len(), 100);
+        assert!(
+            (t.y[1] - t.y[0] - 3.0 * 0.3048).abs() < 1e-9,
+            "sorted and converted to metres"
+        );
+        assert_eq!(t.lane[0] as i64, t.id);
+    }
+}
+
+#[test]
+fn highd_directions_map_to_one_road_frame() {
+    let d = tempfile::tempdir().unwrap();
+    let sim = grtp::sim::simulate("autobahn", 1.0, 3, d.path(), false).unwrap();
+    let rec = data::highd::read(&sim.files[0]).unwrap();
+    assert_eq!(rec.frame_rate_hz, 25.0);
+    let mut dirs = std::collections::BTreeMap::new();
+    for t in &rec.tracks {
+        // Everyone drives toward +longitudinal, whatever its carriageway.
+        assert!(
+            t.y[t.len() - 1] > t.y[0],
+            "vehicle {} drives backwards",
+            t.id
+        );
+        let lanes = dirs
+            .entry(t.group)
+            .or_insert_with(std::collections::BTreeSet::new);
+        lanes.extend(t.lane.iter().copied());
+        // Lane 1 is the left-most: lateral position grows with the lane number.
+        for i in 0..t.len() {
+            let expected = (t.lane[i] as f64 - 0.5) * 3.7;
+            let rel = t.x[i] - t.x[0] + (t.lane[0] as f64 - 0.5) * 3.7;
+            assert!((rel - expected).abs() < 3.7, "lateral/lane mismatch");
+        }
+    }
+    assert_eq!(dirs.keys().copied().collect::<Vec<_>>(), vec![1, 2]);
+    for lanes in dirs.values() {
+        assert_eq!(lanes.iter().copied().collect::<Vec<_>>(), vec![1, 2, 3]);
+    }
+    // 25 Hz strides to 5 Hz and scenes never mix the two directions.
+    let s = extract(&rec, 0, &SceneParams::default());
+    assert!(s.len() > 100);
+    let group_of: std::collections::BTreeMap<i64, i64> =
+        rec.tracks.iter().map(|t| (t.id, t.group)).collect();
+    for i in 0..s.len() {
+        let ids = &s.vehicle_id[s.offsets[i] as usize..s.offsets[i + 1] as usize];
+        assert!(ids.iter().all(|id| group_of[id] == group_of[&ids[0]]));
+    }
+}
+
+#[test]
+fn interaction_scenes_are_rotated_into_target_heading() {
+    let d = tempfile::tempdir().unwrap();
+    let sim = grtp::sim::simulate("urban-merge", 2.0, 5, d.path(), false).unwrap();
+    let rec = data::interaction::read(&sim.files[0]).unwrap();
+    let s = extract(&rec, 0, &SceneParams::default());
+    assert!(s.len() > 100);
+    let w = 41;
+    let mut sideways = 0;
+    for i in 0..s.len() {
+        let a = s.offsets[i] as usize;
+        let (x, y) = (s.windows[(a * w + 40) * 2], s.windows[(a * w + 40) * 2 + 1]);
+        assert!(y > 0.0, "the target's future points forward");
+        if x.abs() > 0.3 * y {
+            sideways += 1;
+        }
+    }
+    // The map frame is rotated; without rotation most futures would point sideways.
+    assert!(
+        sideways * 20 < s.len(),
+        "{sideways} of {} futures sideways",
+        s.len()
+    );
+    // Neighbours got lanes from the lateral-offset rule.
+    assert!(s.grid.iter().any(|&g| g / 13 == 0) && s.grid.iter().any(|&g| g / 13 == 2));
+}
+
+#[test]
+fn store_round_trips_and_is_deterministic() {
+    let d = tempfile::tempdir().unwrap();
+    let sim = grtp::sim::simulate("us-dense", 1.5, 9, &d.path().join("raw"), false).unwrap();
+    let params = SceneParams {
+        vehicles: Some((3, 6)),
+        ..SceneParams::default()
+    };
+    let (mut m, s) = ingest(&sim.files, &reader(Format::Ngsim), &params, "dense", true).unwrap();
+    let dir = d.path().join("task");
+    store::write_task(&dir, &mut m, &s, false).unwrap();
+    // Refuses to overwrite without --force.
+    assert!(store::write_task(&dir, &mut m.clone(), &s, false).is_err());
+    let task = store::read_task(&dir).unwrap();
+    assert_eq!(task.scenes.windows, s.windows);
+    assert_eq!(task.scenes.offsets, s.offsets);
+    assert_eq!(task.manifest.counts, m.counts);
+    for i in 0..task.scenes.len() {
+        let n = (task.scenes.offsets[i + 1] - task.scenes.offsets[i]) as usize;
+        assert!((3..=6).contains(&n));
+    }
+    for split in grtp::scenes::Split::ALL {
+        let r = task.split_range(split);
+        assert!(task.scenes.split[r].iter().all(|&x| x == split as u8));
+    }
+    assert_eq!(m.sources[0].sha256.len(), 64);
+    // Same input → byte-identical tensors.
+    let (mut m2, s2) = ingest(&sim.files, &reader(Format::Ngsim), &params, "dense", true).unwrap();
+    let dir2 = d.path().join("task2");
+    store::write_task(&dir2, &mut m2, &s2, false).unwrap();
+    assert_eq!(
+        std::fs::read(dir.join(store::TENSORS_FILE)).unwrap(),
+        std::fs::read(dir2.join(store::TENSORS_FILE)).unwrap()
+    );
+    // A damaged tensor file is detected.
+    let tf = dir.join(store::TENSORS_FILE);
+    let mut bytes = std::fs::read(&tf).unwrap();
+    let n = bytes.len();
+    bytes[n - 3] ^= 0x55;
+    std::fs::write(&tf, bytes).unwrap();
+    let err = format!("{:#}", store::read_task(&dir).unwrap_err());
+    assert!(err.contains("do not match the manifest"), "{err}");
+    // inspect --json carries the integer split counts.
+    let out = common::grtp(&["inspect", "--json", dir2.to_str().unwrap()]);
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["train"].as_u64(), Some(m2.counts.train));
+    assert_eq!(v["test"].as_u64(), Some(m2.counts.test));
+}
+
+#[test]
+fn time_range_turns_one_recording_into_two_tasks() {
+    let d = tempfile::tempdir().unwrap();
+    let sim = grtp::sim::simulate("us-dense", 2.0, 4, d.path(), false).unwrap();
+    let rec = data::ngsim::read(&sim.files[0], None).unwrap();
+    let first = SceneParams {
+        to_s: Some(60.0),
+        ..SceneParams::default()
+    };
+    let second = SceneParams {
+        from_s: Some(60.0),
+        ..SceneParams::default()
+    };
+    let (a, b) = (extract(&rec, 0, &first), extract(&rec, 0, &second));
+    assert!(a.len() > 100 && b.len() > 100);
+    // Windows are 8 s long and lie wholly on their side of t = 60 s.
+    assert!(a.time_s.iter().all(|&t| t + 5.0 <= 60.0 + 1e-3));
+    assert!(b.time_s.iter().all(|&t| t - 3.0 >= 60.0 - 1e-3));
+    let all = extract(&rec, 0, &SceneParams::default());
+    assert!(a.len() + b.len() < all.len());
+}
+
+/// Recordings at a rate that is not a multiple of 5 Hz are interpolated onto the grid.
+#[test]
+fn odd_rates_are_interpolated() {
+    let d = tempfile::tempdir().unwrap();
+    let f = d.path().join("twelve.csv");
+    let mut s = String::from("id,t,x,y\n");
+    for k in 0..=120 {
+        let t = k as f64 / 12.0;
+        writeln!(s, "1,{t:.6},1.0,{:.6}", 10.0 * t).unwrap();
+    }
+    std::fs::write(&f, s).unwrap();
+    let opts = data::columns::CsvOptions {
+        columns: "id=id,time=t,x=x,y=y".parse().unwrap(),
+        units: data::columns::Units::M,
+        rate_hz: 12.0,
+        frame: data::CoordFrame::Road,
+    };
+    let rec = data::columns::read(&f, &opts).unwrap();
+    let g = grtp::scenes::resample(&rec, 5.0);
+    assert_eq!(g[0].x.len(), 51);
+    for (i, y) in g[0].y.iter().enumerate() {
+        assert!((y - 2.0 * i as f64).abs() < 1e-5, "{y} at step {i}");
+    }
+}
