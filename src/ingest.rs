@@ -88,10 +88,7 @@ pub fn ingest(
                 .progress_chars("=> "),
         )
     };
-    let mut all = SceneSet {
-        offsets: vec![0],
-        ..Default::default()
-    };
+    let mut all = SceneSet::default();
     let mut sources = Vec::new();
     for (i, path) in inputs.iter().enumerate() {
         bar.set_message(
@@ -100,15 +97,21 @@ pub fn ingest(
                 .to_string_lossy()
                 .into_owned(),
         );
-        let rec = reader.read(path)?;
+        // Hash the file while it is parsed.
+        let (rec, hash) = std::thread::scope(|s| {
+            let hash = s.spawn(|| -> Result<(String, u64)> {
+                let bytes = data::map_file(path)?;
+                Ok((store::sha256_hex(&bytes), bytes.len() as u64))
+            });
+            (reader.read(path), hash.join().expect("hash thread"))
+        });
+        let (rec, (sha256, bytes)) = (rec?, hash?);
         let scenes = extract(&rec, i as u32, params);
-        let bytes =
-            std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
         sources.push(SourceFile {
             path: path.clone(),
             format: rec.format.clone(),
-            sha256: store::sha256_hex(&bytes),
-            bytes: bytes.len() as u64,
+            sha256,
+            bytes,
             rows: rec.rows,
             tracks: rec.tracks.len() as u64,
             frame_rate_hz: rec.frame_rate_hz,
@@ -132,7 +135,7 @@ pub fn ingest(
             }
         );
     }
-    let scenes = all.grouped_by_split(params.window());
+    let scenes = all.grouped_by_split();
     let count = |s: u8| scenes.split.iter().filter(|&&x| x == s).count() as u64;
     let manifest = Manifest {
         store_version: store::STORE_VERSION,

@@ -7,6 +7,7 @@
 pub mod atomic;
 pub mod data;
 pub mod ingest;
+pub mod numeric;
 pub mod scenes;
 pub mod sim;
 pub mod store;

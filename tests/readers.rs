@@ -120,7 +120,7 @@ fn highd_directions_map_to_one_road_frame() {
     let group_of: std::collections::BTreeMap<i64, i64> =
         rec.tracks.iter().map(|t| (t.id, t.group)).collect();
     for i in 0..s.len() {
-        let ids = &s.vehicle_id[s.offsets[i] as usize..s.offsets[i + 1] as usize];
+        let ids: Vec<i64> = s.rows(i).map(|r| s.vehicle_id(r)).collect();
         assert!(ids.iter().all(|id| group_of[id] == group_of[&ids[0]]));
     }
 }
@@ -135,8 +135,7 @@ fn interaction_scenes_are_rotated_into_target_heading() {
     let w = 41;
     let mut sideways = 0;
     for i in 0..s.len() {
-        let a = s.offsets[i] as usize;
-        let (x, y) = (s.windows[(a * w + 40) * 2], s.windows[(a * w + 40) * 2 + 1]);
+        let (x, y) = s.position(i, s.rows(i).start, w - 1, 16);
         assert!(y > 0.0, "the target's future points forward");
         if x.abs() > 0.3 * y {
             sideways += 1;
@@ -149,7 +148,7 @@ fn interaction_scenes_are_rotated_into_target_heading() {
         s.len()
     );
     // Neighbours got lanes from the lateral-offset rule.
-    assert!(s.grid.iter().any(|&g| g / 13 == 0) && s.grid.iter().any(|&g| g / 13 == 2));
+    assert!(s.row_grid.iter().any(|&g| g / 13 == 0) && s.row_grid.iter().any(|&g| g / 13 == 2));
 }
 
 #[test]
@@ -166,11 +165,10 @@ fn store_round_trips_and_is_deterministic() {
     // Refuses to overwrite without --force.
     assert!(store::write_task(&dir, &mut m.clone(), &s, false).is_err());
     let task = store::read_task(&dir).unwrap();
-    assert_eq!(task.scenes.windows, s.windows);
-    assert_eq!(task.scenes.offsets, s.offsets);
+    assert_eq!(task.scenes, s);
     assert_eq!(task.manifest.counts, m.counts);
     for i in 0..task.scenes.len() {
-        let n = (task.scenes.offsets[i + 1] - task.scenes.offsets[i]) as usize;
+        let n = task.scenes.rows(i).len();
         assert!((3..=6).contains(&n));
     }
     for split in grtp::scenes::Split::ALL {

@@ -39,17 +39,19 @@ fn commonroad_neighbours_fall_in_hand_checked_cells() {
     let p = SceneParams::default();
     let s = extract(&rec, 0, &p);
     let scene = (0..s.len())
-        .find(|&i| s.vehicle_id[s.offsets[i] as usize] == 400 && (s.time_s[i] - 3.0).abs() < 1e-4)
+        .find(|&i| s.vehicle_id(s.rows(i).start) == 400 && (s.time_s[i] - 3.0).abs() < 1e-4)
         .expect("scene of vehicle 400 at 3.0 s");
-    let (a, b) = (s.offsets[scene] as usize, s.offsets[scene + 1] as usize);
-    assert_eq!(&s.vehicle_id[a..b], &[400, 401]);
-    assert_eq!(&s.grid[a..b], &[19, 7]);
-    assert_eq!(&s.condition[2 * a..2 * b], &[0.0, 0.0, -1.0, 1.0 / 6.0]);
+    let rows = s.rows(scene);
+    let a = rows.start;
+    assert_eq!(
+        rows.clone().map(|r| s.vehicle_id(r)).collect::<Vec<_>>(),
+        vec![400, 401]
+    );
+    assert_eq!(&s.row_grid[rows.clone()], &[19, 7]);
+    assert_eq!(s.condition(a, 13), [0.0, 0.0]);
+    assert_eq!(s.condition(a + 1, 13), [-1.0, 1.0 / 6.0]);
     let w = p.window();
-    let now = |row: usize| {
-        let k = (row * w + p.history - 1) * 2;
-        (s.windows[k], s.windows[k + 1])
-    };
+    let now = |row: usize| s.position(scene, row, p.history - 1, p.history);
     assert_eq!(now(a), (0.0, 0.0));
     let (lat, lon) = now(a + 1);
     assert!(
@@ -61,12 +63,19 @@ fn commonroad_neighbours_fall_in_hand_checked_cells() {
     assert_eq!(s.split[scene], Split::Train as u8);
     let val_targets: Vec<i64> = (0..s.len())
         .filter(|&i| s.split[i] == Split::Val as u8)
-        .map(|i| s.vehicle_id[s.offsets[i] as usize])
+        .map(|i| s.vehicle_id(s.rows(i).start))
         .collect();
     assert!(val_targets.contains(&405) && !val_targets.contains(&401));
     // The target keeps its heading: its future moves forward (+y), not sideways.
-    let last = (a * w + w - 1) * 2;
-    assert!(s.windows[last + 1] > 20.0 && s.windows[last].abs() < 3.0);
+    let (x, y) = s.position(scene, a, w - 1, p.history);
+    assert!(y > 20.0 && x.abs() < 3.0, "{x} {y}");
+    // The stored window is the same point sequence.
+    let mut window = Vec::new();
+    s.window(scene, a + 1, &p, &mut window);
+    assert_eq!(
+        (window[2 * (p.history - 1)], window[2 * p.history - 1]),
+        now(a + 1)
+    );
 }
 
 /// Every state of the XML, in both the 2018a layout (time in seconds) and 2020a, is
@@ -193,15 +202,15 @@ fn split_keeps_vehicles_apart_on_us101() {
     let mut seen: BTreeMap<(u32, i64), BTreeSet<u8>> = BTreeMap::new();
     let mut targets: BTreeMap<u8, BTreeSet<(u32, i64)>> = BTreeMap::new();
     for i in 0..s.len() {
-        for r in s.offsets[i]..s.offsets[i + 1] {
-            seen.entry((s.source[i], s.vehicle_id[r as usize]))
+        for r in s.rows(i) {
+            seen.entry((s.source(i), s.vehicle_id(r)))
                 .or_default()
                 .insert(s.split[i]);
         }
         targets
             .entry(s.split[i])
             .or_default()
-            .insert((s.source[i], s.vehicle_id[s.offsets[i] as usize]));
+            .insert((s.source(i), s.vehicle_id(s.rows(i).start)));
     }
     assert!(
         seen.values().all(|v| v.len() == 1),
@@ -225,14 +234,10 @@ fn split_keeps_vehicles_apart_on_us101() {
     assert!(total > 10_000.0);
     // The current point of every target is the origin; its 5 s future is plausible
     // freeway motion (< 40 m/s), i.e. metres were kept.
-    let w = 41;
     for i in (0..s.len()).step_by(97) {
-        let a = s.offsets[i] as usize;
-        assert_eq!(
-            (s.windows[(a * w + 15) * 2], s.windows[(a * w + 15) * 2 + 1]),
-            (0.0, 0.0)
-        );
-        let dy = s.windows[(a * w + 40) * 2 + 1];
+        let a = s.rows(i).start;
+        assert_eq!(s.position(i, a, 15, 16), (0.0, 0.0));
+        let dy = s.position(i, a, 40, 16).1;
         assert!(dy > -5.0 && dy < 200.0, "future displacement {dy} m in 5 s");
     }
 }
@@ -261,18 +266,18 @@ fn i80_leaders_are_ahead_in_own_lane() {
     }
     let (mut checked, mut ahead) = (0, 0);
     for i in 0..s.len() {
-        let a = s.offsets[i] as usize;
+        let a = s.rows(i).start;
         let frame = (s.time_s[i] as f64 * 10.0).round() as i64
             + rec.tracks.iter().map(|t| t.first_frame).min().unwrap();
-        let Some(&(lid, headway)) = leader.get(&(s.vehicle_id[a], frame)) else {
+        let Some(&(lid, headway)) = leader.get(&(s.vehicle_id(a), frame)) else {
             continue;
         };
         if headway >= 27.0 {
             continue;
         }
-        if let Some(r) = (a + 1..s.offsets[i + 1] as usize).find(|&r| s.vehicle_id[r] == lid) {
+        if let Some(r) = (a + 1..s.rows(i).end).find(|&r| s.vehicle_id(r) == lid) {
             checked += 1;
-            let (lane_row, cell) = (s.grid[r] / 13, s.grid[r] % 13);
+            let (lane_row, cell) = (s.row_grid[r] / 13, s.row_grid[r] % 13);
             if lane_row == 1 && cell > 6 {
                 ahead += 1;
             }

@@ -63,6 +63,15 @@ impl TrackRows {
         self.rows.push(row);
     }
 
+    /// Adds many rows.
+    pub fn extend(&mut self, rows: Vec<TrackRow>) {
+        if self.rows.is_empty() {
+            self.rows = rows;
+        } else {
+            self.rows.extend(rows);
+        }
+    }
+
     /// Number of rows so far.
     pub fn len(&self) -> usize {
         self.rows.len()

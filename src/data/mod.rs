@@ -27,6 +27,17 @@ pub fn input_error(path: &Path, line: Option<u64>, msg: impl Display) -> anyhow:
     }
 }
 
+/// Maps a whole file into memory (read-only). Cheaper than reading it for large files:
+/// no copy, no zeroed buffer. The file must not be changed while it is mapped.
+pub fn map_file(path: &Path) -> anyhow::Result<memmap2::Mmap> {
+    use anyhow::Context;
+    let file =
+        std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    // SAFETY: the map is read-only and lives only while one file is parsed or hashed;
+    // grtp never writes its inputs.
+    unsafe { memmap2::Mmap::map(&file) }.with_context(|| format!("cannot read {}", path.display()))
+}
+
 /// Parses one numeric cell, rejecting empty cells, non-numbers, NaN and infinities.
 pub fn parse_number(cell: &[u8], path: &Path, line: u64, column: &str) -> anyhow::Result<f64> {
     let text = trim_ascii(cell);

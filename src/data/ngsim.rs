@@ -10,7 +10,7 @@ use super::{
     input_error, parse_number, CoordFrame, Recording, RowOrder, TrackRow, TrackRows, VehicleClass,
     FEET,
 };
-use anyhow::{Context, Result};
+use anyhow::Result;
 use std::collections::BTreeSet;
 use std::path::Path;
 
@@ -42,7 +42,7 @@ pub const CLASSIC_COLUMNS: [&str; 18] = [
 /// Reads an NGSIM file in either layout; `location` selects one site of a DOT export
 /// (`us-101`, `i-80`, `lankershim`, `peachtree`).
 pub fn read(path: &Path, location: Option<&str>) -> Result<Recording> {
-    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let bytes = super::map_file(path)?;
     let first_line = bytes
         .split(|&b| b == b'\n')
         .find(|l| !l.iter().all(u8::is_ascii_whitespace))
@@ -75,15 +75,42 @@ fn class_of(code: f64) -> VehicleClass {
 }
 
 fn read_classic(path: &Path, bytes: &[u8]) -> Result<Recording> {
+    // Two halves split at a line break, parsed in parallel.
+    let mid = bytes.len() / 2;
+    let cut = bytes[mid..]
+        .iter()
+        .position(|&b| b == b'\n')
+        .map_or(bytes.len(), |p| mid + p + 1);
+    let (first, second) = bytes.split_at(cut);
+    let (a, b) = std::thread::scope(|s| {
+        let h = s.spawn(|| {
+            let offset = first.iter().filter(|&&b| b == b'\n').count() as u64;
+            parse_classic(path, second, offset)
+        });
+        let a = parse_classic(path, first, 0);
+        (a, h.join().expect("NGSIM parser thread"))
+    });
     let mut rows = TrackRows::new(path, RowOrder::GroupedByVehicle);
+    rows.extend(a?);
+    rows.extend(b?);
+    rows.finish("ngsim", NGSIM_RATE_HZ, CoordFrame::Road)
+}
+
+/// Parses the rows of `bytes`, whose first line is line `offset + 1` of the file.
+fn parse_classic(path: &Path, bytes: &[u8], offset: u64) -> Result<Vec<TrackRow>> {
+    let mut rows = Vec::with_capacity(bytes.len() / 110);
     let mut fields = [0.0f64; 18];
     for (i, raw) in bytes.split(|&b| b == b'\n').enumerate() {
-        let line = i as u64 + 1;
+        let line = offset + i as u64 + 1;
         let mut n = 0;
-        for cell in raw
-            .split(|b| b.is_ascii_whitespace())
-            .filter(|c| !c.is_empty())
-        {
+        let mut pos = 0;
+        loop {
+            while pos < raw.len() && raw[pos].is_ascii_whitespace() {
+                pos += 1;
+            }
+            if pos == raw.len() {
+                break;
+            }
             if n == 18 {
                 return Err(input_error(
                     path,
@@ -91,7 +118,19 @@ fn read_classic(path: &Path, bytes: &[u8]) -> Result<Recording> {
                     "more than 18 fields: not an NGSIM trajectory row",
                 ));
             }
-            fields[n] = parse_number(cell, path, line, CLASSIC_COLUMNS[n])?;
+            match plain_decimal(raw, pos) {
+                Some((v, end)) if end == raw.len() || raw[end].is_ascii_whitespace() => {
+                    fields[n] = v;
+                    pos = end;
+                }
+                _ => {
+                    let start = pos;
+                    while pos < raw.len() && !raw[pos].is_ascii_whitespace() {
+                        pos += 1;
+                    }
+                    fields[n] = parse_number(&raw[start..pos], path, line, CLASSIC_COLUMNS[n])?;
+                }
+            }
             n += 1;
         }
         if n == 0 {
@@ -127,9 +166,46 @@ fn read_classic(path: &Path, bytes: &[u8]) -> Result<Recording> {
             class: class_of(fields[10]),
         });
     }
-    rows.finish("ngsim", NGSIM_RATE_HZ, CoordFrame::Road)
+    Ok(rows)
 }
 
+/// Fast path for the plain decimals NGSIM is written in (`-12.345`): the value and
+/// the index after it, or None for anything else (exponents, many digits, junk), which
+/// the full parser then handles. Exact: the digits fit in 2^53 and the power of ten is
+/// exact, so one division rounds correctly.
+fn plain_decimal(raw: &[u8], mut pos: usize) -> Option<(f64, usize)> {
+    const POW10: [f64; 16] = [
+        1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15,
+    ];
+    let negative = raw[pos] == b'-';
+    if negative || raw[pos] == b'+' {
+        pos += 1;
+    }
+    let (mut mantissa, mut digits, mut decimals) = (0u64, 0usize, None::<usize>);
+    while pos < raw.len() {
+        match raw[pos] {
+            d @ b'0'..=b'9' => {
+                mantissa = mantissa * 10 + (d - b'0') as u64;
+                digits += 1;
+                if let Some(k) = decimals.as_mut() {
+                    *k += 1;
+                }
+            }
+            b'.' if decimals.is_none() => decimals = Some(0),
+            _ => break,
+        }
+        pos += 1;
+        if digits > 15 {
+            return None;
+        }
+    }
+    let k = decimals.unwrap_or(0);
+    if digits == 0 || k >= POW10.len() {
+        return None;
+    }
+    let v = mantissa as f64 / POW10[k];
+    Some((if negative { -v } else { v }, pos))
+}
 fn read_dot_csv(path: &Path, location: Option<&str>) -> Result<Recording> {
     let mut table = Table::open(path)?;
     let c_id = table.column("Vehicle_ID")?;

@@ -153,12 +153,10 @@ impl Recording {
     }
 }
 
-/// The `q` quantile of `v` (reordered in place), or None when there are fewer than 20
-/// values.
+/// The `q` quantile of `v`, or None for fewer than 20 values (too few to judge).
 fn quantile(v: &mut [f64], q: f64) -> Option<f64> {
     if v.len() < 20 {
         return None;
     }
-    let k = ((v.len() - 1) as f64 * q).round() as usize;
-    Some(*v.select_nth_unstable_by(k, f64::total_cmp).1)
+    crate::numeric::quantile(v, q)
 }

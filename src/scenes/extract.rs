@@ -1,41 +1,77 @@
 //! Building scenes from the grid tracks of one recording.
+//!
+//! Scenes are stored compactly: every vehicle's 5 Hz track once, and per scene the
+//! current step, the frame (target-heading) and the rows (track, grid cell) of its
+//! vehicles. Windows are materialised on demand by [`SceneSet::window`].
 
 use super::{resample, split_by_vehicle, GridTrack, SceneParams, Split};
 use crate::data::{CoordFrame, Recording};
 
-/// Scenes in struct-of-arrays form. Scene `s` owns vehicle rows
-/// `offsets[s]..offsets[s + 1]`; the first row is the target, then the neighbours in
-/// grid order. Positions are metres in the scene frame: `x` lateral (to the target's
-/// right), `y` longitudinal (in the target's direction), relative to the target's
-/// position at the current step (window index `history - 1`).
-#[derive(Debug, Clone, Default)]
+/// Scenes with the tracks they are cut from.
+///
+/// Track `t` holds points `track_offsets[t]..track_offsets[t + 1]` of `track_xy`, the
+/// first at grid step `track_first_step[t]`. Scene `s` owns vehicle rows
+/// `scene_offsets[s]..scene_offsets[s + 1]`; the first row is the target, then the
+/// neighbours in grid order. The scene frame is centred on the target at the current
+/// step, `x` lateral (to the target's right), `y` longitudinal (along `scene_forward`).
+#[derive(Debug, Clone, PartialEq)]
 pub struct SceneSet {
-    /// Vehicle-row offsets, `len = scenes + 1`.
-    pub offsets: Vec<u32>,
-    /// Windows, `vehicles × window × 2` (x, y).
-    pub windows: Vec<f32>,
-    /// Grid index per vehicle row (`lane_row * cells + cell`; the target's is the middle).
-    pub grid: Vec<u8>,
-    /// Position condition per vehicle row: (lane offset −1/0/+1, (cell − mid) / mid).
-    pub condition: Vec<f32>,
-    /// Length and width per vehicle row (m, 0 when unknown).
-    pub size: Vec<f32>,
-    /// Vehicle id per row (within its source file).
-    pub vehicle_id: Vec<i64>,
+    /// Point offsets per track, `len = tracks + 1`.
+    pub track_offsets: Vec<u32>,
+    /// Track points (x, y) in the recording's frame, metres.
+    pub track_xy: Vec<f32>,
+    /// Grid step of each track's first point.
+    pub track_first_step: Vec<i64>,
+    /// Vehicle id of each track (within its source file).
+    pub track_vehicle_id: Vec<i64>,
+    /// Source-file index of each track.
+    pub track_source: Vec<u32>,
+    /// Length and width of each track's vehicle (m, 0 when unknown).
+    pub track_size: Vec<f32>,
+    /// Row offsets per scene, `len = scenes + 1`.
+    pub scene_offsets: Vec<u32>,
+    /// Current grid step of each scene.
+    pub scene_step: Vec<i64>,
+    /// Unit forward vector (in the recording's frame) of each scene: (0, 1) in a road
+    /// frame, the target's heading in a map frame.
+    pub scene_forward: Vec<f32>,
     /// Split per scene.
     pub split: Vec<u8>,
-    /// Source-file index per scene.
-    pub source: Vec<u32>,
-    /// Time of the current step per scene (s from the recording's first frame).
+    /// Time of the current step per scene (s from its recording's first frame).
     pub time_s: Vec<f32>,
     /// Lane changes of the target within its window, per scene.
     pub lane_changes: Vec<u8>,
+    /// Track of each vehicle row.
+    pub row_track: Vec<u32>,
+    /// Grid index of each vehicle row (`lane_row * cells + cell`).
+    pub row_grid: Vec<u8>,
+}
+
+impl Default for SceneSet {
+    fn default() -> SceneSet {
+        SceneSet {
+            track_offsets: vec![0],
+            track_xy: Vec::new(),
+            track_first_step: Vec::new(),
+            track_vehicle_id: Vec::new(),
+            track_source: Vec::new(),
+            track_size: Vec::new(),
+            scene_offsets: vec![0],
+            scene_step: Vec::new(),
+            scene_forward: Vec::new(),
+            split: Vec::new(),
+            time_s: Vec::new(),
+            lane_changes: Vec::new(),
+            row_track: Vec::new(),
+            row_grid: Vec::new(),
+        }
+    }
 }
 
 impl SceneSet {
     /// Number of scenes.
     pub fn len(&self) -> usize {
-        self.offsets.len().saturating_sub(1)
+        self.scene_offsets.len().saturating_sub(1)
     }
 
     /// True when there is no scene.
@@ -43,50 +79,123 @@ impl SceneSet {
         self.len() == 0
     }
 
-    /// Appends the scenes of `other` (whose source indices are already global).
-    pub fn append(&mut self, other: &SceneSet) {
-        if self.offsets.is_empty() {
-            self.offsets.push(0);
-        }
-        let base = *self.offsets.last().unwrap();
-        self.offsets
-            .extend(other.offsets.iter().skip(1).map(|o| o + base));
-        self.windows.extend_from_slice(&other.windows);
-        self.grid.extend_from_slice(&other.grid);
-        self.condition.extend_from_slice(&other.condition);
-        self.size.extend_from_slice(&other.size);
-        self.vehicle_id.extend_from_slice(&other.vehicle_id);
-        self.split.extend_from_slice(&other.split);
-        self.source.extend_from_slice(&other.source);
-        self.time_s.extend_from_slice(&other.time_s);
-        self.lane_changes.extend_from_slice(&other.lane_changes);
+    /// Number of tracks.
+    pub fn tracks(&self) -> usize {
+        self.track_offsets.len().saturating_sub(1)
     }
 
-    /// Reorders scenes so that each split is contiguous (train, val, test), keeping the
-    /// order within a split.
-    pub fn grouped_by_split(&self, window: usize) -> SceneSet {
-        let mut out = SceneSet {
-            offsets: vec![0],
-            ..Default::default()
-        };
-        for s in Split::ALL {
-            for i in (0..self.len()).filter(|&i| self.split[i] == s as u8) {
-                let (a, b) = (self.offsets[i] as usize, self.offsets[i + 1] as usize);
-                out.windows
-                    .extend_from_slice(&self.windows[a * window * 2..b * window * 2]);
-                out.grid.extend_from_slice(&self.grid[a..b]);
-                out.condition
-                    .extend_from_slice(&self.condition[a * 2..b * 2]);
-                out.size.extend_from_slice(&self.size[a * 2..b * 2]);
-                out.vehicle_id.extend_from_slice(&self.vehicle_id[a..b]);
-                out.offsets.push(out.grid.len() as u32);
-                out.split.push(self.split[i]);
-                out.source.push(self.source[i]);
-                out.time_s.push(self.time_s[i]);
-                out.lane_changes.push(self.lane_changes[i]);
-            }
+    /// Vehicle rows of scene `s` (the first is the target).
+    pub fn rows(&self, s: usize) -> std::ops::Range<usize> {
+        self.scene_offsets[s] as usize..self.scene_offsets[s + 1] as usize
+    }
+
+    /// Vehicle id of a row.
+    pub fn vehicle_id(&self, row: usize) -> i64 {
+        self.track_vehicle_id[self.row_track[row] as usize]
+    }
+
+    /// Source-file index of scene `s`.
+    pub fn source(&self, s: usize) -> u32 {
+        self.track_source[self.row_track[self.scene_offsets[s] as usize] as usize]
+    }
+
+    /// Position condition of a row: (lane offset −1/0/+1, (cell − mid) / mid).
+    pub fn condition(&self, row: usize, cells: usize) -> [f32; 2] {
+        let g = self.row_grid[row] as usize;
+        let mid = (cells / 2) as f32;
+        [(g / cells) as f32 - 1.0, ((g % cells) as f32 - mid) / mid]
+    }
+
+    fn point(&self, track: usize, step: i64) -> (f32, f32) {
+        let i = self.track_offsets[track] as usize + (step - self.track_first_step[track]) as usize;
+        (self.track_xy[2 * i], self.track_xy[2 * i + 1])
+    }
+
+    /// Position of `row` of scene `s` at window index `j` (0 = oldest history point) in
+    /// the scene frame, for windows of `history` points before/at the current step.
+    pub fn position(&self, s: usize, row: usize, j: usize, history: usize) -> (f32, f32) {
+        let k = self.scene_step[s];
+        let (ox, oy) = self.point(self.row_track[self.scene_offsets[s] as usize] as usize, k);
+        let (x, y) = self.point(
+            self.row_track[row] as usize,
+            k - history as i64 + 1 + j as i64,
+        );
+        let (fx, fy) = (self.scene_forward[2 * s], self.scene_forward[2 * s + 1]);
+        let (dx, dy) = (x - ox, y - oy);
+        (dx * fy - dy * fx, dx * fx + dy * fy)
+    }
+
+    /// The full window (`p.window()` points of x, y) of `row` of scene `s`, appended
+    /// to `out`.
+    pub fn window(&self, s: usize, row: usize, p: &SceneParams, out: &mut Vec<f32>) {
+        for j in 0..p.window() {
+            let (x, y) = self.position(s, row, j, p.history);
+            out.push(x);
+            out.push(y);
         }
-        out
+    }
+
+    /// Appends `other`, re-basing its track and row indices.
+    pub fn append(&mut self, other: &SceneSet) {
+        let (tbase, pbase) = (self.tracks() as u32, (self.track_xy.len() / 2) as u32);
+        self.track_offsets
+            .extend(other.track_offsets.iter().skip(1).map(|o| o + pbase));
+        self.track_xy.extend_from_slice(&other.track_xy);
+        self.track_first_step
+            .extend_from_slice(&other.track_first_step);
+        self.track_vehicle_id
+            .extend_from_slice(&other.track_vehicle_id);
+        self.track_source.extend_from_slice(&other.track_source);
+        self.track_size.extend_from_slice(&other.track_size);
+        self.append_scenes(other, tbase);
+    }
+
+    /// Appends the scenes of `other`, adding `track_base` to its track indices.
+    fn append_scenes(&mut self, other: &SceneSet, track_base: u32) {
+        let rbase = self.row_track.len() as u32;
+        self.scene_offsets
+            .extend(other.scene_offsets.iter().skip(1).map(|o| o + rbase));
+        self.scene_step.extend_from_slice(&other.scene_step);
+        self.scene_forward.extend_from_slice(&other.scene_forward);
+        self.split.extend_from_slice(&other.split);
+        self.time_s.extend_from_slice(&other.time_s);
+        self.lane_changes.extend_from_slice(&other.lane_changes);
+        self.row_track
+            .extend(other.row_track.iter().map(|t| t + track_base));
+        self.row_grid.extend_from_slice(&other.row_grid);
+    }
+
+    /// Reorders scenes so that each split is contiguous (train, val, test), keeping
+    /// the order within a split. Tracks are unchanged.
+    pub fn grouped_by_split(mut self) -> SceneSet {
+        let n = self.len();
+        let mut order: Vec<usize> = (0..n).collect();
+        order.sort_by_key(|&i| self.split[i]);
+        let mut offsets = Vec::with_capacity(n + 1);
+        offsets.push(0u32);
+        let (mut rt, mut rg) = (
+            Vec::with_capacity(self.row_track.len()),
+            Vec::with_capacity(self.row_grid.len()),
+        );
+        for &i in &order {
+            let r = self.rows(i);
+            rt.extend_from_slice(&self.row_track[r.clone()]);
+            rg.extend_from_slice(&self.row_grid[r]);
+            offsets.push(rt.len() as u32);
+        }
+        let pick = |v: &[u8]| order.iter().map(|&i| v[i]).collect::<Vec<_>>();
+        self.split = pick(&self.split);
+        self.lane_changes = pick(&self.lane_changes);
+        self.time_s = order.iter().map(|&i| self.time_s[i]).collect();
+        self.scene_step = order.iter().map(|&i| self.scene_step[i]).collect();
+        self.scene_forward = order
+            .iter()
+            .flat_map(|&i| [self.scene_forward[2 * i], self.scene_forward[2 * i + 1]])
+            .collect();
+        self.scene_offsets = offsets;
+        self.row_track = rt;
+        self.row_grid = rg;
+        self
     }
 }
 
@@ -106,64 +215,161 @@ pub fn extract(rec: &Recording, source: u32, p: &SceneParams) -> SceneSet {
         }
     }
     let splits = split_by_vehicle(rec);
-    let step_s = 1.0 / p.rate_hz;
     let t_origin =
         rec.tracks.iter().map(|t| t.first_frame).min().unwrap_or(0) as f64 / rec.frame_rate_hz;
-    let (h, w) = (p.history as i64, p.window());
-    let mut out = SceneSet {
-        offsets: vec![0],
-        ..Default::default()
-    };
+    let mut out = SceneSet::default();
 
-    // Index of the grid tracks present at each step, per group.
-    let mut order: Vec<usize> = (0..grid_tracks.len()).collect();
+    // Only tracks long enough for a window can be targets or neighbours; they are kept.
+    let long: Vec<usize> = (0..grid_tracks.len())
+        .filter(|&i| grid_tracks[i].x.len() >= p.window())
+        .collect();
+    let mut index_of = vec![u32::MAX; grid_tracks.len()];
+    for (n, &i) in long.iter().enumerate() {
+        let g = &grid_tracks[i];
+        let tr = &rec.tracks[g.track];
+        index_of[i] = n as u32;
+        out.track_xy.extend(
+            g.x.iter()
+                .zip(&g.y)
+                .flat_map(|(&x, &y)| [x as f32, y as f32]),
+        );
+        out.track_offsets.push((out.track_xy.len() / 2) as u32);
+        out.track_first_step.push(g.first_step);
+        out.track_vehicle_id.push(tr.id);
+        out.track_source.push(source);
+        out.track_size.extend([tr.length_m, tr.width_m]);
+    }
+
+    let ctx = Context {
+        rec,
+        grid_tracks: &grid_tracks,
+        splits: &splits,
+        index_of: &index_of,
+        p,
+        t_origin,
+    };
+    let mut order = long;
     order.sort_by_key(|&i| (rec.tracks[grid_tracks[i].track].group, i));
+    let group_of = |i: usize| rec.tracks[grid_tracks[i].track].group;
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |n| n.get())
+        .clamp(1, 8);
     let mut start = 0;
     while start < order.len() {
-        let group = rec.tracks[grid_tracks[order[start]].track].group;
+        let group = group_of(order[start]);
         let end = order[start..]
             .iter()
-            .position(|&i| rec.tracks[grid_tracks[i].track].group != group)
+            .position(|&i| group_of(i) != group)
             .map_or(order.len(), |n| start + n);
         let members = &order[start..end];
-        let k_min = members
-            .iter()
-            .map(|&i| grid_tracks[i].first_step)
-            .min()
-            .unwrap();
-        let k_max = members
-            .iter()
-            .map(|&i| grid_tracks[i].last_step())
-            .max()
-            .unwrap();
-        let mut present: Vec<Vec<usize>> = vec![Vec::new(); (k_max - k_min + 1) as usize];
+        let index = StepIndex::new(&ctx, members);
+        // Steps are split into contiguous chunks, one per thread; the scenes come out
+        // in step order, then by the target's y, whatever the thread count.
+        let steps = index.present.len();
+        let chunk = steps.div_ceil(threads).max(1);
+        let parts: Vec<SceneSet> = std::thread::scope(|sc| {
+            let handles: Vec<_> = (0..steps)
+                .step_by(chunk)
+                .map(|a| {
+                    let (ctx, index) = (&ctx, &index);
+                    sc.spawn(move || ctx.scenes_at(index, a..(a + chunk).min(steps)))
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| h.join().expect("scene thread"))
+                .collect()
+        });
+        for part in &parts {
+            out.append_scenes(part, 0);
+        }
+        start = end;
+    }
+    out
+}
+
+/// What scene building reads, shared by the worker threads.
+struct Context<'a> {
+    rec: &'a Recording,
+    grid_tracks: &'a [GridTrack],
+    splits: &'a [Split],
+    index_of: &'a [u32],
+    p: &'a SceneParams,
+    t_origin: f64,
+}
+
+/// For each step of one group, the tracks that can be neighbours at that step (their
+/// track covers the whole window around it), sorted by their `y` coordinate.
+struct StepIndex {
+    k_min: i64,
+    present: Vec<Vec<(f64, usize)>>,
+}
+
+impl StepIndex {
+    fn new(ctx: &Context, members: &[usize]) -> StepIndex {
+        let (h, f) = (ctx.p.history as i64, ctx.p.future as i64);
+        let g = ctx.grid_tracks;
+        let k_min = members.iter().map(|&i| g[i].first_step).min().unwrap_or(0);
+        let k_max = members.iter().map(|&i| g[i].last_step()).max().unwrap_or(0);
+        let mut present: Vec<Vec<(f64, usize)>> = vec![Vec::new(); (k_max - k_min + 1) as usize];
         for &i in members {
-            for k in grid_tracks[i].first_step..=grid_tracks[i].last_step() {
-                present[(k - k_min) as usize].push(i);
+            for k in g[i].first_step + h - 1..=g[i].last_step() - f {
+                present[(k - k_min) as usize].push((g[i].y[(k - g[i].first_step) as usize], i));
             }
         }
-        for &ti in members {
-            let target = &grid_tracks[ti];
-            let split = splits[target.track];
-            let k_first = target.first_step + h - 1;
-            let k_last = target.last_step() - p.future as i64;
-            for k in k_first..=k_last {
-                if k.rem_euclid(p.scene_stride as i64) != 0 {
-                    continue;
+        for v in &mut present {
+            v.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        }
+        StepIndex { k_min, present }
+    }
+}
+
+impl Context<'_> {
+    /// Scenes whose current step is in `steps` (indices into `index.present`); row
+    /// track indices are global.
+    fn scenes_at(&self, index: &StepIndex, steps: std::ops::Range<usize>) -> SceneSet {
+        let (p, rec) = (self.p, self.rec);
+        let (h, f) = (p.history as i64, p.future as i64);
+        let step_s = 1.0 / p.rate_hz;
+        // Neighbours lie within this distance along y of the target.
+        let search = match rec.frame {
+            CoordFrame::Road => p.reach_m(),
+            CoordFrame::Map => p.reach_m().hypot(1.5 * p.lane_width_m),
+        };
+        let mut out = SceneSet::default();
+        for step in steps {
+            let k = index.k_min + step as i64;
+            if k.rem_euclid(p.scene_stride as i64) != 0 {
+                continue;
+            }
+            let (w0, w1) = (k - h + 1, k + f);
+            let (t_start, t_end) = (
+                w0 as f64 * step_s - self.t_origin,
+                w1 as f64 * step_s - self.t_origin,
+            );
+            if p.from_s.is_some_and(|v| t_start < v - 1e-9)
+                || p.to_s.is_some_and(|v| t_end > v + 1e-9)
+            {
+                continue;
+            }
+            // Every track present here covers the window, so each is a target; the list
+            // is sorted by y, so the neighbour range is a sliding window.
+            let here = &index.present[step];
+            let mut lo = 0;
+            for &(y0, ti) in here {
+                while here[lo].0 < y0 - search {
+                    lo += 1;
                 }
-                let (w0, w1) = (k - h + 1, k + p.future as i64);
-                let t_start = w0 as f64 * step_s - t_origin;
-                let t_end = w1 as f64 * step_s - t_origin;
-                if p.from_s.is_some_and(|f| t_start < f - 1e-9)
-                    || p.to_s.is_some_and(|t| t_end > t + 1e-9)
-                {
-                    continue;
-                }
+                let target = &self.grid_tracks[ti];
+                let split = self.splits[target.track];
                 let frame = SceneFrame::at(rec.frame, target, k, p);
-                let mut slots: Vec<Option<Slot>> = vec![None; 3 * p.cells];
-                for &ni in &present[(k - k_min) as usize] {
-                    let nb = &grid_tracks[ni];
-                    if ni == ti || splits[nb.track] != split || !nb.covers(w0, w1) {
+                let mut slots: [Option<Slot>; 64] = [None; 64];
+                for &(y, ni) in &here[lo..] {
+                    if y > y0 + search {
+                        break;
+                    }
+                    let nb = &self.grid_tracks[ni];
+                    if ni == ti || self.splits[nb.track] != split {
                         continue;
                     }
                     let Some((cell, off_centre)) = frame.cell_of(target, nb, k, p) else {
@@ -176,51 +382,40 @@ pub fn extract(rec: &Recording, source: u32, p: &SceneParams) -> SceneSet {
                         });
                     }
                 }
+                let slots = &slots[..3 * p.cells];
                 let n_vehicles = 1 + slots.iter().flatten().count();
-                if let Some((a, b)) = p.vehicles {
-                    if n_vehicles < a || n_vehicles > b {
-                        continue;
-                    }
+                if p.vehicles
+                    .is_some_and(|(a, b)| n_vehicles < a || n_vehicles > b)
+                {
+                    continue;
                 }
-                let mid = (p.cells / 2) as f32;
-                let mut push_vehicle = |gi: usize, cell: usize| {
-                    let g = &grid_tracks[gi];
-                    let tr = &rec.tracks[g.track];
-                    for j in 0..w as i64 {
-                        let (x, y) = frame.project(g, w0 + j);
-                        out.windows.push(x as f32);
-                        out.windows.push(y as f32);
-                    }
-                    out.grid.push(cell as u8);
-                    out.condition.push((cell / p.cells) as f32 - 1.0);
-                    out.condition.push(((cell % p.cells) as f32 - mid) / mid);
-                    out.size.push(tr.length_m);
-                    out.size.push(tr.width_m);
-                    out.vehicle_id.push(tr.id);
-                };
-                push_vehicle(ti, p.target_cell());
+                out.row_track.push(self.index_of[ti]);
+                out.row_grid.push(p.target_cell() as u8);
                 for (cell, s) in slots.iter().enumerate() {
                     if let Some(s) = s {
-                        push_vehicle(s.track, cell);
+                        out.row_track.push(self.index_of[s.track]);
+                        out.row_grid.push(cell as u8);
                     }
                 }
-                out.offsets.push(out.grid.len() as u32);
+                out.scene_offsets.push(out.row_track.len() as u32);
+                out.scene_step.push(k);
+                out.scene_forward
+                    .extend([frame.forward.0 as f32, frame.forward.1 as f32]);
                 out.split.push(split as u8);
-                out.source.push(source);
-                out.time_s.push((k as f64 * step_s - t_origin) as f32);
+                out.time_s.push((k as f64 * step_s - self.t_origin) as f32);
                 out.lane_changes.push(frame.lane_changes(target, w0, w1, p));
             }
         }
-        start = end;
+        out
     }
-    out
 }
 
 /// The target-centred frame of one scene.
 struct SceneFrame {
     origin: (f64, f64),
-    /// Unit forward vector in the recording's coordinates (None: road frame, no rotation).
-    forward: Option<(f64, f64)>,
+    /// Unit forward vector in the recording's coordinates.
+    forward: (f64, f64),
+    /// The target's heading (map frames only), to drop oncoming neighbours.
     heading: Option<f64>,
 }
 
@@ -231,7 +426,7 @@ impl SceneFrame {
         match frame {
             CoordFrame::Road => SceneFrame {
                 origin,
-                forward: None,
+                forward: (0.0, 1.0),
                 heading: None,
             },
             CoordFrame::Map => {
@@ -242,7 +437,7 @@ impl SceneFrame {
                 };
                 SceneFrame {
                     origin,
-                    forward: Some((h.cos(), h.sin())),
+                    forward: (h.cos(), h.sin()),
                     heading: Some(h),
                 }
             }
@@ -253,14 +448,13 @@ impl SceneFrame {
     fn project(&self, g: &GridTrack, k: i64) -> (f64, f64) {
         let i = (k - g.first_step) as usize;
         let (dx, dy) = (g.x[i] - self.origin.0, g.y[i] - self.origin.1);
-        match self.forward {
-            None => (dx, dy),
-            Some((fx, fy)) => (dx * fy - dy * fx, dx * fx + dy * fy),
-        }
+        let (fx, fy) = self.forward;
+        (dx * fy - dy * fx, dx * fx + dy * fy)
     }
 
     /// Grid cell of neighbour `nb` at step `k` and its distance from the cell centre,
-    /// or None when it is outside the grid, drives the other way, or overlaps the target.
+    /// or None when it is outside the grid, drives the other way, or is level with the
+    /// target in its own lane (the target's own cell).
     fn cell_of(
         &self,
         target: &GridTrack,
@@ -268,13 +462,22 @@ impl SceneFrame {
         k: i64,
         p: &SceneParams,
     ) -> Option<(usize, f64)> {
-        let (lat, lon) = self.project(nb, k);
         let i = (k - nb.first_step) as usize;
         let lane_offset = if !target.lane.is_empty() && !nb.lane.is_empty() {
-            (nb.lane[i] - target.lane[(k - target.first_step) as usize]) as i64
+            let d = (nb.lane[i] - target.lane[(k - target.first_step) as usize]) as i64;
+            if d.abs() > 1 {
+                return None;
+            }
+            Some(d)
         } else {
-            (lat / p.lane_width_m).round() as i64
+            None
         };
+        let (lat, lon) = self.project(nb, k);
+        let reach = p.reach_m();
+        if lon.abs() >= reach {
+            return None;
+        }
+        let lane_offset = lane_offset.unwrap_or_else(|| (lat / p.lane_width_m).round() as i64);
         if lane_offset.abs() > 1 {
             return None;
         }
@@ -283,14 +486,8 @@ impl SceneFrame {
                 return None;
             }
         }
-        let reach = p.reach_m();
-        if lon.abs() >= reach {
-            return None;
-        }
         let cell = ((lon + reach) / p.cell_m).round() as usize;
-        let mid = p.cells / 2;
-        if lane_offset == 0 && cell == mid {
-            // Level with the target in its own lane: the target's own cell.
+        if lane_offset == 0 && cell == p.cells / 2 {
             return None;
         }
         let off_centre = (lon - (cell as f64 * p.cell_m - reach)).abs();
@@ -321,8 +518,7 @@ impl SceneFrame {
 fn motion_heading(t: &GridTrack, i: usize, p: &SceneParams) -> f64 {
     let d = (p.rate_hz.round() as usize).max(1);
     let n = t.x.len();
-    let pairs = [(i.saturating_sub(d), i), (i, (i + d).min(n - 1))];
-    for (a, b) in pairs {
+    for (a, b) in [(i.saturating_sub(d), i), (i, (i + d).min(n - 1))] {
         let (dx, dy) = (t.x[b] - t.x[a], t.y[b] - t.y[a]);
         if dx.hypot(dy) > 0.5 {
             return dy.atan2(dx);

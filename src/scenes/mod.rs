@@ -89,8 +89,8 @@ impl SceneParams {
             "history needs ≥ 2 points and future ≥ 1"
         );
         ensure!(
-            self.cells % 2 == 1 && self.cells >= 3,
-            "the grid needs an odd number of cells ≥ 3"
+            self.cells % 2 == 1 && (3..=21).contains(&self.cells),
+            "the grid needs an odd number of cells from 3 to 21"
         );
         ensure!(
             self.cell_m > 0.0 && self.lane_width_m > 0.0,

@@ -122,52 +122,92 @@ pub fn sha256_hex(bytes: &[u8]) -> String {
 }
 
 fn le_bytes<T: Copy, const N: usize>(v: &[T], f: impl Fn(T) -> [u8; N]) -> Vec<u8> {
-    v.iter().flat_map(|&x| f(x)).collect()
+    let mut out = Vec::with_capacity(v.len() * N);
+    for &x in v {
+        out.extend_from_slice(&f(x));
+    }
+    out
 }
 
+/// Names, dtypes and per-dimension sizes of the stored tensors, in file order.
+/// `T` = tracks, `P` = points, `S` = scenes, `V` = vehicle rows.
+pub const TENSOR_LAYOUT: [(&str, &str, &str); 14] = [
+    ("track_offsets", "u32", "[T+1]"),
+    ("track_xy", "f32", "[P, 2]"),
+    ("track_first_step", "i64", "[T]"),
+    ("track_vehicle_id", "i64", "[T]"),
+    ("track_source", "u32", "[T]"),
+    ("track_size", "f32", "[T, 2]"),
+    ("scene_offsets", "u32", "[S+1]"),
+    ("scene_step", "i64", "[S]"),
+    ("scene_forward", "f32", "[S, 2]"),
+    ("split", "u8", "[S]"),
+    ("time_s", "f32", "[S]"),
+    ("lane_changes", "u8", "[S]"),
+    ("row_track", "u32", "[V]"),
+    ("row_grid", "u8", "[V]"),
+];
+
 /// Serialises the scenes (which must be grouped by split) to safetensors bytes.
-pub fn encode_scenes(s: &SceneSet, window: usize) -> Result<Vec<u8>> {
+pub fn encode_scenes(s: &SceneSet) -> Result<Vec<u8>> {
     use safetensors::tensor::TensorView;
-    let (n, v) = (s.len(), s.grid.len());
+    let (t, p, n, v) = (s.tracks(), s.track_xy.len() / 2, s.len(), s.row_track.len());
     let data: Vec<(&str, Dtype, Vec<usize>, Vec<u8>)> = vec![
         (
-            "offsets",
+            "track_offsets",
+            Dtype::U32,
+            vec![t + 1],
+            le_bytes(&s.track_offsets, u32::to_le_bytes),
+        ),
+        (
+            "track_xy",
+            Dtype::F32,
+            vec![p, 2],
+            le_bytes(&s.track_xy, f32::to_le_bytes),
+        ),
+        (
+            "track_first_step",
+            Dtype::I64,
+            vec![t],
+            le_bytes(&s.track_first_step, i64::to_le_bytes),
+        ),
+        (
+            "track_vehicle_id",
+            Dtype::I64,
+            vec![t],
+            le_bytes(&s.track_vehicle_id, i64::to_le_bytes),
+        ),
+        (
+            "track_source",
+            Dtype::U32,
+            vec![t],
+            le_bytes(&s.track_source, u32::to_le_bytes),
+        ),
+        (
+            "track_size",
+            Dtype::F32,
+            vec![t, 2],
+            le_bytes(&s.track_size, f32::to_le_bytes),
+        ),
+        (
+            "scene_offsets",
             Dtype::U32,
             vec![n + 1],
-            le_bytes(&s.offsets, u32::to_le_bytes),
+            le_bytes(&s.scene_offsets, u32::to_le_bytes),
         ),
         (
-            "windows",
-            Dtype::F32,
-            vec![v, window, 2],
-            le_bytes(&s.windows, f32::to_le_bytes),
-        ),
-        ("grid", Dtype::U8, vec![v], s.grid.clone()),
-        (
-            "condition",
-            Dtype::F32,
-            vec![v, 2],
-            le_bytes(&s.condition, f32::to_le_bytes),
-        ),
-        (
-            "size",
-            Dtype::F32,
-            vec![v, 2],
-            le_bytes(&s.size, f32::to_le_bytes),
-        ),
-        (
-            "vehicle_id",
+            "scene_step",
             Dtype::I64,
-            vec![v],
-            le_bytes(&s.vehicle_id, i64::to_le_bytes),
+            vec![n],
+            le_bytes(&s.scene_step, i64::to_le_bytes),
+        ),
+        (
+            "scene_forward",
+            Dtype::F32,
+            vec![n, 2],
+            le_bytes(&s.scene_forward, f32::to_le_bytes),
         ),
         ("split", Dtype::U8, vec![n], s.split.clone()),
-        (
-            "source",
-            Dtype::U32,
-            vec![n],
-            le_bytes(&s.source, u32::to_le_bytes),
-        ),
         (
             "time_s",
             Dtype::F32,
@@ -175,6 +215,13 @@ pub fn encode_scenes(s: &SceneSet, window: usize) -> Result<Vec<u8>> {
             le_bytes(&s.time_s, f32::to_le_bytes),
         ),
         ("lane_changes", Dtype::U8, vec![n], s.lane_changes.clone()),
+        (
+            "row_track",
+            Dtype::U32,
+            vec![v],
+            le_bytes(&s.row_track, u32::to_le_bytes),
+        ),
+        ("row_grid", Dtype::U8, vec![v], s.row_grid.clone()),
     ];
     let views = data
         .iter()
@@ -190,7 +237,7 @@ pub fn write_task(
     scenes: &SceneSet,
     overwrite: bool,
 ) -> Result<()> {
-    let bytes = encode_scenes(scenes, manifest.scene_params.window())?;
+    let bytes = encode_scenes(scenes)?;
     manifest.tensors_sha256 = sha256_hex(&bytes);
     let json = serde_json::to_vec_pretty(manifest)?;
     crate::atomic::write_dir(dir, overwrite, |tmp| {
@@ -230,7 +277,6 @@ pub fn read_task(dir: &Path) -> Result<Task> {
     );
     let st = SafeTensors::deserialize(&bytes)
         .with_context(|| format!("{}: not a safetensors file", tpath.display()))?;
-    let window = manifest.scene_params.window();
     let get = |name: &str, dtype: Dtype, shape: &[Option<usize>]| -> Result<Vec<u8>> {
         let t = st
             .tensor(name)
@@ -253,38 +299,74 @@ pub fn read_task(dir: &Path) -> Result<Task> {
         );
         Ok(t.data().to_vec())
     };
-    let f32s = |b: Vec<u8>| {
-        b.chunks_exact(4)
-            .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
-            .collect::<Vec<_>>()
-    };
-    let u32s = |b: Vec<u8>| {
-        b.chunks_exact(4)
-            .map(|c| u32::from_le_bytes(c.try_into().unwrap()))
-            .collect::<Vec<_>>()
-    };
-    let offsets = u32s(get("offsets", Dtype::U32, &[None])?);
-    ensure!(!offsets.is_empty(), "{}: empty offsets", tpath.display());
-    let (n, v) = (offsets.len() - 1, *offsets.last().unwrap() as usize);
+    fn words<const N: usize, T>(b: Vec<u8>, f: impl Fn([u8; N]) -> T) -> Vec<T> {
+        b.chunks_exact(N)
+            .map(|c| f(c.try_into().expect("chunk of N bytes")))
+            .collect()
+    }
+    let track_offsets = words(
+        get("track_offsets", Dtype::U32, &[None])?,
+        u32::from_le_bytes,
+    );
+    let scene_offsets = words(
+        get("scene_offsets", Dtype::U32, &[None])?,
+        u32::from_le_bytes,
+    );
+    ensure!(
+        !track_offsets.is_empty() && !scene_offsets.is_empty(),
+        "{}: empty offsets",
+        tpath.display()
+    );
+    let (t, p) = (
+        track_offsets.len() - 1,
+        *track_offsets.last().unwrap() as usize,
+    );
+    let (n, v) = (
+        scene_offsets.len() - 1,
+        *scene_offsets.last().unwrap() as usize,
+    );
     let scenes = SceneSet {
-        windows: f32s(get(
-            "windows",
-            Dtype::F32,
-            &[Some(v), Some(window), Some(2)],
-        )?),
-        grid: get("grid", Dtype::U8, &[Some(v)])?,
-        condition: f32s(get("condition", Dtype::F32, &[Some(v), Some(2)])?),
-        size: f32s(get("size", Dtype::F32, &[Some(v), Some(2)])?),
-        vehicle_id: get("vehicle_id", Dtype::I64, &[Some(v)])?
-            .chunks_exact(8)
-            .map(|c| i64::from_le_bytes(c.try_into().unwrap()))
-            .collect(),
+        track_xy: words(
+            get("track_xy", Dtype::F32, &[Some(p), Some(2)])?,
+            f32::from_le_bytes,
+        ),
+        track_first_step: words(
+            get("track_first_step", Dtype::I64, &[Some(t)])?,
+            i64::from_le_bytes,
+        ),
+        track_vehicle_id: words(
+            get("track_vehicle_id", Dtype::I64, &[Some(t)])?,
+            i64::from_le_bytes,
+        ),
+        track_source: words(
+            get("track_source", Dtype::U32, &[Some(t)])?,
+            u32::from_le_bytes,
+        ),
+        track_size: words(
+            get("track_size", Dtype::F32, &[Some(t), Some(2)])?,
+            f32::from_le_bytes,
+        ),
+        scene_step: words(
+            get("scene_step", Dtype::I64, &[Some(n)])?,
+            i64::from_le_bytes,
+        ),
+        scene_forward: words(
+            get("scene_forward", Dtype::F32, &[Some(n), Some(2)])?,
+            f32::from_le_bytes,
+        ),
         split: get("split", Dtype::U8, &[Some(n)])?,
-        source: u32s(get("source", Dtype::U32, &[Some(n)])?),
-        time_s: f32s(get("time_s", Dtype::F32, &[Some(n)])?),
+        time_s: words(get("time_s", Dtype::F32, &[Some(n)])?, f32::from_le_bytes),
         lane_changes: get("lane_changes", Dtype::U8, &[Some(n)])?,
-        offsets,
+        row_track: words(
+            get("row_track", Dtype::U32, &[Some(v)])?,
+            u32::from_le_bytes,
+        ),
+        row_grid: get("row_grid", Dtype::U8, &[Some(v)])?,
+        track_offsets,
+        scene_offsets,
     };
+    check_indices(&scenes, &manifest.scene_params)
+        .with_context(|| format!("{}: inconsistent tensors", tpath.display()))?;
     let c = manifest.counts;
     ensure!(
         (c.train + c.val + c.test) as usize == n,
@@ -292,10 +374,45 @@ pub fn read_task(dir: &Path) -> Result<Task> {
         mpath.display(),
         c.train + c.val + c.test
     );
-    ensure!(
-        scenes.offsets.windows(2).all(|w| w[0] < w[1]),
-        "{}: scene offsets are not increasing",
-        tpath.display()
-    );
     Ok(Task { manifest, scenes })
+}
+
+/// Checks that every index in `s` points inside its target and that every scene's
+/// window lies within each of its vehicles' tracks.
+fn check_indices(s: &SceneSet, p: &SceneParams) -> Result<()> {
+    ensure!(
+        s.track_offsets.windows(2).all(|w| w[0] <= w[1]),
+        "track offsets decrease"
+    );
+    ensure!(
+        s.scene_offsets.windows(2).all(|w| w[0] < w[1]),
+        "a scene has no vehicle"
+    );
+    ensure!(
+        s.split.windows(2).all(|w| w[0] <= w[1]),
+        "scenes are not grouped by split"
+    );
+    ensure!(
+        s.row_grid.iter().all(|&g| (g as usize) < 3 * p.cells),
+        "grid index out of range"
+    );
+    let (h, f) = (p.history as i64, p.future as i64);
+    for sc in 0..s.len() {
+        for r in s.rows(sc) {
+            let t = s.row_track[r] as usize;
+            ensure!(
+                t < s.tracks(),
+                "row {r} points to track {t} of {}",
+                s.tracks()
+            );
+            let first = s.track_first_step[t];
+            let last = first + (s.track_offsets[t + 1] - s.track_offsets[t]) as i64 - 1;
+            let k = s.scene_step[sc];
+            ensure!(
+                k - h + 1 >= first && k + f <= last,
+                "scene {sc}: window outside track {t}"
+            );
+        }
+    }
+    Ok(())
 }

@@ -22,10 +22,10 @@ impl SceneStats {
         if v.is_empty() {
             return SceneStats::default();
         }
-        v.sort_by(f64::total_cmp);
-        let q = |f: f64| v[((v.len() - 1) as f64 * f).round() as usize];
+        let mean = v.iter().sum::<f64>() / v.len() as f64;
+        let mut q = |f: f64| crate::numeric::quantile(&mut v, f).unwrap_or(0.0);
         SceneStats {
-            mean: v.iter().sum::<f64>() / v.len() as f64,
+            mean,
             p5: q(0.05),
             p50: q(0.5),
             p95: q(0.95),
@@ -55,37 +55,45 @@ pub struct Summary {
 impl Summary {
     /// Computes the summary of `s`.
     pub fn of(s: &SceneSet, p: &SceneParams) -> Summary {
-        let w = p.window();
         let dt = 1.0 / p.rate_hz;
         let now = p.history - 1;
-        let mut hist = BTreeMap::new();
+        let mut counts: Vec<u64> = Vec::new();
         let (mut speeds, mut accels) = (Vec::new(), Vec::new());
         for i in 0..s.len() {
-            let (a, b) = (s.offsets[i] as usize, s.offsets[i + 1] as usize);
-            *hist.entry(b - a).or_insert(0u64) += 1;
-            let pt = |j: usize| {
-                let k = (a * w + j) * 2;
-                (s.windows[k] as f64, s.windows[k + 1] as f64)
+            let rows = s.rows(i);
+            if counts.len() <= rows.len() {
+                counts.resize(rows.len() + 1, 0);
+            }
+            counts[rows.len()] += 1;
+            let [a, b, c] =
+                [now - 1, now, now + 1].map(|j| s.position(i, rows.start, j, p.history));
+            let dist = |a: (f32, f32), b: (f32, f32)| {
+                let (dx, dy) = ((b.0 - a.0) as f64, (b.1 - a.1) as f64);
+                (dx * dx + dy * dy).sqrt()
             };
-            let dist = |j: usize, k: usize| {
-                let (p, q) = (pt(j), pt(k));
-                (q.0 - p.0).hypot(q.1 - p.1)
-            };
-            speeds.push(dist(now - 1, now + 1) / (2.0 * dt));
-            accels.push((dist(now, now + 1) - dist(now - 1, now)) / (dt * dt));
+            speeds.push(dist(a, c) / (2.0 * dt));
+            accels.push((dist(b, c) - dist(a, b)) / (dt * dt));
         }
+        let (speed_mps, acceleration_mps2) = std::thread::scope(|sc| {
+            let h = sc.spawn(|| SceneStats::of(accels));
+            (SceneStats::of(speeds), h.join().expect("statistics thread"))
+        });
         let n = s.len() as f64;
         Summary {
             scenes: s.len() as u64,
-            vehicle_rows: s.grid.len() as u64,
+            vehicle_rows: s.row_track.len() as u64,
             mean_neighbours: if s.is_empty() {
                 0.0
             } else {
-                (s.grid.len() as f64 - n) / n
+                (s.row_track.len() as f64 - n) / n
             },
-            vehicles_histogram: hist,
-            speed_mps: SceneStats::of(speeds),
-            acceleration_mps2: SceneStats::of(accels),
+            vehicles_histogram: counts
+                .into_iter()
+                .enumerate()
+                .filter(|&(_, c)| c > 0)
+                .collect(),
+            speed_mps,
+            acceleration_mps2,
             lane_change_share: if s.is_empty() {
                 0.0
             } else {
