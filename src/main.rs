@@ -26,7 +26,7 @@ enum Command {
     /// Simulate traffic with a built-in preset and write it in a real raw format.
     Simulate(SimulateArgs),
     /// Read raw recordings, cut prediction scenes and write one task.
-    Ingest(IngestArgs),
+    Ingest(Box<IngestArgs>),
     /// Print the counts and statistics of a task.
     Inspect(InspectArgs),
     /// Simulate, ingest and inspect the five built-in presets (the demo).
@@ -193,7 +193,7 @@ fn run(cli: Cli) -> Result<()> {
             );
             Ok(())
         }
-        Command::Ingest(a) => run_ingest(a, cli.quiet),
+        Command::Ingest(a) => run_ingest(*a, cli.quiet),
         Command::Inspect(a) => run_inspect(&a.task, a.json),
         Command::Demo(a) => run_demo(a, cli.quiet),
     }
@@ -325,9 +325,14 @@ fn run_inspect(dir: &std::path::Path, json: bool) -> Result<()> {
 
 fn run_demo(a: DemoArgs, quiet: bool) -> Result<()> {
     let params = SceneParams::default();
-    for (i, preset) in grtp::sim::PRESETS.iter().enumerate() {
+    let mut results = Vec::new();
+    let mut table = String::from(
+        "| task | format | raw rows | train | val | test | neighbours/scene | speed p50 (m/s) | lane changes |\n\
+         |---|---|---:|---:|---:|---:|---:|---:|---:|\n",
+    );
+    for preset in grtp::sim::PRESETS {
         let raw = a.out.join("raw").join(preset);
-        let sim = grtp::sim::simulate(preset, a.minutes, a.seed + i as u64, &raw, !quiet)?;
+        let sim = grtp::sim::simulate(preset, a.minutes, a.seed, &raw, !quiet)?;
         let format = match sim.format.as_str() {
             "ngsim" => Format::Ngsim,
             "highd" => Format::Highd,
@@ -340,11 +345,40 @@ fn run_demo(a: DemoArgs, quiet: bool) -> Result<()> {
             csv: None,
         };
         let task_dir = a.out.join("tasks").join(preset);
-        let files = vec![sim.files[0].clone()];
-        let (mut manifest, scenes) = ingest(&files, &reader, &params, preset, quiet)?;
+        let (mut manifest, scenes) = ingest(&sim.files[..1], &reader, &params, preset, quiet)?;
         store::write_task(&task_dir, &mut manifest, &scenes, true)?;
-        println!();
-        run_inspect(&task_dir, false)?;
+        let (c, s) = (manifest.counts, &manifest.summary);
+        table.push_str(&format!(
+            "| {preset} | {} | {} | {} | {} | {} | {:.2} | {:.1} | {:.1} % |\n",
+            sim.format,
+            sim.rows,
+            c.train,
+            c.val,
+            c.test,
+            s.mean_neighbours,
+            s.speed_mps.p50,
+            100.0 * s.lane_change_share
+        ));
+        results.push(serde_json::json!({
+            "task": preset,
+            "task_dir": task_dir,
+            "simulation": sim,
+            "train": c.train,
+            "val": c.val,
+            "test": c.test,
+            "summary": s,
+        }));
     }
+    let json = serde_json::to_vec_pretty(
+        &serde_json::json!({ "minutes": a.minutes, "seed": a.seed, "tasks": results }),
+    )?;
+    grtp::atomic::write_file(&a.out.join("demo.json"), &json)?;
+    grtp::atomic::write_file(&a.out.join("demo.md"), table.as_bytes())?;
+    println!("{table}");
+    println!(
+        "tasks in {}, summary in {}",
+        a.out.join("tasks").display(),
+        a.out.join("demo.json").display()
+    );
     Ok(())
 }

@@ -129,7 +129,7 @@ fn us_dense() -> Preset {
             end: 640.0,
             speed: 14.0,
         }),
-        demand_veh_h_lane: 1450.0,
+        demand_veh_h_lane: 1300.0,
         truck_share: 0.02,
         motorcycle_share: 0.01,
         car_v0: [18.0, 26.0],
@@ -201,7 +201,7 @@ fn autobahn() -> Preset {
         directions: 2,
         ramp: None,
         zone: None,
-        demand_veh_h_lane: 900.0,
+        demand_veh_h_lane: 1200.0,
         truck_share: 0.2,
         motorcycle_share: 0.005,
         car_v0: [30.0, 42.0],
@@ -209,7 +209,7 @@ fn autobahn() -> Preset {
         motorcycle_v0: [30.0, 40.0],
         time_headway: [0.9, 1.5],
         politeness: 0.2,
-        threshold: 0.1,
+        threshold: 0.3,
         b_safe: 3.0,
         keep_right_bias: 0.3,
         mandatory_bias: 0.0,
@@ -261,7 +261,7 @@ fn us_dense_late() -> Preset {
     Preset {
         name: "us-dense-late",
         description: "the us-dense site at another time of day: ~20 % lower demand, higher speeds, more trucks",
-        demand_veh_h_lane: 1150.0,
+        demand_veh_h_lane: 1050.0,
         ramp: Some(Ramp {
             start: 0.0,
             end: 300.0,
@@ -270,11 +270,11 @@ fn us_dense_late() -> Preset {
         zone: Some(Zone {
             start: 520.0,
             end: 640.0,
-            speed: 16.0,
+            speed: 20.0,
         }),
         truck_share: 0.05,
         motorcycle_share: 0.005,
-        car_v0: [20.0, 28.0],
+        car_v0: [22.0, 30.0],
         truck_v0: [18.0, 23.0],
         ..us_dense()
     }
