@@ -101,16 +101,16 @@ pub fn ingest(
         let (rec, hash) = std::thread::scope(|s| {
             let hash = s.spawn(|| -> Result<(String, u64)> {
                 let bytes = data::map_file(path)?;
-                Ok((store::sha256_hex(&bytes), bytes.len() as u64))
+                Ok((store::blake3_hex(&bytes), bytes.len() as u64))
             });
             (reader.read(path), hash.join().expect("hash thread"))
         });
-        let (rec, (sha256, bytes)) = (rec?, hash?);
+        let (rec, (blake3, bytes)) = (rec?, hash?);
         let scenes = extract(&rec, i as u32, params);
         sources.push(SourceFile {
             path: path.clone(),
             format: rec.format.clone(),
-            sha256,
+            blake3,
             bytes,
             rows: rec.rows,
             tracks: rec.tracks.len() as u64,
@@ -151,7 +151,7 @@ pub fn ingest(
             test: count(2),
         },
         summary: Summary::of(&scenes, params),
-        tensors_sha256: String::new(),
+        tensors_blake3: String::new(),
     };
     Ok((manifest, scenes))
 }

@@ -175,7 +175,7 @@ fn store_round_trips_and_is_deterministic() {
         let r = task.split_range(split);
         assert!(task.scenes.split[r].iter().all(|&x| x == split as u8));
     }
-    assert_eq!(m.sources[0].sha256.len(), 64);
+    assert_eq!(m.sources[0].blake3.len(), 64);
     // Same input → byte-identical tensors.
     let (mut m2, s2) = ingest(&sim.files, &reader(Format::Ngsim), &params, "dense", true).unwrap();
     let dir2 = d.path().join("task2");

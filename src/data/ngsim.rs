@@ -82,25 +82,44 @@ fn read_classic(path: &Path, bytes: &[u8]) -> Result<Recording> {
         .position(|&b| b == b'\n')
         .map_or(bytes.len(), |p| mid + p + 1);
     let (first, second) = bytes.split_at(cut);
+    // The second half is parsed with line numbers relative to its start, shifted
+    // once the first half's line count is known (and re-parsed on error, for a
+    // message with the file's own line number).
     let (a, b) = std::thread::scope(|s| {
-        let h = s.spawn(|| {
-            let offset = first.iter().filter(|&&b| b == b'\n').count() as u64;
-            parse_classic(path, second, offset)
-        });
-        let a = parse_classic(path, first, 0);
-        (a, h.join().expect("NGSIM parser thread"))
+        let h = s.spawn(|| parse_classic(path, second, 0, second.len()));
+        // The first half's rows get room for all rows, so appending the second's is one copy.
+        (
+            parse_classic(path, first, 0, bytes.len()),
+            h.join().expect("NGSIM parser thread"),
+        )
     });
+    let (a, first_lines) = a?;
+    let offset = first_lines - 1;
+    let mut b = match b {
+        Ok((rows, _)) => rows,
+        Err(_) => parse_classic(path, second, offset, 0)?.0,
+    };
+    b.iter_mut().for_each(|r| r.line += offset);
     let mut rows = TrackRows::new(path, RowOrder::GroupedByVehicle);
-    rows.extend(a?);
-    rows.extend(b?);
+    rows.extend(a);
+    rows.extend(b);
     rows.finish("ngsim", NGSIM_RATE_HZ, CoordFrame::Road)
 }
 
-/// Parses the rows of `bytes`, whose first line is line `offset + 1` of the file.
-fn parse_classic(path: &Path, bytes: &[u8], offset: u64) -> Result<Vec<TrackRow>> {
-    let mut rows = Vec::with_capacity(bytes.len() / 110);
+/// Parses the rows of `bytes`, whose first line is line `offset + 1` of the file;
+/// returns them with the number of newline-separated pieces of `bytes`. Room is
+/// reserved for the rows of `reserve_bytes` bytes.
+fn parse_classic(
+    path: &Path,
+    bytes: &[u8],
+    offset: u64,
+    reserve_bytes: usize,
+) -> Result<(Vec<TrackRow>, u64)> {
+    let mut pieces = 0;
+    let mut rows = Vec::with_capacity(reserve_bytes / 100);
     let mut fields = [0.0f64; 18];
     for (i, raw) in bytes.split(|&b| b == b'\n').enumerate() {
+        pieces = i as u64 + 1;
         let line = offset + i as u64 + 1;
         let mut n = 0;
         let mut pos = 0;
@@ -119,8 +138,10 @@ fn parse_classic(path: &Path, bytes: &[u8], offset: u64) -> Result<Vec<TrackRow>
                 ));
             }
             match plain_decimal(raw, pos) {
-                Some((v, end)) if end == raw.len() || raw[end].is_ascii_whitespace() => {
-                    fields[n] = v;
+                Some((d, end)) if end == raw.len() || raw[end].is_ascii_whitespace() => {
+                    if USED[n] {
+                        fields[n] = d.value();
+                    }
                     pos = end;
                 }
                 _ => {
@@ -166,46 +187,75 @@ fn parse_classic(path: &Path, bytes: &[u8], offset: u64) -> Result<Vec<TrackRow>
             class: class_of(fields[10]),
         });
     }
-    Ok(rows)
+    Ok((rows, pieces))
 }
 
-/// Fast path for the plain decimals NGSIM is written in (`-12.345`): the value and
-/// the index after it, or None for anything else (exponents, many digits, junk), which
-/// the full parser then handles. Exact: the digits fit in 2^53 and the power of ten is
-/// exact, so one division rounds correctly.
-fn plain_decimal(raw: &[u8], mut pos: usize) -> Option<(f64, usize)> {
-    const POW10: [f64; 16] = [
-        1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15,
-    ];
+/// Columns the classic reader keeps; the others are only checked to be numbers.
+const USED: [bool; 18] = [
+    true, true, false, false, true, true, false, false, true, true, true, false, false, true,
+    false, false, false, false,
+];
+
+/// A plain decimal `[-]digits[.digits]` split into its parts.
+struct Decimal {
+    negative: bool,
+    mantissa: u64,
+    decimals: usize,
+}
+
+impl Decimal {
+    /// The value, exact to the last bit: the digits fit in 2^53 and the power of ten is
+    /// exact, so the one division rounds correctly.
+    fn value(&self) -> f64 {
+        const POW10: [f64; 16] = [
+            1e0, 1e1, 1e2, 1e3, 1e4, 1e5, 1e6, 1e7, 1e8, 1e9, 1e10, 1e11, 1e12, 1e13, 1e14, 1e15,
+        ];
+        let v = self.mantissa as f64 / POW10[self.decimals];
+        if self.negative {
+            -v
+        } else {
+            v
+        }
+    }
+}
+
+/// Fast path for the plain decimals NGSIM is written in (`-12.345`): the number and
+/// the index after it, or None for anything else (exponents, more than 15 digits,
+/// junk), which the full parser then handles.
+fn plain_decimal(raw: &[u8], mut pos: usize) -> Option<(Decimal, usize)> {
     let negative = raw[pos] == b'-';
     if negative || raw[pos] == b'+' {
         pos += 1;
     }
-    let (mut mantissa, mut digits, mut decimals) = (0u64, 0usize, None::<usize>);
+    let (mut mantissa, mut digits, mut point) = (0u64, 0usize, None::<usize>);
     while pos < raw.len() {
         match raw[pos] {
             d @ b'0'..=b'9' => {
-                mantissa = mantissa * 10 + (d - b'0') as u64;
                 digits += 1;
-                if let Some(k) = decimals.as_mut() {
-                    *k += 1;
+                if digits > 15 {
+                    return None;
                 }
+                mantissa = mantissa * 10 + (d - b'0') as u64;
             }
-            b'.' if decimals.is_none() => decimals = Some(0),
+            b'.' if point.is_none() => point = Some(digits),
             _ => break,
         }
         pos += 1;
-        if digits > 15 {
-            return None;
-        }
     }
-    let k = decimals.unwrap_or(0);
-    if digits == 0 || k >= POW10.len() {
+    let decimals = point.map_or(0, |p| digits - p);
+    if digits == 0 {
         return None;
     }
-    let v = mantissa as f64 / POW10[k];
-    Some((if negative { -v } else { v }, pos))
+    Some((
+        Decimal {
+            negative,
+            mantissa,
+            decimals,
+        },
+        pos,
+    ))
 }
+
 fn read_dot_csv(path: &Path, location: Option<&str>) -> Result<Recording> {
     let mut table = Table::open(path)?;
     let c_id = table.column("Vehicle_ID")?;
@@ -270,4 +320,51 @@ fn read_dot_csv(path: &Path, location: Option<&str>) -> Result<Recording> {
         _ => {}
     }
     rows.finish("ngsim", NGSIM_RATE_HZ, CoordFrame::Road)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn plain_decimal_matches_the_full_parser_bit_for_bit() {
+        let cases = [
+            "0",
+            "7",
+            "-3",
+            "+5",
+            "0.1",
+            "12.345",
+            "-0.001",
+            "6451149.701",
+            "1873296.953",
+            "1118846980700",
+            "9999.99",
+            "123456789012345",
+            "0.00000000000001",
+            "40.",
+        ];
+        for c in cases {
+            let (d, end) = plain_decimal(c.as_bytes(), 0).expect(c);
+            assert_eq!(end, c.len(), "{c}");
+            let full: f64 = fast_float2::parse(c).unwrap();
+            assert_eq!(d.value().to_bits(), full.to_bits(), "{c}");
+        }
+        // Everything else falls back to the full parser.
+        for c in [
+            "1e5",
+            "1234567890123456",
+            "0.000000000000001",
+            "nan",
+            "-",
+            ".",
+            "abc",
+        ] {
+            let fast = plain_decimal(c.as_bytes(), 0);
+            assert!(
+                fast.is_none() || fast.is_some_and(|(_, end)| end < c.len()),
+                "{c}"
+            );
+        }
+    }
 }

@@ -109,7 +109,8 @@ impl Recording {
         let dt = stride as f64 / self.frame_rate_hz;
         let mut speeds = Vec::new();
         for t in &self.tracks {
-            for i in (stride..t.len()).step_by(stride) {
+            // Every fifth speed is plenty to judge the units.
+            for i in (stride..t.len()).step_by(5 * stride) {
                 let (dx, dy) = (t.x[i] - t.x[i - stride], t.y[i] - t.y[i - stride]);
                 speeds.push(dx.hypot(dy) / dt);
             }

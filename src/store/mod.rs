@@ -10,7 +10,6 @@ use crate::scenes::{SceneParams, SceneSet, Split};
 use anyhow::{bail, ensure, Context, Result};
 use safetensors::{Dtype, SafeTensors};
 use serde::{Deserialize, Serialize};
-use sha2::{Digest, Sha256};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -28,8 +27,8 @@ pub struct SourceFile {
     pub path: PathBuf,
     /// Reader used.
     pub format: String,
-    /// SHA-256 of the file's bytes (for highD, of the tracks file).
-    pub sha256: String,
+    /// BLAKE3 hash of the file's bytes (for highD, of the tracks file; `b3sum` prints the same).
+    pub blake3: String,
     /// File size in bytes.
     pub bytes: u64,
     /// Data rows read.
@@ -74,8 +73,8 @@ pub struct Manifest {
     pub counts: Counts,
     /// Summary statistics of the scenes.
     pub summary: Summary,
-    /// SHA-256 of the tensor file.
-    pub tensors_sha256: String,
+    /// BLAKE3 hash of the tensor file.
+    pub tensors_blake3: String,
 }
 
 /// A task loaded from the store.
@@ -113,12 +112,9 @@ pub fn standard_units() -> BTreeMap<String, String> {
     .collect()
 }
 
-/// SHA-256 of a byte slice as lower-case hex.
-pub fn sha256_hex(bytes: &[u8]) -> String {
-    Sha256::digest(bytes)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect()
+/// BLAKE3 hash of a byte slice as lower-case hex.
+pub fn blake3_hex(bytes: &[u8]) -> String {
+    blake3::hash(bytes).to_hex().to_string()
 }
 
 fn le_bytes<T: Copy, const N: usize>(v: &[T], f: impl Fn(T) -> [u8; N]) -> Vec<u8> {
@@ -238,7 +234,7 @@ pub fn write_task(
     overwrite: bool,
 ) -> Result<()> {
     let bytes = encode_scenes(scenes)?;
-    manifest.tensors_sha256 = sha256_hex(&bytes);
+    manifest.tensors_blake3 = blake3_hex(&bytes);
     let json = serde_json::to_vec_pretty(manifest)?;
     crate::atomic::write_dir(dir, overwrite, |tmp| {
         std::fs::write(tmp.join(TENSORS_FILE), &bytes)
@@ -271,7 +267,7 @@ pub fn read_task(dir: &Path) -> Result<Task> {
     let bytes =
         std::fs::read(&tpath).with_context(|| format!("cannot read {}", tpath.display()))?;
     ensure!(
-        sha256_hex(&bytes) == manifest.tensors_sha256,
+        blake3_hex(&bytes) == manifest.tensors_blake3,
         "{}: contents do not match the manifest's hash (file damaged or replaced)",
         tpath.display()
     );
