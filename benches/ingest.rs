@@ -14,7 +14,9 @@ use std::time::Instant;
 const RUNS: usize = 5;
 const MINUTES: f64 = 20.0;
 
-/// Runs `cmd`, returning (wall seconds, peak RSS in MiB, stdout).
+/// Runs `cmd`, returning (wall seconds, peak RSS in MiB, stdout). The child is reaped
+/// by `wait4` (for its resource usage), not by `Child::wait`.
+#[allow(clippy::zombie_processes)]
 fn measure(cmd: &mut Command) -> (f64, f64, String) {
     let start = Instant::now();
     let child = cmd
