@@ -83,20 +83,23 @@ pub fn ingest(
         ProgressBar::hidden()
     } else {
         ProgressBar::new(inputs.len() as u64).with_style(
-            ProgressStyle::with_template("{spinner} ingest [{bar:30}] {pos}/{len} files {msg}")
-                .expect("valid template")
-                .progress_chars("=> "),
+            ProgressStyle::with_template(
+                "{spinner} ingest [{bar:30}] {pos}/{len} files  {elapsed}  {msg}",
+            )
+            .expect("valid template")
+            .progress_chars("=> "),
         )
     };
+    bar.enable_steady_tick(std::time::Duration::from_millis(200));
     let mut all = SceneSet::default();
     let mut sources = Vec::new();
     for (i, path) in inputs.iter().enumerate() {
-        bar.set_message(
-            path.file_name()
-                .unwrap_or_default()
-                .to_string_lossy()
-                .into_owned(),
-        );
+        let name = path
+            .file_name()
+            .unwrap_or_default()
+            .to_string_lossy()
+            .into_owned();
+        bar.set_message(format!("{name}: reading"));
         // Hash the file while it is parsed.
         let (rec, hash) = std::thread::scope(|s| {
             let hash = s.spawn(|| -> Result<(String, u64)> {
@@ -106,6 +109,7 @@ pub fn ingest(
             (reader.read(path), hash.join().expect("hash thread"))
         });
         let (rec, (blake3, bytes)) = (rec?, hash?);
+        bar.set_message(format!("{name}: {} rows, cutting scenes", rec.rows));
         let scenes = extract(&rec, i as u32, params);
         sources.push(SourceFile {
             path: path.clone(),
@@ -121,6 +125,13 @@ pub fn ingest(
         bar.inc(1);
     }
     bar.finish_and_clear();
+    if !quiet {
+        eprintln!(
+            "read {} file(s), {} scenes; writing the task",
+            inputs.len(),
+            all.len()
+        );
+    }
     if all.is_empty() {
         bail!(
             "no scene left after filters in {} file(s): a scene needs a target with {} s of history and {} s \
