@@ -220,6 +220,18 @@ fn time_range_turns_one_recording_into_two_tasks() {
     assert!(b.time_s.iter().all(|&t| t - 3.0 >= 60.0 - 1e-3));
     let all = extract(&rec, 0, &SceneParams::default());
     assert!(a.len() + b.len() < all.len());
+    // The stored tracks hold nothing from the other side either.
+    let origin = rec.tracks.iter().map(|t| t.first_frame).min().unwrap() as f64 / 10.0;
+    let span = |s: &grtp::scenes::SceneSet, t: usize| {
+        let n = (s.track_offsets[t + 1] - s.track_offsets[t]) as i64;
+        let first = s.track_first_step[t] as f64 * 0.2 - origin;
+        (first, first + (n - 1) as f64 * 0.2)
+    };
+    assert!((0..a.tracks()).all(|t| span(&a, t).1 <= 60.0 + 1e-6));
+    assert!((0..b.tracks()).all(|t| span(&b, t).0 >= 60.0 - 1e-6));
+    // Every kept track is used by some scene.
+    let used: std::collections::BTreeSet<u32> = a.row_track.iter().copied().collect();
+    assert_eq!(used.len(), a.tracks());
 }
 
 /// Recordings at a rate that is not a multiple of 5 Hz are interpolated onto the grid.

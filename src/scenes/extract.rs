@@ -165,6 +165,50 @@ impl SceneSet {
         self.row_grid.extend_from_slice(&other.row_grid);
     }
 
+    /// Keeps of each track only the steps some scene's window uses, and drops tracks no
+    /// scene uses: a task holds no data outside its scenes (a `--to` task holds nothing
+    /// recorded after its end).
+    fn trim_tracks(&mut self, p: &SceneParams) {
+        let (h, f) = (p.history as i64, p.future as i64);
+        let n = self.tracks();
+        let (mut lo, mut hi) = (vec![i64::MAX; n], vec![i64::MIN; n]);
+        for s in 0..self.len() {
+            let k = self.scene_step[s];
+            for r in self.rows(s) {
+                let t = self.row_track[r] as usize;
+                lo[t] = lo[t].min(k - h + 1);
+                hi[t] = hi[t].max(k + f);
+            }
+        }
+        let mut new_index = vec![u32::MAX; n];
+        let mut kept = SceneSet::default();
+        for t in (0..n).filter(|&t| lo[t] <= hi[t]) {
+            new_index[t] = kept.tracks() as u32;
+            let base = self.track_offsets[t] as usize;
+            let (a, b) = (
+                base + (lo[t] - self.track_first_step[t]) as usize,
+                base + (hi[t] - self.track_first_step[t]) as usize,
+            );
+            kept.track_xy
+                .extend_from_slice(&self.track_xy[2 * a..2 * b + 2]);
+            kept.track_offsets.push((kept.track_xy.len() / 2) as u32);
+            kept.track_first_step.push(lo[t]);
+            kept.track_vehicle_id.push(self.track_vehicle_id[t]);
+            kept.track_source.push(self.track_source[t]);
+            kept.track_size
+                .extend_from_slice(&self.track_size[2 * t..2 * t + 2]);
+        }
+        self.row_track
+            .iter_mut()
+            .for_each(|t| *t = new_index[*t as usize]);
+        self.track_offsets = kept.track_offsets;
+        self.track_xy = kept.track_xy;
+        self.track_first_step = kept.track_first_step;
+        self.track_vehicle_id = kept.track_vehicle_id;
+        self.track_source = kept.track_source;
+        self.track_size = kept.track_size;
+    }
+
     /// Reorders scenes so that each split is contiguous (train, val, test), keeping
     /// the order within a split. Tracks are unchanged.
     pub fn grouped_by_split(mut self) -> SceneSet {
@@ -285,6 +329,7 @@ pub fn extract(rec: &Recording, source: u32, p: &SceneParams) -> SceneSet {
         }
         start = end;
     }
+    out.trim_tracks(p);
     out
 }
 
