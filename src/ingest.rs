@@ -110,7 +110,7 @@ pub fn ingest(
         });
         let (rec, (blake3, bytes)) = (rec?, hash?);
         bar.set_message(format!("{name}: {} rows, cutting scenes", rec.rows));
-        let scenes = extract(&rec, i as u32, params);
+        let scenes = extract(&rec, i as u32, params)?;
         sources.push(SourceFile {
             path: path.clone(),
             format: rec.format.clone(),

@@ -115,7 +115,7 @@ fn highd_directions_map_to_one_road_frame() {
         assert_eq!(lanes.iter().copied().collect::<Vec<_>>(), vec![1, 2, 3]);
     }
     // 25 Hz strides to 5 Hz and scenes never mix the two directions.
-    let s = extract(&rec, 0, &SceneParams::default());
+    let s = extract(&rec, 0, &SceneParams::default()).unwrap();
     assert!(s.len() > 100);
     let group_of: std::collections::BTreeMap<i64, i64> =
         rec.tracks.iter().map(|t| (t.id, t.group)).collect();
@@ -130,7 +130,7 @@ fn interaction_scenes_are_rotated_into_target_heading() {
     let d = tempfile::tempdir().unwrap();
     let sim = grtp::sim::simulate("urban-merge", 2.0, 5, d.path(), false).unwrap();
     let rec = data::interaction::read(&sim.files[0]).unwrap();
-    let s = extract(&rec, 0, &SceneParams::default());
+    let s = extract(&rec, 0, &SceneParams::default()).unwrap();
     assert!(s.len() > 100);
     let w = 41;
     let mut sideways = 0;
@@ -213,12 +213,15 @@ fn time_range_turns_one_recording_into_two_tasks() {
         from_s: Some(60.0),
         ..SceneParams::default()
     };
-    let (a, b) = (extract(&rec, 0, &first), extract(&rec, 0, &second));
+    let (a, b) = (
+        extract(&rec, 0, &first).unwrap(),
+        extract(&rec, 0, &second).unwrap(),
+    );
     assert!(a.len() > 100 && b.len() > 100);
     // Windows are 8 s long and lie wholly on their side of t = 60 s.
     assert!(a.time_s.iter().all(|&t| t + 5.0 <= 60.0 + 1e-3));
     assert!(b.time_s.iter().all(|&t| t - 3.0 >= 60.0 - 1e-3));
-    let all = extract(&rec, 0, &SceneParams::default());
+    let all = extract(&rec, 0, &SceneParams::default()).unwrap();
     assert!(a.len() + b.len() < all.len());
     // The stored tracks hold nothing from the other side either.
     let origin = rec.tracks.iter().map(|t| t.first_frame).min().unwrap() as f64 / 10.0;
@@ -256,5 +259,48 @@ fn odd_rates_are_interpolated() {
     assert_eq!(g[0].x.len(), 51);
     for (i, y) in g[0].y.iter().enumerate() {
         assert!((y - 2.0 * i as f64).abs() < 1e-5, "{y} at step {i}");
+    }
+}
+
+/// INTERACTION v1.2 files carry a `case_id`: track ids repeat between cases, and each
+/// case is its own neighbourhood; pedestrians are left out.
+#[test]
+fn interaction_cases_are_kept_apart() {
+    let d = tempfile::tempdir().unwrap();
+    let f = d.path().join("vehicle_tracks_007.csv");
+    let mut s = String::from(
+        "case_id,track_id,frame_id,timestamp_ms,agent_type,x,y,vx,vy,psi_rad,length,width\n",
+    );
+    for case in [1, 2] {
+        for track in [1, 2] {
+            for frame in 1..=90 {
+                let x = frame as f64 + 8.0 * track as f64;
+                writeln!(
+                    s,
+                    "{case},{track},{frame},{},car,{x:.1},{:.1},10,0,0,4.5,1.8",
+                    100 * frame,
+                    2.0 + 0.1 * case as f64
+                )
+                .unwrap();
+            }
+        }
+        writeln!(s, "{case},9,1,100,pedestrian/bicycle,0,0,1,0,,,").unwrap();
+    }
+    std::fs::write(&f, s).unwrap();
+    let rec = data::interaction::read(&f).unwrap();
+    assert_eq!(rec.tracks.len(), 4);
+    let groups: Vec<(i64, i64)> = rec.tracks.iter().map(|t| (t.group, t.id)).collect();
+    assert_eq!(groups, vec![(1, 1), (1, 2), (2, 1), (2, 2)]);
+    let sc = extract(&rec, 0, &SceneParams::default()).unwrap();
+    for i in 0..sc.len() {
+        // Each scene has at most its case's other vehicle, never one from the other case.
+        let tracks: Vec<u32> = sc.rows(i).map(|r| sc.row_track[r]).collect();
+        let cases: std::collections::BTreeSet<i64> = tracks
+            .iter()
+            .map(|&t| {
+                (sc.track_xy[2 * sc.track_offsets[t as usize] as usize + 1] * 10.0).round() as i64
+            })
+            .collect();
+        assert_eq!(cases.len(), 1);
     }
 }

@@ -37,7 +37,7 @@ fn commonroad_neighbours_fall_in_hand_checked_cells() {
     let rec = data::commonroad::read(&real.join("commonroad_ngsim/USA_US101-4_1_T-1.xml")).unwrap();
     assert_eq!(rec.tracks.len(), 22);
     let p = SceneParams::default();
-    let s = extract(&rec, 0, &p);
+    let s = extract(&rec, 0, &p).unwrap();
     let scene = (0..s.len())
         .find(|&i| s.vehicle_id(s.rows(i).start) == 400 && (s.time_s[i] - 3.0).abs() < 1e-4)
         .expect("scene of vehicle 400 at 3.0 s");
@@ -252,7 +252,7 @@ fn i80_leaders_are_ahead_in_own_lane() {
     let path = real.join("ngsim_i80_durraniu/i80_0400-0415_emd_cf_pairs_metric.csv");
     let reader = csv_reader("id=vehicle_id,frame=frame_id,x=local_x,y=local_y,lane=lane_id,length=v_length,width=v_width", Units::M);
     let rec = reader.read(&path).unwrap();
-    let s = extract(&rec, 0, &SceneParams::default());
+    let s = extract(&rec, 0, &SceneParams::default()).unwrap();
     // Leader per (vehicle, frame) from the file itself.
     let text = std::fs::read_to_string(&path).unwrap();
     let mut leader: BTreeMap<(i64, i64), (i64, f64)> = BTreeMap::new();

@@ -64,39 +64,37 @@ impl Table {
     /// Advances to the next record; false at the end of the file. Records whose field
     /// count differs from the header's are errors (usually a truncated last line).
     pub fn next_record(&mut self) -> Result<bool> {
-        let more = self
-            .reader
-            .read_byte_record(&mut self.record)
-            .map_err(|e| {
-                input_error(
-                    &self.path,
-                    Some(self.line + 1),
-                    format!("malformed CSV: {e}"),
-                )
-            })?;
-        if !more {
-            return Ok(false);
-        }
-        self.line = self
-            .record
-            .position()
-            .map(|p| p.line())
-            .unwrap_or(self.line + 1);
-        if self.record.len() != self.header.len() {
-            if self.record.len() == 1 && self.record[0].is_empty() {
-                return self.next_record();
+        loop {
+            let more = self
+                .reader
+                .read_byte_record(&mut self.record)
+                .map_err(|e| {
+                    input_error(
+                        &self.path,
+                        Some(self.line + 1),
+                        format!("malformed CSV: {e}"),
+                    )
+                })?;
+            if !more {
+                return Ok(false);
             }
-            return Err(input_error(
-                &self.path,
-                Some(self.line),
-                format!(
-                    "{} fields where the header has {} (truncated or malformed line)",
-                    self.record.len(),
-                    self.header.len()
-                ),
-            ));
+            self.line = self.record.position().map_or(self.line + 1, |p| p.line());
+            if self.record.len() == self.header.len() {
+                return Ok(true);
+            }
+            // Blank lines are skipped; anything else of the wrong width is an error.
+            if !(self.record.len() == 1 && self.record[0].is_empty()) {
+                return Err(input_error(
+                    &self.path,
+                    Some(self.line),
+                    format!(
+                        "{} fields where the header has {} (truncated or malformed line)",
+                        self.record.len(),
+                        self.header.len()
+                    ),
+                ));
+            }
         }
-        Ok(true)
     }
 
     /// Line number of the current record.

@@ -250,8 +250,12 @@ struct Slot {
     off_centre: f64,
 }
 
+/// Most grid steps one group of vehicles may span (about 4 months at 5 Hz); more means
+/// a wrong frame column or rate.
+const MAX_STEPS: i64 = 50_000_000;
+
 /// Extracts the scenes of one recording; `source` is its index among the task's files.
-pub fn extract(rec: &Recording, source: u32, p: &SceneParams) -> SceneSet {
+pub fn extract(rec: &Recording, source: u32, p: &SceneParams) -> anyhow::Result<SceneSet> {
     let mut grid_tracks = resample(rec, p.rate_hz);
     if let Some(max) = p.max_lane {
         for g in &mut grid_tracks {
@@ -306,7 +310,27 @@ pub fn extract(rec: &Recording, source: u32, p: &SceneParams) -> SceneSet {
             .position(|&i| group_of(i) != group)
             .map_or(order.len(), |n| start + n);
         let members = &order[start..end];
-        let index = StepIndex::new(&ctx, members);
+        let k_min = members
+            .iter()
+            .map(|&i| grid_tracks[i].first_step)
+            .min()
+            .unwrap_or(0);
+        let k_max = members
+            .iter()
+            .map(|&i| grid_tracks[i].last_step())
+            .max()
+            .unwrap_or(0);
+        if k_max - k_min > MAX_STEPS {
+            return Err(crate::data::input_error(
+                &rec.source,
+                None,
+                format!(
+                    "the tracks span {:.0} days of recording: check the frame/time column and --rate",
+                    (k_max - k_min) as f64 / p.rate_hz / 86400.0
+                ),
+            ));
+        }
+        let index = StepIndex::new(&ctx, members, k_min, k_max);
         // Steps are split into contiguous chunks, one per thread; the scenes come out
         // in step order, then by the target's y, whatever the thread count.
         let steps = index.present.len();
@@ -330,7 +354,7 @@ pub fn extract(rec: &Recording, source: u32, p: &SceneParams) -> SceneSet {
         start = end;
     }
     out.trim_tracks(p);
-    out
+    Ok(out)
 }
 
 /// What scene building reads, shared by the worker threads.
@@ -351,11 +375,9 @@ struct StepIndex {
 }
 
 impl StepIndex {
-    fn new(ctx: &Context, members: &[usize]) -> StepIndex {
+    fn new(ctx: &Context, members: &[usize], k_min: i64, k_max: i64) -> StepIndex {
         let (h, f) = (ctx.p.history as i64, ctx.p.future as i64);
         let g = ctx.grid_tracks;
-        let k_min = members.iter().map(|&i| g[i].first_step).min().unwrap_or(0);
-        let k_max = members.iter().map(|&i| g[i].last_step()).max().unwrap_or(0);
         let mut present: Vec<Vec<(f64, usize)>> = vec![Vec::new(); (k_max - k_min + 1) as usize];
         for &i in members {
             for k in g[i].first_step + h - 1..=g[i].last_step() - f {
