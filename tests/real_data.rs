@@ -289,3 +289,50 @@ fn i80_leaders_are_ahead_in_own_lane() {
         "{ahead}/{checked} leaders ahead in own lane"
     );
 }
+
+/// Argoverse 2 (urban, map frame, text id "AV" for the ego car) loads through the
+/// column-mapped reader; scenes are rotated into each target's heading.
+#[test]
+fn argoverse_scenario_loads_with_text_ids_and_rotation() {
+    let Some(real) = common::real_data("argoverse_scenario_loads_with_text_ids_and_rotation")
+    else {
+        return;
+    };
+    let path =
+        real.join("argoverse2_av2api_test/scenario_0a1e6f0a-1817-4a98-b02e-db8c9327d151.csv");
+    let reader = ReaderOptions {
+        format: Format::Csv,
+        location: None,
+        csv: Some(CsvOptions {
+            columns: "id=track_id,frame=timestep,x=position_x,y=position_y,heading=heading"
+                .parse()
+                .unwrap(),
+            units: Units::M,
+            rate_hz: 10.0,
+            frame: CoordFrame::Map,
+        }),
+    };
+    let rec = reader.read(&path).unwrap();
+    assert_eq!(
+        rec.tracks
+            .iter()
+            .map(|t| t.id)
+            .collect::<BTreeSet<_>>()
+            .len(),
+        58
+    );
+    assert!(rec.tracks.iter().any(|t| t.id == -1), "the AV track");
+    let s = extract(&rec, 0, &SceneParams::default()).unwrap();
+    let focal: Vec<usize> = (0..s.len())
+        .filter(|&i| s.vehicle_id(s.rows(i).start) == 138951)
+        .collect();
+    assert!(!focal.is_empty());
+    for i in focal {
+        let (x, y) = s.position(i, s.rows(i).start, 40, 16);
+        let (hx, hy) = s.position(i, s.rows(i).start, 0, 16);
+        // Moving targets go forward in their own frame; history lies behind.
+        if y.abs() > 5.0 {
+            assert!(y > 0.0 && hy <= 0.5 && x.abs() < y, "{x} {y} {hx} {hy}");
+        }
+    }
+}

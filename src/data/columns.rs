@@ -7,6 +7,7 @@ use super::{
 };
 use anyhow::{bail, Result};
 use serde::Serialize;
+use std::collections::HashMap;
 use std::path::Path;
 
 /// Length unit of a file's positions and sizes.
@@ -44,7 +45,8 @@ impl std::str::FromStr for Units {
 /// are required; the rest are optional.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct ColumnMap {
-    /// Vehicle id.
+    /// Vehicle id (numeric, or any text: text ids are numbered −1, −2, … in order of
+    /// first appearance).
     pub id: String,
     /// Integer frame number at `rate_hz`.
     pub frame: Option<String>,
@@ -153,6 +155,9 @@ pub fn read(path: &Path, opts: &CsvOptions) -> Result<Recording> {
     let c_group = optional(&table, &m.group)?;
     let scale = opts.units.metres();
     let mut rows = TrackRows::new(path, RowOrder::Any);
+    // Non-numeric vehicle ids (e.g. Argoverse's "AV") get negative numbers in order of
+    // first appearance, so they cannot collide with numeric ids.
+    let mut named_ids: HashMap<Vec<u8>, i64> = HashMap::new();
     while table.next_record()? {
         let line = table.line();
         let frame = match c_frame {
@@ -179,7 +184,14 @@ pub fn read(path: &Path, opts: &CsvOptions) -> Result<Recording> {
         rows.push(TrackRow {
             line,
             group: c_group.map(|c| table.integer(c)).transpose()?.unwrap_or(0),
-            id: table.integer(c_id)?,
+            id: match table.integer(c_id) {
+                Ok(id) => id,
+                Err(_) if !table.text(c_id).is_empty() => {
+                    let next = -(named_ids.len() as i64) - 1;
+                    *named_ids.entry(table.text(c_id).to_vec()).or_insert(next)
+                }
+                Err(e) => return Err(e),
+            },
             frame,
             x: table.number(c_x)? * scale,
             y: table.number(c_y)? * scale,
