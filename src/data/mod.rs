@@ -35,7 +35,8 @@ pub fn map_file(path: &Path) -> anyhow::Result<memmap2::Mmap> {
         std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
     // SAFETY: the map is read-only and lives only while one file is parsed or hashed;
     // grtp never writes its inputs.
-    unsafe { memmap2::Mmap::map(&file) }.with_context(|| format!("cannot read {}", path.display()))
+    unsafe { memmap2::MmapOptions::new().populate().map(&file) }
+        .with_context(|| format!("cannot read {}", path.display()))
 }
 
 /// Parses one numeric cell, rejecting empty cells, non-numbers, NaN and infinities.
