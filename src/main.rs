@@ -82,15 +82,9 @@ struct IngestArgs {
     /// Coordinates of --format csv: road (x lateral, y longitudinal) or map (rotate
     /// scenes into the target's heading).
     #[arg(long, value_enum, default_value = "road")]
-    coords: Coords,
+    coords: CoordFrame,
     #[command(flatten)]
     scenes: SceneArgs,
-}
-
-#[derive(Clone, Copy, clap::ValueEnum)]
-enum Coords {
-    Road,
-    Map,
 }
 
 #[derive(Args)]
@@ -219,10 +213,7 @@ fn run_ingest(a: IngestArgs, quiet: bool) -> Result<()> {
                 .units
                 .context("--format csv needs --units m or --units ft")?,
             rate_hz: a.rate,
-            frame: match a.coords {
-                Coords::Road => CoordFrame::Road,
-                Coords::Map => CoordFrame::Map,
-            },
+            frame: a.coords,
         }),
         (Format::Csv, None) => bail!(
             "--format csv needs --columns (e.g. id=Vehicle_ID,frame=Frame_ID,x=Local_X,y=Local_Y)"
