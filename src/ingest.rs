@@ -162,6 +162,7 @@ pub fn ingest(
             test: count(2),
         },
         summary: Summary::of(&scenes, params),
+        tensor_layout: store::tensor_layout(),
         tensors_blake3: String::new(),
     };
     Ok((manifest, scenes))

@@ -72,11 +72,6 @@ impl TrackRows {
         }
     }
 
-    /// Number of rows so far.
-    pub fn len(&self) -> usize {
-        self.rows.len()
-    }
-
     /// True when no row was added.
     pub fn is_empty(&self) -> bool {
         self.rows.is_empty()

@@ -25,11 +25,6 @@ impl GridTrack {
     pub fn last_step(&self) -> i64 {
         self.first_step + self.x.len() as i64 - 1
     }
-
-    /// True when steps `from..=to` are all covered.
-    pub fn covers(&self, from: i64, to: i64) -> bool {
-        from >= self.first_step && to <= self.last_step()
-    }
 }
 
 /// How native frames map onto the step grid.

@@ -73,6 +73,8 @@ pub struct Manifest {
     pub counts: Counts,
     /// Summary statistics of the scenes.
     pub summary: Summary,
+    /// Name, dtype and shape of every tensor in the tensor file ([`TENSOR_LAYOUT`]).
+    pub tensor_layout: Vec<[String; 3]>,
     /// BLAKE3 hash of the tensor file.
     pub tensors_blake3: String,
 }
@@ -97,6 +99,14 @@ impl Task {
             Split::Test => b..self.scenes.len(),
         }
     }
+}
+
+/// [`TENSOR_LAYOUT`] as recorded in every manifest.
+pub fn tensor_layout() -> Vec<[String; 3]> {
+    TENSOR_LAYOUT
+        .iter()
+        .map(|(n, d, s)| [n.to_string(), d.to_string(), s.to_string()])
+        .collect()
 }
 
 /// Units of the stored tensors, as recorded in every manifest.
