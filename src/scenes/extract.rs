@@ -562,21 +562,40 @@ impl SceneFrame {
     }
 
     /// Lane changes of the target over the window: lane-id changes when lanes are
-    /// known, else 1 when its lateral displacement exceeds half a lane width.
+    /// known. Otherwise 1 when its sideways displacement over the window exceeds half a
+    /// lane width: in a road frame along `x`; in a map frame across its mean heading,
+    /// and only when the heading turns by less than 15° (curves and turns are not lane
+    /// changes).
     fn lane_changes(&self, target: &GridTrack, w0: i64, w1: i64, p: &SceneParams) -> u8 {
         let (a, b) = (
             (w0 - target.first_step) as usize,
             (w1 - target.first_step) as usize,
         );
         if !target.lane.is_empty() {
-            target.lane[a..=b]
+            return target.lane[a..=b]
                 .windows(2)
                 .filter(|l| l[0] != l[1])
-                .count() as u8
-        } else {
-            let lat = |k| self.project(target, k).0;
-            u8::from((lat(w1) - lat(w0)).abs() > 0.5 * p.lane_width_m)
+                .count() as u8;
         }
+        let half_lane = 0.5 * p.lane_width_m;
+        if self.heading.is_none() {
+            return u8::from((target.x[b] - target.x[a]).abs() > half_lane);
+        }
+        let heading = |i: usize| {
+            if target.heading.is_empty() {
+                motion_heading(target, i, p)
+            } else {
+                target.heading[i] as f64
+            }
+        };
+        let (ha, hb) = (heading(a), heading(b));
+        let turn = (hb - ha).sin().atan2((hb - ha).cos());
+        if turn.abs() > 15f64.to_radians() {
+            return 0;
+        }
+        let h = ha + 0.5 * turn;
+        let (dx, dy) = (target.x[b] - target.x[a], target.y[b] - target.y[a]);
+        u8::from((dx * h.sin() - dy * h.cos()).abs() > half_lane)
     }
 }
 

@@ -49,9 +49,8 @@ pub struct Summary {
     /// Target longitudinal-speed change rate at the current step (m/s²).
     pub acceleration_mps2: SceneStats,
     /// Share of scenes whose target changes lane within its 8 s window: lane-id changes
-    /// where lanes are recorded; otherwise a lateral displacement over the window of more
-    /// than half a lane width in the target's current heading frame, which also counts
-    /// curves and turns (an upper bound on urban map data).
+    /// where lanes are recorded; otherwise a sideways displacement of more than half a
+    /// lane width (in a map frame across the target's mean heading, turns excluded).
     pub lane_change_share: f64,
 }
 
