@@ -304,3 +304,36 @@ fn interaction_cases_are_kept_apart() {
         assert_eq!(cases.len(), 1);
     }
 }
+
+/// The DOT portal export of a recording (25 columns, shuffled rows) gives exactly the
+/// scenes of the classic text file it came from.
+#[test]
+fn dot_export_and_classic_text_give_identical_scenes() {
+    let d = tempfile::tempdir().unwrap();
+    let sim = grtp::sim::simulate("us-dense", 1.0, 2, d.path(), false).unwrap();
+    let text = std::fs::read_to_string(&sim.files[0]).unwrap();
+    let mut rows: Vec<String> = text
+        .lines()
+        .map(|l| {
+            let f: Vec<&str> = l.split_whitespace().collect();
+            format!("{},,,,,,,{},us-101", f[..14].join(","), f[14..].join(","))
+        })
+        .collect();
+    let n = rows.len();
+    for i in 0..n {
+        rows.swap(i, (i * 7919 + 17) % n);
+    }
+    let csv = d.path().join("export.csv");
+    let header = "Vehicle_ID,Frame_ID,Total_Frames,Global_Time,Local_X,Local_Y,Global_X,Global_Y,v_Length,v_Width,v_Class,v_Vel,v_Acc,Lane_ID,O_Zone,D_Zone,Int_ID,Section_ID,Direction,Movement,Preceding,Following,Space_Headway,Time_Headway,Location";
+    std::fs::write(&csv, format!("{header}\n{}\n", rows.join("\n"))).unwrap();
+    let classic = data::ngsim::read(&sim.files[0], None).unwrap();
+    let export = data::ngsim::read(&csv, Some("us-101")).unwrap();
+    assert_eq!(classic.rows, export.rows);
+    let p = SceneParams::default();
+    let (a, b) = (
+        extract(&classic, 0, &p).unwrap(),
+        extract(&export, 0, &p).unwrap(),
+    );
+    assert!(a.len() > 1000);
+    assert_eq!(a, b);
+}
