@@ -5,9 +5,12 @@
 //! [`sim`] is a built-in traffic simulator that writes the raw formats.
 
 pub mod atomic;
+pub mod baseline;
 pub mod data;
 pub mod ingest;
+pub mod metrics;
 pub mod numeric;
+pub mod predictor;
 pub mod scenes;
 pub mod sim;
 pub mod store;

@@ -5,6 +5,9 @@ use clap::{Args, Parser, Subcommand};
 use grtp::data::columns::{ColumnMap, CsvOptions, Units};
 use grtp::data::CoordFrame;
 use grtp::ingest::{ingest, Format, ReaderOptions};
+use grtp::predictor::model::{ModelConfig, Pooling};
+use grtp::predictor::training::TrainOptions;
+use grtp::predictor::{self, DeviceChoice};
 use grtp::scenes::SceneParams;
 use grtp::store;
 use std::path::PathBuf;
@@ -31,6 +34,109 @@ enum Command {
     Inspect(InspectArgs),
     /// Simulate, ingest and inspect the five built-in presets (the demo).
     Demo(DemoArgs),
+    /// Train the task model on the training splits of one or more tasks.
+    Train(Box<TrainArgs>),
+    /// Test-split RMSE (m) at 1–5 s, ADE and FDE of a trained model on a task.
+    Evaluate(EvaluateArgs),
+    /// Write a trained model's test-split predictions (safetensors, metres).
+    Predict(PredictArgs),
+    /// Baselines on a task's test split.
+    Baseline {
+        #[command(subcommand)]
+        which: BaselineCommand,
+    },
+}
+
+#[derive(Subcommand)]
+enum BaselineCommand {
+    /// Constant-velocity Kalman filter (the CV baseline of the CS-LSTM paper).
+    Cv(BaselineArgs),
+}
+
+#[derive(Args)]
+struct DeviceArgs {
+    /// Compute device.
+    #[arg(long, value_enum, default_value = "auto")]
+    device: DeviceChoice,
+    /// CPU threads for libtorch (0: its default, all cores).
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
+}
+
+#[derive(Args)]
+struct TrainArgs {
+    /// Task directory to train on (repeat for joint training).
+    #[arg(long = "task", required = true)]
+    tasks: Vec<PathBuf>,
+    /// Model directory to write (resumed when it holds an unfinished run).
+    #[arg(long)]
+    out: PathBuf,
+    /// Model size: small (32/64/32/128) or large (64/256/64/256).
+    #[arg(long, default_value = "small")]
+    preset: String,
+    /// Neighbour pooling.
+    #[arg(long, value_enum, default_value = "mean")]
+    pooling: Pooling,
+    /// Most epochs.
+    #[arg(long, default_value_t = 20)]
+    epochs: usize,
+    /// Scenes per batch.
+    #[arg(long, default_value_t = 128)]
+    batch_size: usize,
+    /// Adam learning rate.
+    #[arg(long, default_value_t = 1e-3)]
+    lr: f64,
+    /// Gradient-norm clip.
+    #[arg(long, default_value_t = 10.0)]
+    clip: f64,
+    /// Early stopping: epochs without a better validation RMSE.
+    #[arg(long, default_value_t = 3)]
+    patience: usize,
+    /// Seed of initialisation and batch order.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    #[command(flatten)]
+    device: DeviceArgs,
+}
+
+#[derive(Args)]
+struct EvaluateArgs {
+    /// Model directory.
+    #[arg(long)]
+    model: PathBuf,
+    /// Task directory.
+    #[arg(long)]
+    task: PathBuf,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    device: DeviceArgs,
+}
+
+#[derive(Args)]
+struct PredictArgs {
+    /// Model directory.
+    #[arg(long)]
+    model: PathBuf,
+    /// Task directory.
+    #[arg(long)]
+    task: PathBuf,
+    /// Output file (safetensors).
+    #[arg(long)]
+    out: PathBuf,
+    #[command(flatten)]
+    device: DeviceArgs,
+}
+
+#[derive(Args)]
+struct BaselineArgs {
+    /// Task directory.
+    #[arg(long)]
+    task: PathBuf,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -190,7 +296,73 @@ fn run(cli: Cli) -> Result<()> {
         Command::Ingest(a) => run_ingest(*a, cli.quiet),
         Command::Inspect(a) => run_inspect(&a.task, a.json),
         Command::Demo(a) => run_demo(a, cli.quiet),
+        Command::Train(a) => run_train(*a, cli.quiet),
+        Command::Evaluate(a) => {
+            let device = predictor::device(a.device.device, a.device.threads)?;
+            let (_vs, model, _card) = predictor::checkpoint::load_model(&a.model, device)?;
+            let task = store::read_task(&a.task)?;
+            let report = predictor::inference::evaluate(&model, &task, device)?;
+            print_report(&report, a.json)
+        }
+        Command::Predict(a) => {
+            let device = predictor::device(a.device.device, a.device.threads)?;
+            let (_vs, model, _card) = predictor::checkpoint::load_model(&a.model, device)?;
+            let task = store::read_task(&a.task)?;
+            let n = predictor::inference::predict(&model, &task, device, &a.out)?;
+            println!("{n} test scenes predicted → {}", a.out.display());
+            Ok(())
+        }
+        Command::Baseline {
+            which: BaselineCommand::Cv(a),
+        } => {
+            let task = store::read_task(&a.task)?;
+            let report =
+                grtp::baseline::evaluate(&task, grtp::scenes::Split::Test, &Default::default())?;
+            print_report(&report, a.json)
+        }
     }
+}
+
+fn print_report(report: &grtp::metrics::ErrorReport, json: bool) -> Result<()> {
+    if json {
+        println!("{}", serde_json::to_string_pretty(report)?);
+    } else {
+        print!("{}", report.markdown_table());
+    }
+    Ok(())
+}
+
+fn run_train(a: TrainArgs, quiet: bool) -> Result<()> {
+    let device = predictor::device(a.device.device, a.device.threads)?;
+    let tasks = a
+        .tasks
+        .iter()
+        .map(|t| store::read_task(t))
+        .collect::<Result<Vec<_>>>()?;
+    let model = ModelConfig {
+        pooling: a.pooling,
+        ..ModelConfig::preset(&a.preset)?
+    };
+    let opts = TrainOptions {
+        model,
+        epochs: a.epochs,
+        batch_size: a.batch_size,
+        learning_rate: a.lr,
+        clip_norm: a.clip,
+        patience: a.patience,
+        seed: a.seed,
+    };
+    let card = predictor::training::train(&tasks, &a.out, &opts, device, quiet)?;
+    let v = card.validation.as_ref();
+    println!(
+        "{}: best epoch {} of {}, validation RMSE at 5 s {:.3} m → {}",
+        a.out.display(),
+        card.epoch,
+        card.log.len(),
+        v.and_then(|r| r.rmse_m.last().copied()).unwrap_or(f64::NAN),
+        a.out.display()
+    );
+    Ok(())
 }
 
 fn scene_params(a: &SceneArgs) -> SceneParams {

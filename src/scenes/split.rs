@@ -17,6 +17,15 @@ pub enum Split {
 impl Split {
     /// All splits in store order.
     pub const ALL: [Split; 3] = [Split::Train, Split::Val, Split::Test];
+
+    /// Lower-case name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Split::Train => "train",
+            Split::Val => "val",
+            Split::Test => "test",
+        }
+    }
 }
 
 /// Assigns every vehicle of `rec` to a split, per neighbourhood group, by the rank of

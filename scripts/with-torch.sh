@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# Runs a command with libtorch set up for the `tch` crate (tch 0.26 needs libtorch 2.13.0).
+#
+#   scripts/with-torch.sh cargo test --release
+#
+# libtorch comes from, in order: $LIBTORCH (an unpacked libtorch 2.13.0); a Python whose
+# torch is 2.13.0 ($GRTP_PYTHON, else .venv/bin/python, else python3); or, when none has
+# it, torch==2.13.0 installed from PyPI into the project-local .venv (about 5 GB, once).
+set -euo pipefail
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+want="2.13.0"
+
+torch_version() { "$1" -c "import torch; print(torch.__version__.split('+')[0])" 2>/dev/null || true; }
+
+if [ -n "${LIBTORCH:-}" ]; then
+  lib="$LIBTORCH/lib"
+else
+  py=""
+  for cand in "${GRTP_PYTHON:-}" "$root/.venv/bin/python" python3; do
+    [ -n "$cand" ] && command -v "$cand" >/dev/null 2>&1 || continue
+    if [ "$(torch_version "$cand")" = "$want" ]; then py="$cand"; break; fi
+  done
+  if [ -z "$py" ]; then
+    echo "with-torch: installing torch==$want into $root/.venv (once; about 5 GB)" >&2
+    [ -x "$root/.venv/bin/python" ] || python3 -m venv "$root/.venv"
+    "$root/.venv/bin/pip" install --quiet "torch==$want"
+    py="$root/.venv/bin/python"
+  fi
+  export PATH="$(dirname "$py"):$PATH"
+  export LIBTORCH_USE_PYTORCH=1
+  lib="$("$py" -c "import os, torch; print(os.path.join(os.path.dirname(torch.__file__), 'lib'))")"
+fi
+export LD_LIBRARY_PATH="$lib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
+exec "$@"

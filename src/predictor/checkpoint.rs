@@ -1,0 +1,227 @@
+//! Model directories: `model.safetensors` + `model.json` (the best epoch's weights and
+//! model card), `last.safetensors` + `last-adam.safetensors` + `state.json` (the last
+//! epoch, for resuming). Every file is written atomically.
+
+use super::model::{ModelConfig, TaskModel};
+use super::training::{EpochLog, TrainOptions};
+use super::Adam;
+use crate::metrics::ErrorReport;
+use crate::store::Task;
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use tch::{nn::VarStore, Device};
+
+/// Best weights.
+pub const MODEL_FILE: &str = "model.safetensors";
+/// Model card of the best weights.
+pub const CARD_FILE: &str = "model.json";
+const LAST_FILE: &str = "last.safetensors";
+const ADAM_FILE: &str = "last-adam.safetensors";
+const STATE_FILE: &str = "state.json";
+
+/// The data a model was trained on, by task name and tensor hash.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct TaskRef {
+    /// Task name.
+    pub name: String,
+    /// BLAKE3 hash of its tensor file.
+    pub tensors_blake3: String,
+    /// Training scenes.
+    pub train_scenes: u64,
+}
+
+impl TaskRef {
+    /// Reference to `task`.
+    pub fn of(task: &Task) -> TaskRef {
+        TaskRef {
+            name: task.manifest.name.clone(),
+            tensors_blake3: task.manifest.tensors_blake3.clone(),
+            train_scenes: task.manifest.counts.train,
+        }
+    }
+}
+
+/// What a model is: configuration, data, training settings and validation metrics.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct ModelCard {
+    /// grtp version that trained it.
+    pub created_by: String,
+    /// Model widths.
+    pub config: ModelConfig,
+    /// Training settings.
+    pub options: TrainOptions,
+    /// Training data.
+    pub data: Vec<TaskRef>,
+    /// Epoch of these weights.
+    pub epoch: usize,
+    /// Validation errors of these weights.
+    pub validation: Option<ErrorReport>,
+    /// Every epoch so far.
+    pub log: Vec<EpochLog>,
+}
+
+impl ModelCard {
+    /// The card after the last epoch of `log`; `validation` is that epoch's report.
+    pub fn new(
+        opts: &TrainOptions,
+        data: &[TaskRef],
+        log: &[EpochLog],
+        validation: Option<&ErrorReport>,
+    ) -> ModelCard {
+        ModelCard {
+            created_by: format!("grtp {}", env!("CARGO_PKG_VERSION")),
+            config: opts.model,
+            options: opts.clone(),
+            data: data.to_vec(),
+            epoch: log.len(),
+            validation: validation.cloned(),
+            log: log.to_vec(),
+        }
+    }
+}
+
+/// Progress of a run, for resuming.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RunState {
+    /// Training settings.
+    pub options: TrainOptions,
+    /// Training data.
+    pub data: Vec<TaskRef>,
+    /// Every finished epoch.
+    pub log: Vec<EpochLog>,
+}
+
+/// What one epoch's checkpoint writes.
+pub struct Checkpoint<'a> {
+    /// Weights.
+    pub vs: &'a VarStore,
+    /// Optimiser state.
+    pub adam: &'a Adam,
+    /// Card of this epoch.
+    pub card: &'a ModelCard,
+    /// Whether this epoch is the best so far.
+    pub best: bool,
+}
+
+fn temp(dir: &Path, name: &str) -> PathBuf {
+    dir.join(format!(".{}.{name}", std::process::id()))
+}
+
+fn save_weights(vs: &VarStore, path: &Path) -> Result<()> {
+    let dir = path.parent().unwrap_or(Path::new("."));
+    let tmp = temp(
+        dir,
+        path.file_name()
+            .unwrap_or_default()
+            .to_str()
+            .unwrap_or("weights.safetensors"),
+    );
+    vs.save(&tmp)
+        .with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
+}
+
+fn save_json<T: Serialize>(value: &T, path: &Path) -> Result<()> {
+    crate::atomic::write_file(path, &serde_json::to_vec_pretty(value)?)
+}
+
+/// Writes the last-epoch files and, when it is the best, the model files.
+pub fn save(out: &Path, c: &Checkpoint) -> Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    save_weights(c.vs, &out.join(LAST_FILE))?;
+    let tmp = temp(out, ADAM_FILE);
+    c.adam.save(&tmp)?;
+    std::fs::rename(&tmp, out.join(ADAM_FILE))
+        .with_context(|| format!("cannot write {}", out.display()))?;
+    if c.best {
+        save_weights(c.vs, &out.join(MODEL_FILE))?;
+        save_json(c.card, &out.join(CARD_FILE))?;
+    } else if let Ok(mut card) = read_card(out) {
+        // The best weights stay; their card gains the new log lines.
+        card.log = c.card.log.clone();
+        save_json(&card, &out.join(CARD_FILE))?;
+    }
+    let state = RunState {
+        options: c.card.options.clone(),
+        data: c.card.data.clone(),
+        log: c.card.log.clone(),
+    };
+    save_json(&state, &out.join(STATE_FILE))
+}
+
+/// The state of an earlier run in `out` with the same settings and data, or None when
+/// `out` holds no run; an error when it holds a run of other settings or data.
+pub fn resume_state(out: &Path, opts: &TrainOptions, data: &[TaskRef]) -> Result<Option<RunState>> {
+    let path = out.join(STATE_FILE);
+    if !path.exists() {
+        if out.join(CARD_FILE).exists() {
+            bail!(
+                "{}: holds a model without resume state; choose another --out",
+                out.display()
+            );
+        }
+        return Ok(None);
+    }
+    let state: RunState = serde_json::from_slice(&std::fs::read(&path)?)
+        .with_context(|| format!("{}: damaged resume state", path.display()))?;
+    if state.data != data {
+        bail!(
+            "{} was trained on other data ({}); choose another --out",
+            out.display(),
+            state
+                .data
+                .iter()
+                .map(|d| d.name.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    let same = TrainOptions {
+        epochs: opts.epochs,
+        ..state.options.clone()
+    } == *opts;
+    if !same {
+        bail!(
+            "{} was trained with other settings (see its state.json); choose another --out",
+            out.display()
+        );
+    }
+    Ok(Some(state))
+}
+
+/// Loads the last-epoch weights and optimiser state of `out`.
+pub fn load_last(out: &Path, vs: &mut VarStore, adam: &mut Adam) -> Result<()> {
+    let last = out.join(LAST_FILE);
+    vs.load(&last)
+        .with_context(|| format!("{}: cannot load the last checkpoint", last.display()))?;
+    adam.load(&out.join(ADAM_FILE))
+}
+
+/// Reads the model card of `dir`.
+pub fn read_card(dir: &Path) -> Result<ModelCard> {
+    let path = dir.join(CARD_FILE);
+    let bytes = std::fs::read(&path).with_context(|| {
+        format!(
+            "{}: no model card; is this a model made by `grtp train`?",
+            path.display()
+        )
+    })?;
+    serde_json::from_slice(&bytes)
+        .with_context(|| format!("{}: not a valid model card", path.display()))
+}
+
+/// Loads the best model of `dir` onto `device`.
+pub fn load_model(dir: &Path, device: Device) -> Result<(VarStore, TaskModel, ModelCard)> {
+    let card = read_card(dir)?;
+    let mut vs = VarStore::new(device);
+    let model = TaskModel::new(&vs.root(), card.config);
+    let weights = dir.join(MODEL_FILE);
+    vs.load(&weights).map_err(|e| {
+        anyhow::anyhow!(
+            "{}: cannot load the weights ({e}); the file is missing, truncated or from another model config",
+            weights.display()
+        )
+    })?;
+    Ok((vs, model, card))
+}

@@ -1,0 +1,41 @@
+//! The trajectory predictor on libtorch (`tch`): normalised samples gathered from the
+//! task store ([`data`]), the task model ([`model`]), training with exact resume
+//! ([`training`], [`checkpoint`]) and evaluation / prediction ([`inference`]).
+
+mod adam;
+pub mod checkpoint;
+pub mod data;
+pub mod inference;
+pub mod model;
+pub mod training;
+
+pub use adam::Adam;
+
+use anyhow::{bail, Result};
+use tch::Device;
+
+/// Compute device choice of the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DeviceChoice {
+    /// CUDA when libtorch sees a GPU, else CPU.
+    Auto,
+    /// CPU.
+    Cpu,
+    /// The first CUDA GPU; an error when there is none.
+    Cuda,
+}
+
+/// The device for `choice`, with `threads` CPU threads for libtorch (0 = its default).
+pub fn device(choice: DeviceChoice, threads: usize) -> Result<Device> {
+    if threads > 0 {
+        tch::set_num_threads(threads as i32);
+    }
+    Ok(match choice {
+        DeviceChoice::Cpu => Device::Cpu,
+        DeviceChoice::Auto => Device::cuda_if_available(),
+        DeviceChoice::Cuda if tch::Cuda::is_available() => Device::Cuda(0),
+        DeviceChoice::Cuda => {
+            bail!("--device cuda: libtorch sees no CUDA GPU here (use --device cpu or auto)")
+        }
+    })
+}

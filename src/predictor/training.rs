@@ -1,0 +1,225 @@
+//! `grtp train`: Adam with gradient clipping over shuffled batches, validation RMSE in
+//! metres after every epoch, early stopping, the best checkpoint kept, and exact resume
+//! from the last one.
+
+use super::checkpoint::{self, Checkpoint, ModelCard, TaskRef};
+use super::data::{Batch, Samples};
+use super::model::{ModelConfig, TaskModel};
+use super::Adam;
+use crate::metrics::{ErrorReport, HorizonErrors};
+use crate::scenes::Split;
+use crate::store::Task;
+use anyhow::{bail, ensure, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use tch::{nn::VarStore, Device, Tensor};
+
+/// Training settings; all of them are recorded in the model card.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct TrainOptions {
+    /// Model widths.
+    pub model: ModelConfig,
+    /// Most epochs.
+    pub epochs: usize,
+    /// Scenes per batch.
+    pub batch_size: usize,
+    /// Adam learning rate.
+    pub learning_rate: f64,
+    /// Global gradient-norm limit.
+    pub clip_norm: f64,
+    /// Stop after this many epochs without a better validation RMSE.
+    pub patience: usize,
+    /// Seed of the initialisation and of the batch order.
+    pub seed: u64,
+}
+
+/// One line of the training log.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EpochLog {
+    /// Epoch number (1-based).
+    pub epoch: usize,
+    /// Mean training loss (MSE in normalised units).
+    pub train_loss: f64,
+    /// Validation RMSE averaged over the future steps (m).
+    pub val_rmse_m: f64,
+    /// Validation RMSE at 1–5 s (m).
+    pub val_rmse_at_m: Vec<f64>,
+    /// Seconds the epoch took.
+    pub seconds: f64,
+    /// Whether this epoch is the best so far.
+    pub best: bool,
+}
+
+/// Errors per horizon of `model` on `samples`, in metres.
+pub fn errors(
+    model: &TaskModel,
+    samples: &Samples,
+    device: Device,
+    batch_size: usize,
+) -> Result<HorizonErrors> {
+    let steps = model.config.future as usize;
+    let mut errors = HorizonErrors::new(steps);
+    let ids: Vec<i64> = (0..samples.len() as i64).collect();
+    tch::no_grad(|| -> Result<()> {
+        for chunk in ids.chunks(batch_size.max(1)) {
+            let b = samples.batch(chunk, device);
+            let scale = b.scale.unsqueeze(1);
+            let pred = (model.forward(&b.hist, &b.nbrs, &b.owner) * &scale).to_device(Device::Cpu);
+            let truth = (&b.fut * &scale).to_device(Device::Cpu);
+            let (p, t) = (
+                Vec::<f32>::try_from(pred.flatten(0, -1))?,
+                Vec::<f32>::try_from(truth.flatten(0, -1))?,
+            );
+            for (p, t) in p.chunks(steps * 2).zip(t.chunks(steps * 2)) {
+                errors.add(p, t)?;
+            }
+        }
+        Ok(())
+    })?;
+    Ok(errors)
+}
+
+fn loss(model: &TaskModel, b: &Batch) -> Tensor {
+    let pred = model.forward(&b.hist, &b.nbrs, &b.owner);
+    (pred - &b.fut)
+        .square()
+        .sum_dim_intlist([2i64].as_slice(), false, tch::Kind::Float)
+        .mean(tch::Kind::Float)
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
+/// Trains on the training splits of `tasks` (validating on their validation splits)
+/// into the model directory `out`, resuming when `out` holds an unfinished run of the
+/// same settings and data.
+pub fn train(
+    tasks: &[Task],
+    out: &Path,
+    opts: &TrainOptions,
+    device: Device,
+    quiet: bool,
+) -> Result<ModelCard> {
+    ensure!(!tasks.is_empty(), "no task given (use --task TASK)");
+    ensure!(
+        opts.batch_size >= 1 && opts.epochs >= 1,
+        "--batch-size and --epochs must be at least 1"
+    );
+    let refs: Vec<&Task> = tasks.iter().collect();
+    let train = Samples::from_tasks(&refs, Split::Train)?;
+    let val = Samples::from_tasks(&refs, Split::Val)?;
+    let names = tasks
+        .iter()
+        .map(|t| t.manifest.name.as_str())
+        .collect::<Vec<_>>()
+        .join(", ");
+    ensure!(!train.is_empty(), "task(s) {names} have no training scenes");
+    ensure!(
+        !val.is_empty(),
+        "task(s) {names} have no validation scenes (needed for early stopping)"
+    );
+    let data: Vec<TaskRef> = tasks.iter().map(TaskRef::of).collect();
+
+    tch::manual_seed(opts.seed as i64);
+    let mut vs = VarStore::new(device);
+    let model = TaskModel::new(&vs.root(), opts.model);
+    let mut adam = Adam::new(&vs, opts.learning_rate);
+    let mut log: Vec<EpochLog> = Vec::new();
+    if let Some(state) = checkpoint::resume_state(out, opts, &data)? {
+        checkpoint::load_last(out, &mut vs, &mut adam)?;
+        log = state.log;
+        if !quiet {
+            eprintln!("resuming {} after epoch {}", out.display(), log.len());
+        }
+    }
+    let mut best = log
+        .iter()
+        .filter(|l| l.best)
+        .map(|l| l.val_rmse_m)
+        .fold(f64::INFINITY, f64::min);
+    let since_best = |log: &[EpochLog]| log.iter().rev().take_while(|l| !l.best).count();
+
+    let batches = train.len().div_ceil(opts.batch_size);
+    while log.len() < opts.epochs && since_best(&log) < opts.patience.max(1) {
+        let epoch = log.len() + 1;
+        let started = std::time::Instant::now();
+        let bar = if quiet {
+            ProgressBar::hidden()
+        } else {
+            ProgressBar::new(batches as u64).with_style(
+                ProgressStyle::with_template("epoch {prefix} [{bar:30}] {pos}/{len} {msg} ({eta})")
+                    .expect("valid template")
+                    .progress_chars("=> "),
+            )
+        };
+        bar.set_prefix(format!("{epoch}/{}", opts.epochs));
+        // The batch order depends only on (seed, epoch): a resumed run sees the same.
+        let mut order: Vec<i64> = (0..train.len() as i64).collect();
+        order.shuffle(&mut rand_chacha::ChaCha8Rng::seed_from_u64(
+            opts.seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
+        ));
+        let mut losses = Vec::with_capacity(batches);
+        for ids in order.chunks(opts.batch_size) {
+            let b = train.batch(ids, device);
+            let l = loss(&model, &b);
+            let value = l.double_value(&[]);
+            if !value.is_finite() {
+                bar.finish_and_clear();
+                bail!(
+                    "training diverged: loss is {value} in epoch {epoch}; the last good checkpoint is kept in {} \
+                     (try a lower --lr)",
+                    out.display()
+                );
+            }
+            adam.zero_grad();
+            l.backward();
+            adam.clip_grad_norm(opts.clip_norm);
+            adam.step();
+            losses.push(value);
+            if losses.len() % 20 == 0 {
+                bar.set_message(format!("loss {:.4}", mean(&losses[losses.len() - 20..])));
+            }
+            bar.inc(1);
+        }
+        bar.finish_and_clear();
+        let report: ErrorReport = errors(&model, &val, device, 1024)?.report(5.0);
+        let val_rmse = mean(&report.rmse_per_step_m);
+        let is_best = val_rmse < best;
+        if is_best {
+            best = val_rmse;
+        }
+        log.push(EpochLog {
+            epoch,
+            train_loss: mean(&losses),
+            val_rmse_m: val_rmse,
+            val_rmse_at_m: report.rmse_m.clone(),
+            seconds: started.elapsed().as_secs_f64(),
+            best: is_best,
+        });
+        let card = ModelCard::new(opts, &data, &log, is_best.then_some(&report));
+        checkpoint::save(
+            out,
+            &Checkpoint {
+                vs: &vs,
+                adam: &adam,
+                card: &card,
+                best: is_best,
+            },
+        )?;
+        if !quiet {
+            let l = log.last().unwrap();
+            eprintln!(
+                "epoch {epoch}: train loss {:.4}, val RMSE {:.3} m (5 s: {:.3} m){}",
+                l.train_loss,
+                l.val_rmse_m,
+                l.val_rmse_at_m.last().copied().unwrap_or(f64::NAN),
+                if is_best { ", best" } else { "" }
+            );
+        }
+    }
+    checkpoint::read_card(out)
+}
