@@ -11,6 +11,7 @@ pub mod ingest;
 pub mod metrics;
 pub mod numeric;
 pub mod predictor;
+pub mod report;
 pub mod scenes;
 pub mod sim;
 pub mod store;

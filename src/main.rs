@@ -40,6 +40,8 @@ enum Command {
     Evaluate(EvaluateArgs),
     /// Write a trained model's test-split predictions (safetensors, metres).
     Predict(PredictArgs),
+    /// Draw a model's predictions of a few test scenes to a PNG (and JSON beside it).
+    Plot(PlotArgs),
     /// Baselines on a task's test split.
     Baseline {
         #[command(subcommand)]
@@ -125,6 +127,24 @@ struct PredictArgs {
     /// Output file (safetensors).
     #[arg(long)]
     out: PathBuf,
+    #[command(flatten)]
+    device: DeviceArgs,
+}
+
+#[derive(Args)]
+struct PlotArgs {
+    /// Model directory.
+    #[arg(long)]
+    model: PathBuf,
+    /// Task directory.
+    #[arg(long)]
+    task: PathBuf,
+    /// Output PNG.
+    #[arg(long)]
+    out: PathBuf,
+    /// Scenes to draw (1–12), spread evenly over the test split.
+    #[arg(long, default_value_t = 6)]
+    scenes: usize,
     #[command(flatten)]
     device: DeviceArgs,
 }
@@ -310,6 +330,21 @@ fn run(cli: Cli) -> Result<()> {
             let task = store::read_task(&a.task)?;
             let n = predictor::inference::predict(&model, &task, device, &a.out)?;
             println!("{n} test scenes predicted → {}", a.out.display());
+            Ok(())
+        }
+        Command::Plot(a) => {
+            let device = predictor::device(a.device.device, a.device.threads)?;
+            let (_vs, model, _card) = predictor::checkpoint::load_model(&a.model, device)?;
+            let task = store::read_task(&a.task)?;
+            let drawn = grtp::report::plot::predictions(&model, &task, device, a.scenes, &a.out)?;
+            let json = a.out.with_extension("json");
+            grtp::atomic::write_file(&json, &serde_json::to_vec_pretty(&drawn)?)?;
+            println!(
+                "{} scenes drawn → {} ({})",
+                drawn.len(),
+                a.out.display(),
+                json.display()
+            );
             Ok(())
         }
         Command::Baseline {
