@@ -203,6 +203,31 @@ fn training_is_deterministic_and_resumes_exactly() {
     let shape = |n: &str| p.iter().find(|(k, _)| k == n).unwrap().1.size();
     assert_eq!(shape("pred"), vec![t.manifest.counts.test as i64, 25, 2]);
     assert_eq!(shape("pred"), shape("truth"));
+    // A figure of four scenes, with its JSON beside it.
+    let png = d.path().join("scenes.png");
+    let out = common::grtp(&[
+        "plot",
+        "--device",
+        "cpu",
+        "--scenes",
+        "4",
+        "--model",
+        a.to_str().unwrap(),
+        "--task",
+        tdir.to_str().unwrap(),
+        "--out",
+        png.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(&std::fs::read(&png).unwrap()[..4], b"\x89PNG");
+    let drawn: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(png.with_extension("json")).unwrap()).unwrap();
+    assert_eq!(drawn.as_array().unwrap().len(), 4);
+    assert!(drawn[0]["model_fde_m"].as_f64().unwrap() >= 0.0);
 }
 
 #[test]

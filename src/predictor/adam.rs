@@ -84,16 +84,20 @@ impl Adam {
         let (b1, b2) = (self.beta1, self.beta2);
         let (c1, c2) = (1.0 - b1.powi(t), 1.0 - b2.powi(t));
         let (lr, eps) = (self.lr, self.eps);
+        let (step_size, c2_sqrt) = (lr / c1, c2.sqrt());
         tch::no_grad(|| {
             for (_, v, m, s) in &mut self.slots {
                 let g = v.grad();
                 if !g.defined() {
                     continue;
                 }
-                let _ = m.g_mul_scalar_(b1).g_add_(&(&g * (1.0 - b1)));
-                let _ = s.g_mul_scalar_(b2).g_add_(&(&g * &g * (1.0 - b2)));
-                let denom = (&*s / c2).sqrt() + eps;
-                let _ = v.g_sub_(&(&*m / c1 / denom * lr));
+                // In place, as PyTorch's single-tensor Adam: m ← β1 m + (1−β1) g,
+                // s ← β2 s + (1−β2) g², v ← v − lr/c1 · m / (√(s/c2) + ε).
+                let _ = m.lerp_(&g, 1.0 - b1);
+                let _ = s.g_mul_scalar_(b2).addcmul_(&(&g * (1.0 - b2)), &g);
+                let mut denom = s.sqrt();
+                let _ = denom.g_div_scalar_(c2_sqrt).g_add_scalar_(eps);
+                let _ = v.addcdiv_(&(&*m * -step_size), &denom);
             }
         });
     }
