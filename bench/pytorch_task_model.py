@@ -1,6 +1,6 @@
 """The grtp task model in PyTorch, timed the way `cargo bench --bench predictor` times
 grtp: training steps/s (forward + MSE + backward + clip 10 + Adam) at a given batch
-size, and inference scenes/s, on synthetic tensors of the same shapes.
+size, and inference scenes/s (f32 and bfloat16), on synthetic tensors of the same shapes.
 
 Usage: python bench/pytorch_task_model.py --threads 2 --batch 128 --neighbours 3.3
 Prints one JSON line.
@@ -31,8 +31,8 @@ class TaskModel(nn.Module):
         dynamics = self.act(self.dynamics(h[0]))
         rel = (hist.index_select(0, owner) - nbrs).reshape(nbrs.shape[0], -1)
         codes = self.act(self.neighbour(rel))
-        counts = torch.zeros(b, 1).index_add(0, owner, torch.ones(codes.shape[0], 1)).clamp_min(1.0)
-        pooled = torch.zeros(b, codes.shape[1]).index_add(0, owner, codes) / counts
+        counts = torch.zeros(b, 1, dtype=codes.dtype).index_add(0, owner, torch.ones(codes.shape[0], 1, dtype=codes.dtype)).clamp_min(1.0)
+        pooled = torch.zeros(b, codes.shape[1], dtype=codes.dtype).index_add(0, owner, codes) / counts
         code = torch.cat([dynamics, self.act(self.dynamics(pooled))], 1)
         out, _ = self.decoder(code.unsqueeze(1).expand(b, self.fut, code.shape[1]).contiguous())
         return self.output(out)
@@ -81,15 +81,23 @@ def main():
 
     chunk = 4096
     infer = [synthetic(chunk, a.neighbours, gen) for _ in range(4)]
-    with torch.no_grad():
-        model(*infer[0][:3])
-        t = time.perf_counter()
-        done = 0
-        while done < a.infer_scenes:
-            model(*infer[(done // chunk) % 4][:3])
-            done += chunk
-        scenes_s = done / (time.perf_counter() - t)
+
+    def scenes_per_s(dtype):
+        m = model.to(dtype)
+        batches = [(h.to(dtype), n.to(dtype), o) for h, n, o, _ in infer]
+        with torch.no_grad():
+            m(*batches[0])
+            t = time.perf_counter()
+            done = 0
+            while done < a.infer_scenes:
+                m(*batches[(done // chunk) % 4])
+                done += chunk
+            return done / (time.perf_counter() - t)
+
+    scenes_s = scenes_per_s(torch.float32)
+    scenes_bf16 = scenes_per_s(torch.bfloat16)
     print(json.dumps({"train_steps_per_s": train_steps, "inference_scenes_per_s": scenes_s,
+                      "inference_bf16_scenes_per_s": scenes_bf16,
                       "torch": torch.__version__, "threads": a.threads}))
 
 

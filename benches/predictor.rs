@@ -40,7 +40,7 @@ fn main() -> anyhow::Result<()> {
     );
 
     tch::manual_seed(1);
-    let vs = VarStore::new(Device::Cpu);
+    let mut vs = VarStore::new(Device::Cpu);
     let model = TaskModel::new(&vs.root(), ModelConfig::preset("small")?);
     let mut adam = Adam::new(&vs, 1e-3);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
@@ -77,17 +77,22 @@ fn main() -> anyhow::Result<()> {
     let chunk = 4096usize;
     let ids: Vec<i64> = (0..chunk as i64).map(|i| i % train.len() as i64).collect();
     let batches: Vec<_> = (0..4).map(|_| train.batch(&ids, Device::Cpu)).collect();
-    let grtp_infer = tch::no_grad(|| {
-        let _ = model.forward(&batches[0].hist, &batches[0].nbrs, &batches[0].owner);
-        let t = Instant::now();
-        let mut done = 0;
-        while done < 65536 {
-            let b = &batches[(done / chunk) % 4];
-            let _ = model.forward(&b.hist, &b.nbrs, &b.owner);
-            done += chunk;
-        }
-        done as f64 / t.elapsed().as_secs_f64()
-    });
+    let infer = |model: &TaskModel| {
+        tch::no_grad(|| {
+            let _ = model.forward(&batches[0].hist, &batches[0].nbrs, &batches[0].owner);
+            let t = Instant::now();
+            let mut done = 0;
+            while done < 65536 {
+                let b = &batches[(done / chunk) % 4];
+                let _ = model.forward(&b.hist, &b.nbrs, &b.owner);
+                done += chunk;
+            }
+            done as f64 / t.elapsed().as_secs_f64()
+        })
+    };
+    let grtp_infer = infer(&model);
+    vs.bfloat16();
+    let grtp_infer_bf16 = infer(&model);
 
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/bench/pytorch_task_model.py");
     let py = std::env::var("GRTP_PYTHON").unwrap_or_else(|_| "python3".into());
@@ -103,19 +108,24 @@ fn main() -> anyhow::Result<()> {
         ])
         .output()?;
     println!();
-    println!("| task model (small preset), {threads} threads | training steps/s (batch {batch}) | inference scenes/s |");
-    println!("|---|---:|---:|");
-    println!(
-        "| grtp (tch, batches gathered from the task store) | {grtp_train:.1} | {grtp_infer:.0} |"
-    );
-    let mut json = serde_json::json!({ "threads": threads, "grtp_train_steps_per_s": grtp_train, "grtp_inference_scenes_per_s": grtp_infer });
+    println!("| task model (small preset), {threads} threads | training steps/s (batch {batch}) | inference scenes/s f32 | inference scenes/s bf16 |");
+    println!("|---|---:|---:|---:|");
+    println!("| grtp (tch, batches gathered from the task store) | {grtp_train:.1} | {grtp_infer:.0} | {grtp_infer_bf16:.0} |");
+    let mut json = serde_json::json!({
+        "threads": threads,
+        "grtp_train_steps_per_s": grtp_train,
+        "grtp_inference_scenes_per_s": grtp_infer,
+        "grtp_inference_bf16_scenes_per_s": grtp_infer_bf16,
+    });
     if out.status.success() {
         let v: serde_json::Value = serde_json::from_slice(&out.stdout)?;
+        let num = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
         println!(
-            "| PyTorch {} (synthetic tensors) | {:.1} | {:.0} |",
+            "| PyTorch {} (synthetic tensors) | {:.1} | {:.0} | {:.0} |",
             v["torch"].as_str().unwrap_or("?"),
-            v["train_steps_per_s"].as_f64().unwrap_or(f64::NAN),
-            v["inference_scenes_per_s"].as_f64().unwrap_or(f64::NAN)
+            num("train_steps_per_s"),
+            num("inference_scenes_per_s"),
+            num("inference_bf16_scenes_per_s")
         );
         json["pytorch"] = v;
     } else {

@@ -7,7 +7,7 @@ use grtp::data::CoordFrame;
 use grtp::ingest::{ingest, Format, ReaderOptions};
 use grtp::predictor::model::{ModelConfig, Pooling};
 use grtp::predictor::training::TrainOptions;
-use grtp::predictor::{self, DeviceChoice};
+use grtp::predictor::{self, DeviceChoice, Precision};
 use grtp::scenes::SceneParams;
 use grtp::store;
 use std::path::PathBuf;
@@ -63,6 +63,9 @@ struct DeviceArgs {
     /// CPU threads for libtorch (0: its default, all cores).
     #[arg(long, default_value_t = 0)]
     threads: usize,
+    /// Inference arithmetic (evaluate, predict, plot; training is always f32).
+    #[arg(long, value_enum, default_value = "f32")]
+    precision: Precision,
 }
 
 #[derive(Args)]
@@ -319,14 +322,16 @@ fn run(cli: Cli) -> Result<()> {
         Command::Train(a) => run_train(*a, cli.quiet),
         Command::Evaluate(a) => {
             let device = predictor::device(a.device.device, a.device.threads)?;
-            let (_vs, model, _card) = predictor::checkpoint::load_model(&a.model, device)?;
+            let (_vs, model, _card) =
+                predictor::checkpoint::load_model(&a.model, device, a.device.precision)?;
             let task = store::read_task(&a.task)?;
             let report = predictor::inference::evaluate(&model, &task, device)?;
             print_report(&report, a.json)
         }
         Command::Predict(a) => {
             let device = predictor::device(a.device.device, a.device.threads)?;
-            let (_vs, model, _card) = predictor::checkpoint::load_model(&a.model, device)?;
+            let (_vs, model, _card) =
+                predictor::checkpoint::load_model(&a.model, device, a.device.precision)?;
             let task = store::read_task(&a.task)?;
             let n = predictor::inference::predict(&model, &task, device, &a.out)?;
             println!("{n} test scenes predicted → {}", a.out.display());
@@ -334,7 +339,8 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Plot(a) => {
             let device = predictor::device(a.device.device, a.device.threads)?;
-            let (_vs, model, _card) = predictor::checkpoint::load_model(&a.model, device)?;
+            let (_vs, model, _card) =
+                predictor::checkpoint::load_model(&a.model, device, a.device.precision)?;
             let task = store::read_task(&a.task)?;
             let drawn = grtp::report::plot::predictions(&model, &task, device, a.scenes, &a.out)?;
             let json = a.out.with_extension("json");
@@ -368,6 +374,9 @@ fn print_report(report: &grtp::metrics::ErrorReport, json: bool) -> Result<()> {
 }
 
 fn run_train(a: TrainArgs, quiet: bool) -> Result<()> {
+    if a.device.precision != Precision::F32 {
+        bail!("--precision applies to inference only; training is always f32");
+    }
     let device = predictor::device(a.device.device, a.device.threads)?;
     let tasks = a
         .tasks

@@ -185,6 +185,25 @@ fn training_is_deterministic_and_resumes_exactly() {
         at5(&cv)
     );
     assert!(model["rmse_m"][0].as_f64().unwrap() < model["rmse_m"][4].as_f64().unwrap());
+    // bfloat16 inference stays within 5 % of f32.
+    let bf16 = json(&[
+        "evaluate",
+        "--json",
+        "--device",
+        "cpu",
+        "--precision",
+        "bf16",
+        "--model",
+        a.to_str().unwrap(),
+        "--task",
+        tdir.to_str().unwrap(),
+    ]);
+    assert!(
+        (at5(&bf16) / at5(&model) - 1.0).abs() < 0.05,
+        "bf16 {} vs f32 {}",
+        at5(&bf16),
+        at5(&model)
+    );
     // Predictions file.
     let pred = d.path().join("pred.safetensors");
     let out = common::grtp(&[

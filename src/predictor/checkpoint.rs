@@ -211,8 +211,12 @@ pub fn read_card(dir: &Path) -> Result<ModelCard> {
         .with_context(|| format!("{}: not a valid model card", path.display()))
 }
 
-/// Loads the best model of `dir` onto `device`.
-pub fn load_model(dir: &Path, device: Device) -> Result<(VarStore, TaskModel, ModelCard)> {
+/// Loads the best model of `dir` onto `device`, converted to `precision`.
+pub fn load_model(
+    dir: &Path,
+    device: Device,
+    precision: super::Precision,
+) -> Result<(VarStore, TaskModel, ModelCard)> {
     let card = read_card(dir)?;
     let mut vs = VarStore::new(device);
     let model = TaskModel::new(&vs.root(), card.config);
@@ -223,5 +227,8 @@ pub fn load_model(dir: &Path, device: Device) -> Result<(VarStore, TaskModel, Mo
             weights.display()
         )
     })?;
+    if precision == super::Precision::Bf16 {
+        vs.bfloat16();
+    }
     Ok((vs, model, card))
 }

@@ -25,6 +25,18 @@ pub enum DeviceChoice {
     Cuda,
 }
 
+/// Arithmetic used for inference (training is always `f32`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Precision {
+    /// 32-bit floats, as trained.
+    #[default]
+    F32,
+    /// bfloat16 weights and activations (AMX / AVX-512-BF16 CPUs, recent GPUs): faster,
+    /// with errors changed by a few centimetres (see `grtp evaluate --precision`).
+    Bf16,
+}
+
 /// The device for `choice`, with `threads` CPU threads for libtorch (0 = its default).
 pub fn device(choice: DeviceChoice, threads: usize) -> Result<Device> {
     if threads > 0 {

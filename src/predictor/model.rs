@@ -116,8 +116,23 @@ impl TaskModel {
 
     /// Predicts normalised futures `[B, future, 2]` from normalised target histories
     /// `hist` `[B, history, 2]` and neighbour histories `nbrs` `[N, history, 2]`, where
-    /// `owner` `[N]` gives each neighbour's scene in the batch.
+    /// `owner` `[N]` gives each neighbour's scene in the batch. Inputs and output are
+    /// `f32`; a model converted to bfloat16 ([`TaskModel::kind`]) computes in bfloat16.
     pub fn forward(&self, hist: &Tensor, nbrs: &Tensor, owner: &Tensor) -> Tensor {
+        let kind = self.kind();
+        if kind != Kind::Float {
+            let (h, n) = (hist.to_kind(kind), nbrs.to_kind(kind));
+            return self.forward_in(&h, &n, owner).to_kind(Kind::Float);
+        }
+        self.forward_in(hist, nbrs, owner)
+    }
+
+    /// Element type of the parameters (`Float`, or `BFloat16` after `VarStore::bfloat16`).
+    pub fn kind(&self) -> Kind {
+        self.output.ws.kind()
+    }
+
+    fn forward_in(&self, hist: &Tensor, nbrs: &Tensor, owner: &Tensor) -> Tensor {
         let c = &self.config;
         let b = hist.size()[0];
         let (_, state) = self.encoder.seq(&leaky(self.input.forward(hist)));
@@ -128,13 +143,13 @@ impl TaskModel {
         let dev = hist.device();
         let pooled = match c.pooling {
             Pooling::Mean => {
-                let ones = Tensor::ones([codes.size()[0], 1], (Kind::Float, dev));
-                let counts = Tensor::zeros([b, 1], (Kind::Float, dev)).index_add(0, owner, &ones);
-                Tensor::zeros([b, c.encoder], (Kind::Float, dev)).index_add(0, owner, &codes)
+                let ones = Tensor::ones([codes.size()[0], 1], (hist.kind(), dev));
+                let counts = Tensor::zeros([b, 1], (hist.kind(), dev)).index_add(0, owner, &ones);
+                Tensor::zeros([b, c.encoder], (hist.kind(), dev)).index_add(0, owner, &codes)
                     / counts.clamp_min(1.0)
             }
             // Maximum over the neighbours only (rows of scenes without any stay zero).
-            Pooling::Max => Tensor::zeros([b, c.encoder], (Kind::Float, dev))
+            Pooling::Max => Tensor::zeros([b, c.encoder], (hist.kind(), dev))
                 .index_reduce(0, owner, &codes, "amax", false),
         };
         let neighbours = leaky(self.dynamics.forward(&pooled));
