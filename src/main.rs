@@ -91,6 +91,9 @@ struct TrainArgs {
     /// Adam learning rate.
     #[arg(long, default_value_t = 1e-3)]
     lr: f64,
+    /// Learning-rate factor after each epoch without a better validation RMSE (1: off).
+    #[arg(long, default_value_t = 0.5)]
+    lr_decay: f64,
     /// Gradient-norm clip.
     #[arg(long, default_value_t = 10.0)]
     clip: f64,
@@ -392,6 +395,7 @@ fn run_train(a: TrainArgs, quiet: bool) -> Result<()> {
         epochs: a.epochs,
         batch_size: a.batch_size,
         learning_rate: a.lr,
+        lr_decay: a.lr_decay,
         clip_norm: a.clip,
         patience: a.patience,
         seed: a.seed,

@@ -32,6 +32,7 @@ fn options(epochs: usize) -> TrainOptions {
         epochs,
         batch_size: 256,
         learning_rate: 1e-3,
+        lr_decay: 0.5,
         clip_norm: 10.0,
         patience: 3,
         seed: 5,

@@ -41,6 +41,11 @@ impl Adam {
         }
     }
 
+    /// Sets the learning rate for the next steps.
+    pub fn set_learning_rate(&mut self, lr: f64) {
+        self.lr = lr;
+    }
+
     /// Clears the gradients.
     pub fn zero_grad(&mut self) {
         for (_, v, _, _) in &mut self.slots {

@@ -26,8 +26,11 @@ pub struct TrainOptions {
     pub epochs: usize,
     /// Scenes per batch.
     pub batch_size: usize,
-    /// Adam learning rate.
+    /// Adam learning rate at the start.
     pub learning_rate: f64,
+    /// Factor applied to the learning rate after every epoch that does not improve the
+    /// validation RMSE (1 = constant rate).
+    pub lr_decay: f64,
     /// Global gradient-norm limit.
     pub clip_norm: f64,
     /// Stop after this many epochs without a better validation RMSE.
@@ -147,6 +150,9 @@ pub fn train(
     while log.len() < opts.epochs && since_best(&log) < opts.patience.max(1) {
         let epoch = log.len() + 1;
         let started = std::time::Instant::now();
+        // Derived from the log, so a resumed run continues with the same rate.
+        let stalls = log.iter().filter(|l| !l.best).count() as i32;
+        adam.set_learning_rate(opts.learning_rate * opts.lr_decay.powi(stalls));
         let bar = if quiet {
             ProgressBar::hidden()
         } else {
