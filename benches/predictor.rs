@@ -1,13 +1,15 @@
-//! Task-model benchmark: training steps/s and inference scenes/s of grtp (tch) side by
-//! side in one run with the same model in PyTorch (`bench/pytorch_task_model.py`), same
-//! shapes and threads. grtp's batches are gathered from a real task store (a simulated
-//! us-dense task); PyTorch gets ready-made synthetic tensors, which favours it.
+//! Task-model benchmark: training steps/s and inference scenes/s (f32 and bfloat16) of
+//! grtp (tch) side by side with the same model in PyTorch
+//! (`bench/pytorch_task_model.py`), same shapes and threads, alternating in rounds and
+//! reporting medians (this machine's speed drifts). grtp's batches are gathered from a
+//! real task store (a simulated us-dense task); PyTorch gets ready-made synthetic
+//! tensors, which favours it.
 //!
 //! Run: `scripts/with-torch.sh cargo bench --bench predictor` (`GRTP_BENCH_THREADS`
-//! sets the threads, default 2).
+//! sets the threads, default 2; `GRTP_BENCH_ROUNDS` the rounds, default 3).
 
 use grtp::ingest::{ingest, Format, ReaderOptions};
-use grtp::predictor::data::Samples;
+use grtp::predictor::data::{Batch, Samples};
 use grtp::predictor::model::{ModelConfig, TaskModel};
 use grtp::predictor::Adam;
 use grtp::scenes::{SceneParams, Split};
@@ -17,11 +19,75 @@ use std::process::Command;
 use std::time::Instant;
 use tch::{nn::VarStore, Device, Kind};
 
-fn main() -> anyhow::Result<()> {
-    let threads: usize = std::env::var("GRTP_BENCH_THREADS")
+const BATCH: usize = 128;
+const CHUNK: usize = 4096;
+
+fn env_or(name: &str, default: usize) -> usize {
+    std::env::var(name)
         .ok()
         .and_then(|t| t.parse().ok())
-        .unwrap_or(2);
+        .unwrap_or(default)
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Median steps/s over 40 timed training steps (after 5 warm-up steps).
+fn train_rate(
+    model: &TaskModel,
+    adam: &mut Adam,
+    train: &Samples,
+    rng: &mut rand_chacha::ChaCha8Rng,
+) -> f64 {
+    let mut step = || {
+        let ids: Vec<i64> = (0..BATCH)
+            .map(|_| rng.random_range(0..train.len() as i64))
+            .collect();
+        let b = train.batch(&ids, Device::Cpu);
+        let loss = (model.forward(&b.hist, &b.nbrs, &b.owner) - &b.fut)
+            .square()
+            .sum_dim_intlist([2i64].as_slice(), false, Kind::Float)
+            .mean(Kind::Float);
+        adam.zero_grad();
+        loss.backward();
+        adam.clip_grad_norm(10.0);
+        adam.step();
+        loss.double_value(&[])
+    };
+    for _ in 0..5 {
+        step();
+    }
+    median(
+        (0..40)
+            .map(|_| {
+                let t = Instant::now();
+                step();
+                1.0 / t.elapsed().as_secs_f64()
+            })
+            .collect(),
+    )
+}
+
+/// Scenes/s predicting 16 batches of `CHUNK` scenes.
+fn infer_rate(model: &TaskModel, batches: &[Batch]) -> f64 {
+    tch::no_grad(|| {
+        let _ = model.forward(&batches[0].hist, &batches[0].nbrs, &batches[0].owner);
+        let t = Instant::now();
+        for k in 0..16 {
+            let b = &batches[k % batches.len()];
+            let _ = model.forward(&b.hist, &b.nbrs, &b.owner);
+        }
+        (16 * CHUNK) as f64 / t.elapsed().as_secs_f64()
+    })
+}
+
+fn main() -> anyhow::Result<()> {
+    let (threads, rounds) = (
+        env_or("GRTP_BENCH_THREADS", 2),
+        env_or("GRTP_BENCH_ROUNDS", 3).max(1),
+    );
     tch::set_num_threads(threads as i32);
     let dir = tempfile::tempdir()?;
     let sim = grtp::sim::simulate("us-dense", 3.0, 1, dir.path(), false)?;
@@ -34,108 +100,81 @@ fn main() -> anyhow::Result<()> {
     let task = Task { manifest, scenes };
     let train = Samples::from_tasks(&[&task], Split::Train)?;
     let per_scene = train.nbr_offsets.last().copied().unwrap_or(0) as f64 / train.len() as f64;
-    println!(
-        "task: {} training scenes, {per_scene:.2} neighbours per scene, {threads} threads",
-        train.len()
-    );
+    println!("task: {} training scenes, {per_scene:.2} neighbours per scene, {threads} threads, {rounds} rounds", train.len());
 
-    tch::manual_seed(1);
-    let mut vs = VarStore::new(Device::Cpu);
-    let model = TaskModel::new(&vs.root(), ModelConfig::preset("small")?);
+    let build = || -> anyhow::Result<(VarStore, TaskModel)> {
+        tch::manual_seed(1);
+        let vs = VarStore::new(Device::Cpu);
+        let model = TaskModel::new(&vs.root(), ModelConfig::preset("small")?);
+        Ok((vs, model))
+    };
+    let (vs, model) = build()?;
+    let (mut vs_bf16, model_bf16) = build()?;
+    vs_bf16.bfloat16();
     let mut adam = Adam::new(&vs, 1e-3);
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-    let batch = 128;
-    let mut step = || {
-        let ids: Vec<i64> = (0..batch)
-            .map(|_| rng.random_range(0..train.len() as i64))
-            .collect();
-        let b = train.batch(&ids, Device::Cpu);
-        let pred = model.forward(&b.hist, &b.nbrs, &b.owner);
-        let loss = (pred - &b.fut)
-            .square()
-            .sum_dim_intlist([2i64].as_slice(), false, Kind::Float)
-            .mean(Kind::Float);
-        adam.zero_grad();
-        loss.backward();
-        adam.clip_grad_norm(10.0);
-        adam.step();
-        loss.double_value(&[])
-    };
-    for _ in 0..10 {
-        step();
-    }
-    let mut times: Vec<f64> = (0..60)
-        .map(|_| {
-            let t = Instant::now();
-            step();
-            t.elapsed().as_secs_f64()
-        })
-        .collect();
-    times.sort_by(f64::total_cmp);
-    let grtp_train = 1.0 / times[times.len() / 2];
-
-    let chunk = 4096usize;
-    let ids: Vec<i64> = (0..chunk as i64).map(|i| i % train.len() as i64).collect();
-    let batches: Vec<_> = (0..4).map(|_| train.batch(&ids, Device::Cpu)).collect();
-    let infer = |model: &TaskModel| {
-        tch::no_grad(|| {
-            let _ = model.forward(&batches[0].hist, &batches[0].nbrs, &batches[0].owner);
-            let t = Instant::now();
-            let mut done = 0;
-            while done < 65536 {
-                let b = &batches[(done / chunk) % 4];
-                let _ = model.forward(&b.hist, &b.nbrs, &b.owner);
-                done += chunk;
-            }
-            done as f64 / t.elapsed().as_secs_f64()
-        })
-    };
-    let grtp_infer = infer(&model);
-    vs.bfloat16();
-    let grtp_infer_bf16 = infer(&model);
+    let ids: Vec<i64> = (0..CHUNK as i64).map(|i| i % train.len() as i64).collect();
+    let batches: Vec<Batch> = (0..4).map(|_| train.batch(&ids, Device::Cpu)).collect();
 
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/bench/pytorch_task_model.py");
     let py = std::env::var("GRTP_PYTHON").unwrap_or_else(|_| "python3".into());
-    let out = Command::new(&py)
-        .args([
-            script,
-            "--threads",
-            &threads.to_string(),
-            "--batch",
-            &batch.to_string(),
-            "--neighbours",
-            &format!("{per_scene:.3}"),
-        ])
-        .output()?;
-    println!();
-    println!("| task model (small preset), {threads} threads | training steps/s (batch {batch}) | inference scenes/s f32 | inference scenes/s bf16 |");
-    println!("|---|---:|---:|---:|");
-    println!("| grtp (tch, batches gathered from the task store) | {grtp_train:.1} | {grtp_infer:.0} | {grtp_infer_bf16:.0} |");
-    let mut json = serde_json::json!({
-        "threads": threads,
-        "grtp_train_steps_per_s": grtp_train,
-        "grtp_inference_scenes_per_s": grtp_infer,
-        "grtp_inference_bf16_scenes_per_s": grtp_infer_bf16,
-    });
-    if out.status.success() {
+    let (mut g, mut p): (Vec<[f64; 3]>, Vec<[f64; 3]>) = (Vec::new(), Vec::new());
+    let mut torch_version = String::new();
+    for _ in 0..rounds {
+        g.push([
+            train_rate(&model, &mut adam, &train, &mut rng),
+            infer_rate(&model, &batches),
+            infer_rate(&model_bf16, &batches),
+        ]);
+        let out = Command::new(&py)
+            .args([
+                script,
+                "--threads",
+                &threads.to_string(),
+                "--batch",
+                &BATCH.to_string(),
+                "--neighbours",
+                &format!("{per_scene:.3}"),
+            ])
+            .output()?;
+        if !out.status.success() {
+            println!(
+                "PyTorch run failed ({py}): {}",
+                String::from_utf8_lossy(&out.stderr)
+                    .lines()
+                    .last()
+                    .unwrap_or("")
+            );
+            continue;
+        }
         let v: serde_json::Value = serde_json::from_slice(&out.stdout)?;
         let num = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
-        println!(
-            "| PyTorch {} (synthetic tensors) | {:.1} | {:.0} | {:.0} |",
-            v["torch"].as_str().unwrap_or("?"),
+        torch_version = v["torch"].as_str().unwrap_or("?").to_string();
+        p.push([
             num("train_steps_per_s"),
             num("inference_scenes_per_s"),
-            num("inference_bf16_scenes_per_s")
-        );
-        json["pytorch"] = v;
-    } else {
+            num("inference_bf16_scenes_per_s"),
+        ]);
+    }
+    let col = |rows: &[[f64; 3]], i: usize| median(rows.iter().map(|r| r[i]).collect());
+    println!();
+    println!("| task model (small preset), {threads} threads, median of {rounds} | training steps/s (batch {BATCH}) | inference scenes/s f32 | inference scenes/s bf16 |");
+    println!("|---|---:|---:|---:|");
+    println!(
+        "| grtp (tch, batches gathered from the task store) | {:.1} | {:.0} | {:.0} |",
+        col(&g, 0),
+        col(&g, 1),
+        col(&g, 2)
+    );
+    let mut json = serde_json::json!({ "threads": threads, "rounds": g, "grtp": [col(&g, 0), col(&g, 1), col(&g, 2)] });
+    if !p.is_empty() {
         println!(
-            "\nPyTorch run failed ({py}): {}",
-            String::from_utf8_lossy(&out.stderr)
-                .lines()
-                .last()
-                .unwrap_or("")
+            "| PyTorch {torch_version} (synthetic tensors) | {:.1} | {:.0} | {:.0} |",
+            col(&p, 0),
+            col(&p, 1),
+            col(&p, 2)
         );
+        json["pytorch"] = serde_json::json!({ "version": torch_version, "rounds": p, "median": [col(&p, 0), col(&p, 1), col(&p, 2)] });
     }
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/target/bench-predictor.json");
     std::fs::write(path, serde_json::to_vec_pretty(&json)?)?;
