@@ -107,52 +107,64 @@ struct TrainArgs {
     device: DeviceArgs,
 }
 
+/// A trained model applied to a task.
 #[derive(Args)]
-struct EvaluateArgs {
+struct ModelOnTask {
     /// Model directory.
     #[arg(long)]
     model: PathBuf,
     /// Task directory.
     #[arg(long)]
     task: PathBuf,
+    #[command(flatten)]
+    device: DeviceArgs,
+}
+
+impl ModelOnTask {
+    /// Loads the model and the task; the `VarStore` owns the weights.
+    fn load(
+        &self,
+    ) -> Result<(
+        tch::Device,
+        tch::nn::VarStore,
+        predictor::model::TaskModel,
+        store::Task,
+    )> {
+        let device = predictor::device(self.device.device, self.device.threads)?;
+        let (vs, model, _card) =
+            predictor::checkpoint::load_model(&self.model, device, self.device.precision)?;
+        Ok((device, vs, model, store::read_task(&self.task)?))
+    }
+}
+
+#[derive(Args)]
+struct EvaluateArgs {
+    #[command(flatten)]
+    on: ModelOnTask,
     /// Print JSON.
     #[arg(long)]
     json: bool,
-    #[command(flatten)]
-    device: DeviceArgs,
 }
 
 #[derive(Args)]
 struct PredictArgs {
-    /// Model directory.
-    #[arg(long)]
-    model: PathBuf,
-    /// Task directory.
-    #[arg(long)]
-    task: PathBuf,
+    #[command(flatten)]
+    on: ModelOnTask,
     /// Output file (safetensors).
     #[arg(long)]
     out: PathBuf,
-    #[command(flatten)]
-    device: DeviceArgs,
 }
 
 #[derive(Args)]
 struct PlotArgs {
-    /// Model directory.
-    #[arg(long)]
-    model: PathBuf,
-    /// Task directory.
-    #[arg(long)]
-    task: PathBuf,
+    #[command(flatten)]
+    on: ModelOnTask,
     /// Output PNG.
     #[arg(long)]
     out: PathBuf,
     /// Scenes to draw (1–12), spread evenly over the test split.
     #[arg(long, default_value_t = 6)]
     scenes: usize,
-    #[command(flatten)]
-    device: DeviceArgs,
 }
 
 #[derive(Args)]
@@ -324,27 +336,18 @@ fn run(cli: Cli) -> Result<()> {
         Command::Demo(a) => run_demo(a, cli.quiet),
         Command::Train(a) => run_train(*a, cli.quiet),
         Command::Evaluate(a) => {
-            let device = predictor::device(a.device.device, a.device.threads)?;
-            let (_vs, model, _card) =
-                predictor::checkpoint::load_model(&a.model, device, a.device.precision)?;
-            let task = store::read_task(&a.task)?;
+            let (device, _vs, model, task) = a.on.load()?;
             let report = predictor::inference::evaluate(&model, &task, device)?;
             print_report(&report, a.json)
         }
         Command::Predict(a) => {
-            let device = predictor::device(a.device.device, a.device.threads)?;
-            let (_vs, model, _card) =
-                predictor::checkpoint::load_model(&a.model, device, a.device.precision)?;
-            let task = store::read_task(&a.task)?;
+            let (device, _vs, model, task) = a.on.load()?;
             let n = predictor::inference::predict(&model, &task, device, &a.out)?;
             println!("{n} test scenes predicted → {}", a.out.display());
             Ok(())
         }
         Command::Plot(a) => {
-            let device = predictor::device(a.device.device, a.device.threads)?;
-            let (_vs, model, _card) =
-                predictor::checkpoint::load_model(&a.model, device, a.device.precision)?;
-            let task = store::read_task(&a.task)?;
+            let (device, _vs, model, task) = a.on.load()?;
             let drawn = grtp::report::plot::predictions(&model, &task, device, a.scenes, &a.out)?;
             let json = a.out.with_extension("json");
             grtp::atomic::write_file(&json, &serde_json::to_vec_pretty(&drawn)?)?;
