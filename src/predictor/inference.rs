@@ -2,13 +2,56 @@
 
 use super::data::Samples;
 use super::model::TaskModel;
-use super::training::errors;
-use crate::metrics::ErrorReport;
+use crate::metrics::{ErrorReport, HorizonErrors};
 use crate::scenes::Split;
 use crate::store::Task;
 use anyhow::{ensure, Context, Result};
 use std::path::Path;
 use tch::{Device, Kind, Tensor};
+
+/// Predicted and true futures `[S, future, 2]` of every scene of `samples`, in metres
+/// in each scene's frame, on the CPU; computed in batches of `batch_size`.
+pub fn predict_samples(
+    model: &TaskModel,
+    samples: &Samples,
+    device: Device,
+    batch_size: usize,
+) -> (Tensor, Tensor) {
+    let ids: Vec<i64> = (0..samples.len() as i64).collect();
+    let (mut preds, mut truths) = (Vec::new(), Vec::new());
+    tch::no_grad(|| {
+        for chunk in ids.chunks(batch_size.max(1)) {
+            let b = samples.batch(chunk, device);
+            let scale = b.scale.unsqueeze(1);
+            preds.push((model.forward(&b.hist, &b.nbrs, &b.owner) * &scale).to_device(Device::Cpu));
+            truths.push((&b.fut * &scale).to_device(Device::Cpu));
+        }
+    });
+    (Tensor::cat(&preds, 0), Tensor::cat(&truths, 0))
+}
+
+/// Errors per horizon of `model` on `samples`, in metres.
+pub fn errors(
+    model: &TaskModel,
+    samples: &Samples,
+    device: Device,
+    batch_size: usize,
+) -> Result<HorizonErrors> {
+    let steps = model.config.future as usize;
+    let mut errors = HorizonErrors::new(steps);
+    if samples.is_empty() {
+        return Ok(errors);
+    }
+    let (pred, truth) = predict_samples(model, samples, device, batch_size);
+    let (p, t) = (
+        Vec::<f32>::try_from(pred.flatten(0, -1))?,
+        Vec::<f32>::try_from(truth.flatten(0, -1))?,
+    );
+    for (p, t) in p.chunks(steps * 2).zip(t.chunks(steps * 2)) {
+        errors.add(p, t)?;
+    }
+    Ok(errors)
+}
 
 /// Test-split errors of `model` on `task`, in metres.
 pub fn evaluate(model: &TaskModel, task: &Task, device: Device) -> Result<ErrorReport> {
@@ -31,19 +74,10 @@ pub fn predict(model: &TaskModel, task: &Task, device: Device, out: &Path) -> Re
         "task {} has no test scenes",
         task.manifest.name
     );
-    let ids: Vec<i64> = (0..samples.len() as i64).collect();
-    let (mut preds, mut truths) = (Vec::new(), Vec::new());
-    tch::no_grad(|| {
-        for chunk in ids.chunks(1024) {
-            let b = samples.batch(chunk, device);
-            let scale = b.scale.unsqueeze(1);
-            preds.push((model.forward(&b.hist, &b.nbrs, &b.owner) * &scale).to_device(Device::Cpu));
-            truths.push((&b.fut * &scale).to_device(Device::Cpu));
-        }
-    });
+    let (pred, truth) = predict_samples(model, &samples, device, 1024);
+    let n = samples.len() as i64;
     let first = task.split_range(Split::Test).start as i64;
-    let scene = Tensor::arange_start(first, first + ids.len() as i64, (Kind::Int64, Device::Cpu));
-    let (pred, truth) = (Tensor::cat(&preds, 0), Tensor::cat(&truths, 0));
+    let scene = Tensor::arange_start(first, first + n, (Kind::Int64, Device::Cpu));
     let tmp = out.with_file_name(format!(".{}.tmp.safetensors", std::process::id()));
     Tensor::write_safetensors(
         &[("pred", &pred), ("truth", &truth), ("scene", &scene)],
@@ -51,5 +85,5 @@ pub fn predict(model: &TaskModel, task: &Task, device: Device, out: &Path) -> Re
     )
     .with_context(|| format!("cannot write {}", tmp.display()))?;
     std::fs::rename(&tmp, out).with_context(|| format!("cannot write {}", out.display()))?;
-    Ok(ids.len())
+    Ok(n as usize)
 }

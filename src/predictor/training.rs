@@ -4,9 +4,10 @@
 
 use super::checkpoint::{self, Checkpoint, ModelCard, TaskRef};
 use super::data::{Batch, Samples};
+use super::inference::errors;
 use super::model::{ModelConfig, TaskModel};
 use super::Adam;
-use crate::metrics::{ErrorReport, HorizonErrors};
+use crate::metrics::ErrorReport;
 use crate::scenes::Split;
 use crate::store::Task;
 use anyhow::{bail, ensure, Result};
@@ -54,35 +55,6 @@ pub struct EpochLog {
     pub seconds: f64,
     /// Whether this epoch is the best so far.
     pub best: bool,
-}
-
-/// Errors per horizon of `model` on `samples`, in metres.
-pub fn errors(
-    model: &TaskModel,
-    samples: &Samples,
-    device: Device,
-    batch_size: usize,
-) -> Result<HorizonErrors> {
-    let steps = model.config.future as usize;
-    let mut errors = HorizonErrors::new(steps);
-    let ids: Vec<i64> = (0..samples.len() as i64).collect();
-    tch::no_grad(|| -> Result<()> {
-        for chunk in ids.chunks(batch_size.max(1)) {
-            let b = samples.batch(chunk, device);
-            let scale = b.scale.unsqueeze(1);
-            let pred = (model.forward(&b.hist, &b.nbrs, &b.owner) * &scale).to_device(Device::Cpu);
-            let truth = (&b.fut * &scale).to_device(Device::Cpu);
-            let (p, t) = (
-                Vec::<f32>::try_from(pred.flatten(0, -1))?,
-                Vec::<f32>::try_from(truth.flatten(0, -1))?,
-            );
-            for (p, t) in p.chunks(steps * 2).zip(t.chunks(steps * 2)) {
-                errors.add(p, t)?;
-            }
-        }
-        Ok(())
-    })?;
-    Ok(errors)
 }
 
 fn loss(model: &TaskModel, b: &Batch) -> Tensor {
