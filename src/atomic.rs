@@ -6,31 +6,47 @@ use std::fs;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-/// Path of the temporary sibling used while `path` is being written.
+/// Path of the temporary sibling used while `path` is being written: hidden, marked
+/// `.tmp`, and keeping the extension (writers such as libtorch's and the PNG encoder
+/// choose the format from it).
 pub fn temp_sibling(path: &Path) -> PathBuf {
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "out".into());
-    path.with_file_name(format!(".{name}.{}.tmp", std::process::id()))
+    let pid = std::process::id();
+    let name = match (path.file_stem(), path.extension()) {
+        (Some(stem), Some(ext)) => format!(
+            ".{}.{pid}.tmp.{}",
+            stem.to_string_lossy(),
+            ext.to_string_lossy()
+        ),
+        (Some(stem), None) => format!(".{}.{pid}.tmp", stem.to_string_lossy()),
+        _ => format!(".out.{pid}.tmp"),
+    };
+    path.with_file_name(name)
 }
 
-/// Writes `bytes` to `path` atomically (temp file, fsync, rename).
-pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
+/// Writes `path` atomically: `write` fills a temporary sibling, which is renamed to
+/// `path` only when `write` succeeds (and removed when it fails).
+pub fn write_via(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
     let tmp = temp_sibling(path);
-    let result = (|| -> Result<()> {
-        let mut f =
-            fs::File::create(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
-        f.write_all(bytes)
-            .with_context(|| format!("cannot write {}", tmp.display()))?;
-        f.sync_all().ok();
+    let result = write(&tmp).and_then(|()| {
         fs::rename(&tmp, path)
             .with_context(|| format!("cannot rename {} to {}", tmp.display(), path.display()))
-    })();
+    });
     if result.is_err() {
         fs::remove_file(&tmp).ok();
     }
     result
+}
+
+/// Writes `bytes` to `path` atomically (temp file, fsync, rename).
+pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
+    write_via(path, |tmp| {
+        let mut f =
+            fs::File::create(tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
+        f.write_all(bytes)
+            .with_context(|| format!("cannot write {}", tmp.display()))?;
+        f.sync_all().ok();
+        Ok(())
+    })
 }
 
 /// Builds a directory atomically: `fill` writes into a temporary directory, which is

@@ -9,7 +9,7 @@ use crate::metrics::ErrorReport;
 use crate::store::Task;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use tch::{nn::VarStore, Device};
 
 /// Best weights.
@@ -104,22 +104,11 @@ pub struct Checkpoint<'a> {
     pub best: bool,
 }
 
-fn temp(dir: &Path, name: &str) -> PathBuf {
-    dir.join(format!(".{}.{name}", std::process::id()))
-}
-
 fn save_weights(vs: &VarStore, path: &Path) -> Result<()> {
-    let dir = path.parent().unwrap_or(Path::new("."));
-    let tmp = temp(
-        dir,
-        path.file_name()
-            .unwrap_or_default()
-            .to_str()
-            .unwrap_or("weights.safetensors"),
-    );
-    vs.save(&tmp)
-        .with_context(|| format!("cannot write {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
+    crate::atomic::write_via(path, |tmp| {
+        vs.save(tmp)
+            .with_context(|| format!("cannot write {}", tmp.display()))
+    })
 }
 
 fn save_json<T: Serialize>(value: &T, path: &Path) -> Result<()> {
@@ -130,10 +119,7 @@ fn save_json<T: Serialize>(value: &T, path: &Path) -> Result<()> {
 pub fn save(out: &Path, c: &Checkpoint) -> Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     save_weights(c.vs, &out.join(LAST_FILE))?;
-    let tmp = temp(out, ADAM_FILE);
-    c.adam.save(&tmp)?;
-    std::fs::rename(&tmp, out.join(ADAM_FILE))
-        .with_context(|| format!("cannot write {}", out.display()))?;
+    crate::atomic::write_via(&out.join(ADAM_FILE), |tmp| c.adam.save(tmp))?;
     if c.best {
         save_weights(c.vs, &out.join(MODEL_FILE))?;
         save_json(c.card, &out.join(CARD_FILE))?;

@@ -78,12 +78,12 @@ pub fn predict(model: &TaskModel, task: &Task, device: Device, out: &Path) -> Re
     let n = samples.len() as i64;
     let first = task.split_range(Split::Test).start as i64;
     let scene = Tensor::arange_start(first, first + n, (Kind::Int64, Device::Cpu));
-    let tmp = out.with_file_name(format!(".{}.tmp.safetensors", std::process::id()));
-    Tensor::write_safetensors(
-        &[("pred", &pred), ("truth", &truth), ("scene", &scene)],
-        &tmp,
-    )
-    .with_context(|| format!("cannot write {}", tmp.display()))?;
-    std::fs::rename(&tmp, out).with_context(|| format!("cannot write {}", out.display()))?;
+    crate::atomic::write_via(out, |tmp| {
+        Tensor::write_safetensors(
+            &[("pred", &pred), ("truth", &truth), ("scene", &scene)],
+            tmp,
+        )
+        .with_context(|| format!("cannot write {}", tmp.display()))
+    })?;
     Ok(n as usize)
 }

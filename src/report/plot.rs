@@ -57,104 +57,104 @@ pub fn predictions(
 
     let cols = count.min(3);
     let rows = count.div_ceil(cols);
-    // Drawn to a temporary PNG, renamed into place when complete.
-    let tmp = out.with_file_name(format!(".{}.tmp.png", std::process::id()));
     let mut drawn = Vec::new();
-    let root = BitMapBackend::new(&tmp, (420 * cols as u32, 420 * rows as u32)).into_drawing_area();
-    root.fill(&WHITE)
-        .map_err(|e| anyhow!("cannot draw {}: {e}", out.display()))?;
-    let panels = root.split_evenly((rows, cols));
-    for (k, (&sc, panel)) in scenes.iter().zip(&panels).enumerate() {
-        let s = &task.scenes;
-        let rows_of = s.rows(sc);
-        let track = |r: usize, js: std::ops::Range<usize>| {
-            js.map(|j| s.position(sc, r, j, p.history))
-                .collect::<Vec<_>>()
-        };
-        let hist = track(rows_of.start, 0..p.history);
-        let truth = track(rows_of.start, p.history - 1..p.window());
-        let mut model_path = vec![(0.0, 0.0)];
-        model_path.extend((0..p.future).map(|j| {
-            (
-                pred[(k * p.future + j) * 2],
-                pred[(k * p.future + j) * 2 + 1],
-            )
-        }));
-        let mut cv = vec![(0.0, 0.0)];
-        cv.extend(baseline::predict(
-            &hist,
-            p.future,
-            1.0 / p.rate_hz,
-            &CvParams::default(),
-        ));
-        let fde = |path: &[(f32, f32)]| {
-            let (a, b) = (path[path.len() - 1], truth[truth.len() - 1]);
-            (a.0 - b.0).hypot(a.1 - b.1)
-        };
-        drawn.push(PlottedScene {
-            scene: sc,
-            vehicles: rows_of.len(),
-            model_fde_m: fde(&model_path),
-            cv_fde_m: fde(&cv),
-        });
-        let nbrs: Vec<Vec<(f32, f32)>> = (rows_of.start + 1..rows_of.end)
-            .map(|r| track(r, 0..p.history))
-            .collect();
-        let all = hist
-            .iter()
-            .chain(&truth)
-            .chain(&model_path)
-            .chain(&cv)
-            .chain(nbrs.iter().flatten());
-        let (mut x0, mut x1, mut y0, mut y1) = (-6f32, 6f32, -10f32, 10f32);
-        for &(x, y) in all {
-            (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
-        }
-        let pad = 0.05 * (y1 - y0);
-        let caption = format!(
-            "{} scene {sc} ({} vehicles)",
-            task.manifest.name,
-            rows_of.len()
-        );
-        let mut chart = ChartBuilder::on(panel)
-            .caption(caption, ("sans-serif", 16))
-            .margin(8)
-            .x_label_area_size(28)
-            .y_label_area_size(40)
-            .build_cartesian_2d(x0 - 1.0..x1 + 1.0, y0 - pad..y1 + pad)
-            .map_err(|e| anyhow!("cannot draw: {e}"))?;
-        chart
-            .configure_mesh()
-            .x_desc("lateral (m)")
-            .y_desc("longitudinal (m)")
-            .label_style(("sans-serif", 12))
-            .draw()
-            .map_err(|e| anyhow!("cannot draw: {e}"))?;
-        let line = |c: &RGBColor, w: u32| ShapeStyle::from(c).stroke_width(w);
-        for n in &nbrs {
+    // Drawn to a temporary PNG, renamed into place when complete.
+    crate::atomic::write_via(out, |tmp| {
+        let root =
+            BitMapBackend::new(tmp, (420 * cols as u32, 420 * rows as u32)).into_drawing_area();
+        root.fill(&WHITE)
+            .map_err(|e| anyhow!("cannot draw {}: {e}", out.display()))?;
+        let panels = root.split_evenly((rows, cols));
+        for (k, (&sc, panel)) in scenes.iter().zip(&panels).enumerate() {
+            let s = &task.scenes;
+            let rows_of = s.rows(sc);
+            let track = |r: usize, js: std::ops::Range<usize>| {
+                js.map(|j| s.position(sc, r, j, p.history))
+                    .collect::<Vec<_>>()
+            };
+            let hist = track(rows_of.start, 0..p.history);
+            let truth = track(rows_of.start, p.history - 1..p.window());
+            let mut model_path = vec![(0.0, 0.0)];
+            model_path.extend((0..p.future).map(|j| {
+                (
+                    pred[(k * p.future + j) * 2],
+                    pred[(k * p.future + j) * 2 + 1],
+                )
+            }));
+            let mut cv = vec![(0.0, 0.0)];
+            cv.extend(baseline::predict(
+                &hist,
+                p.future,
+                1.0 / p.rate_hz,
+                &CvParams::default(),
+            ));
+            let fde = |path: &[(f32, f32)]| {
+                let (a, b) = (path[path.len() - 1], truth[truth.len() - 1]);
+                (a.0 - b.0).hypot(a.1 - b.1)
+            };
+            drawn.push(PlottedScene {
+                scene: sc,
+                vehicles: rows_of.len(),
+                model_fde_m: fde(&model_path),
+                cv_fde_m: fde(&cv),
+            });
+            let nbrs: Vec<Vec<(f32, f32)>> = (rows_of.start + 1..rows_of.end)
+                .map(|r| track(r, 0..p.history))
+                .collect();
+            let all = hist
+                .iter()
+                .chain(&truth)
+                .chain(&model_path)
+                .chain(&cv)
+                .chain(nbrs.iter().flatten());
+            let (mut x0, mut x1, mut y0, mut y1) = (-6f32, 6f32, -10f32, 10f32);
+            for &(x, y) in all {
+                (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+            }
+            let pad = 0.05 * (y1 - y0);
+            let caption = format!(
+                "{} scene {sc} ({} vehicles)",
+                task.manifest.name,
+                rows_of.len()
+            );
+            let mut chart = ChartBuilder::on(panel)
+                .caption(caption, ("sans-serif", 16))
+                .margin(8)
+                .x_label_area_size(28)
+                .y_label_area_size(40)
+                .build_cartesian_2d(x0 - 1.0..x1 + 1.0, y0 - pad..y1 + pad)
+                .map_err(|e| anyhow!("cannot draw: {e}"))?;
             chart
-                .draw_series(LineSeries::new(
-                    n.clone(),
-                    line(&RGBColor(150, 150, 150), 2),
-                ))
+                .configure_mesh()
+                .x_desc("lateral (m)")
+                .y_desc("longitudinal (m)")
+                .label_style(("sans-serif", 12))
+                .draw()
+                .map_err(|e| anyhow!("cannot draw: {e}"))?;
+            let line = |c: &RGBColor, w: u32| ShapeStyle::from(c).stroke_width(w);
+            for n in &nbrs {
+                chart
+                    .draw_series(LineSeries::new(
+                        n.clone(),
+                        line(&RGBColor(150, 150, 150), 2),
+                    ))
+                    .map_err(|e| anyhow!("{e}"))?;
+            }
+            chart
+                .draw_series(LineSeries::new(hist.clone(), line(&BLUE, 3)))
+                .map_err(|e| anyhow!("{e}"))?;
+            chart
+                .draw_series(LineSeries::new(truth, line(&RGBColor(0, 150, 0), 3)))
+                .map_err(|e| anyhow!("{e}"))?;
+            chart
+                .draw_series(LineSeries::new(cv, line(&RGBColor(255, 140, 0), 2)))
+                .map_err(|e| anyhow!("{e}"))?;
+            chart
+                .draw_series(LineSeries::new(model_path, line(&RED, 2)))
                 .map_err(|e| anyhow!("{e}"))?;
         }
-        chart
-            .draw_series(LineSeries::new(hist.clone(), line(&BLUE, 3)))
-            .map_err(|e| anyhow!("{e}"))?;
-        chart
-            .draw_series(LineSeries::new(truth, line(&RGBColor(0, 150, 0), 3)))
-            .map_err(|e| anyhow!("{e}"))?;
-        chart
-            .draw_series(LineSeries::new(cv, line(&RGBColor(255, 140, 0), 2)))
-            .map_err(|e| anyhow!("{e}"))?;
-        chart
-            .draw_series(LineSeries::new(model_path, line(&RED, 2)))
-            .map_err(|e| anyhow!("{e}"))?;
-    }
-    root.present()
-        .map_err(|e| anyhow!("cannot write {}: {e}", tmp.display()))?;
-    drop(root);
-    std::fs::rename(&tmp, out).map_err(|e| anyhow!("cannot write {}: {e}", out.display()))?;
+        root.present()
+            .map_err(|e| anyhow!("cannot write {}: {e}", tmp.display()))
+    })?;
     Ok(drawn)
 }
