@@ -47,8 +47,7 @@ fn measure(cmd: &mut Command) -> (f64, f64, String) {
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+    grtp::numeric::quantile(&mut v, 0.5).unwrap_or(f64::NAN)
 }
 
 fn python() -> Option<PathBuf> {

@@ -30,8 +30,7 @@ fn env_or(name: &str, default: usize) -> usize {
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+    grtp::numeric::quantile(&mut v, 0.5).unwrap_or(f64::NAN)
 }
 
 /// Median steps/s over 40 timed training steps (after 5 warm-up steps).

@@ -497,11 +497,7 @@ impl SceneFrame {
                 heading: None,
             },
             CoordFrame::Map => {
-                let h = if target.heading.is_empty() {
-                    motion_heading(target, i, p)
-                } else {
-                    target.heading[i] as f64
-                };
+                let h = heading(target, i, p);
                 SceneFrame {
                     origin,
                     forward: (h.cos(), h.sin()),
@@ -581,14 +577,7 @@ impl SceneFrame {
         if self.heading.is_none() {
             return u8::from((target.x[b] - target.x[a]).abs() > half_lane);
         }
-        let heading = |i: usize| {
-            if target.heading.is_empty() {
-                motion_heading(target, i, p)
-            } else {
-                target.heading[i] as f64
-            }
-        };
-        let (ha, hb) = (heading(a), heading(b));
+        let (ha, hb) = (heading(target, a, p), heading(target, b, p));
         let turn = (hb - ha).sin().atan2((hb - ha).cos());
         if turn.abs() > 15f64.to_radians() {
             return 0;
@@ -599,9 +588,12 @@ impl SceneFrame {
     }
 }
 
-/// Heading from motion when the source gives none: displacement over the last second,
-/// else over the next second, else along +y.
-fn motion_heading(t: &GridTrack, i: usize, p: &SceneParams) -> f64 {
+/// Heading of `t` at sample `i`: the recorded one, or from motion when the source gives
+/// none (displacement over the last second, else over the next second, else along +y).
+fn heading(t: &GridTrack, i: usize, p: &SceneParams) -> f64 {
+    if !t.heading.is_empty() {
+        return t.heading[i] as f64;
+    }
     let d = (p.rate_hz.round() as usize).max(1);
     let n = t.x.len();
     for (a, b) in [(i.saturating_sub(d), i), (i, (i + d).min(n - 1))] {
