@@ -113,6 +113,27 @@ impl Samples {
         self.len() == 0
     }
 
+    /// The scenes `ids` (in that order) as their own sample set.
+    pub fn select(&self, ids: &[i64]) -> Samples {
+        let (mut rows, mut nbr_offsets) = (Vec::new(), vec![0i64]);
+        for &s in ids {
+            let (a, e) = (
+                self.nbr_offsets[s as usize],
+                self.nbr_offsets[s as usize + 1],
+            );
+            rows.extend(a..e);
+            nbr_offsets.push(nbr_offsets.last().unwrap() + e - a);
+        }
+        let idx = Tensor::from_slice(ids);
+        Samples {
+            hist: self.hist.index_select(0, &idx),
+            fut: self.fut.index_select(0, &idx),
+            scale: self.scale.index_select(0, &idx),
+            nbrs: self.nbrs.index_select(0, &Tensor::from_slice(&rows)),
+            nbr_offsets,
+        }
+    }
+
     /// Gathers the scenes `ids` into a batch on `device`.
     pub fn batch(&self, ids: &[i64], device: Device) -> Batch {
         let (mut rows, mut owner) = (Vec::new(), Vec::new());

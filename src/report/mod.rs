@@ -1,5 +1,6 @@
 //! Human-readable output: figures (PNG, with an embedded font, no system font needed).
 
+pub mod heatmap;
 pub mod plot;
 
 use std::sync::Once;

@@ -13,6 +13,8 @@ use grtp::store;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+mod divergence;
+
 /// Lifelong vehicle trajectory prediction with generative replay.
 #[derive(Parser)]
 #[command(name = "grtp", version, about)]
@@ -42,6 +44,8 @@ enum Command {
     Predict(PredictArgs),
     /// Draw a model's predictions of a few test scenes to a PNG (and JSON beside it).
     Plot(PlotArgs),
+    /// CKLD between tasks: one MDN per task, the full matrix as JSON, Markdown and PNG.
+    Divergence(Box<divergence::DivergenceArgs>),
     /// Baselines on a task's test split.
     Baseline {
         #[command(subcommand)]
@@ -56,16 +60,16 @@ enum BaselineCommand {
 }
 
 #[derive(Args)]
-struct DeviceArgs {
+pub struct DeviceArgs {
     /// Compute device.
     #[arg(long, value_enum, default_value = "auto")]
-    device: DeviceChoice,
+    pub device: DeviceChoice,
     /// CPU threads for libtorch (0: its default, all cores).
     #[arg(long, default_value_t = 0)]
-    threads: usize,
+    pub threads: usize,
     /// Inference arithmetic (evaluate, predict, plot; training is always f32).
     #[arg(long, value_enum, default_value = "f32")]
-    precision: Precision,
+    pub precision: Precision,
 }
 
 #[derive(Args)]
@@ -359,6 +363,7 @@ fn run(cli: Cli) -> Result<()> {
             );
             Ok(())
         }
+        Command::Divergence(a) => divergence::run(*a, cli.quiet),
         Command::Baseline {
             which: BaselineCommand::Cv(a),
         } => {

@@ -1,0 +1,135 @@
+//! `grtp divergence`: the CKLD matrix of N tasks.
+
+use super::DeviceArgs;
+use anyhow::{bail, Result};
+use clap::Args;
+use grtp::divergence::condition::ConditionParams;
+use grtp::divergence::mdn::FitOptions;
+use grtp::divergence::{self, DivergenceOptions};
+use grtp::predictor::{self, Precision};
+use grtp::store;
+use std::path::PathBuf;
+
+/// Arguments of `grtp divergence` (defaults: the paper's settings, see
+/// [`DivergenceOptions::default`]).
+#[derive(Args)]
+pub struct DivergenceArgs {
+    /// Task directories (two or more for a useful matrix).
+    #[arg(required = true)]
+    tasks: Vec<PathBuf>,
+    /// Output directory: ckld.json, ckld.md, ckld.png and the fitted MDNs (mdn/).
+    #[arg(long)]
+    out: PathBuf,
+    /// Folder of cached MDN fits (default: OUT/mdn); fits with the same task and
+    /// settings are reused.
+    #[arg(long)]
+    mdn_cache: Option<PathBuf>,
+    /// Vehicles in the Laplacian, target included (n_v).
+    #[arg(long, default_value_t = 5)]
+    nv: usize,
+    /// Eigenvectors of the largest eigenvalues kept (k).
+    #[arg(long, default_value_t = 3)]
+    eigenvectors: usize,
+    /// Time decay λ of the Laplacian's distance weights.
+    #[arg(long, default_value_t = 0.9)]
+    decay: f64,
+    /// Gaussian components of each MDN.
+    #[arg(long, default_value_t = 20)]
+    components: i64,
+    /// Width of the MDN's two tanh layers.
+    #[arg(long, default_value_t = 64)]
+    hidden: i64,
+    /// Floor added to every σ (normalised units).
+    #[arg(long, default_value_t = 1e-3)]
+    min_sigma: f64,
+    /// Most MDN epochs.
+    #[arg(long, default_value_t = 200)]
+    epochs: usize,
+    /// Early stopping: epochs without a better validation NLL.
+    #[arg(long, default_value_t = 10)]
+    patience: usize,
+    /// MDN batch size.
+    #[arg(long, default_value_t = 4096)]
+    batch_size: usize,
+    /// MDN Adam learning rate.
+    #[arg(long = "mdn-lr", default_value_t = 4e-4)]
+    lr: f64,
+    /// Weight of the L2-norm penalty on the MDN heads (the reference's 0.1).
+    #[arg(long, default_value_t = 0.1)]
+    head_l2: f64,
+    /// Global gradient-norm clip of the MDN fit (0: none, as the reference).
+    #[arg(long, default_value_t = 0.0)]
+    clip: f64,
+    /// Training and validation scenes per task for the fit (seeded random subsets; 0: all).
+    #[arg(long, default_value_t = 0)]
+    max_fit_scenes: usize,
+    /// Test conditions per task the CKLD is averaged over (seeded subset; 0: all).
+    #[arg(long, default_value_t = 4096)]
+    conditions: usize,
+    /// Monte-Carlo samples per condition.
+    #[arg(long, default_value_t = 1024)]
+    mc_samples: i64,
+    /// Seed of the MDN initialisation, batch order, subsets and Monte-Carlo draws.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    #[command(flatten)]
+    device: DeviceArgs,
+}
+
+impl DivergenceArgs {
+    fn options(&self) -> DivergenceOptions {
+        DivergenceOptions {
+            condition: ConditionParams {
+                vehicles: self.nv,
+                eigenvectors: self.eigenvectors,
+                decay: self.decay,
+                ..ConditionParams::default()
+            },
+            hidden: self.hidden,
+            components: self.components,
+            min_sigma: self.min_sigma,
+            fit: FitOptions {
+                epochs: self.epochs,
+                patience: self.patience,
+                batch_size: self.batch_size,
+                learning_rate: self.lr,
+                head_l2: self.head_l2,
+                clip_norm: self.clip,
+                seed: self.seed,
+            },
+            max_fit_scenes: self.max_fit_scenes,
+            conditions: self.conditions,
+            mc_samples: self.mc_samples,
+        }
+    }
+}
+
+/// Runs `grtp divergence`.
+pub fn run(a: DivergenceArgs, quiet: bool) -> Result<()> {
+    if a.device.precision != Precision::F32 {
+        bail!("--precision does not apply to divergence (it runs in f32 / f64)");
+    }
+    let device = predictor::device(a.device.device, a.device.threads)?;
+    let tasks = a
+        .tasks
+        .iter()
+        .map(|t| store::read_task(t))
+        .collect::<Result<Vec<_>>>()?;
+    let cache = a.mdn_cache.clone().unwrap_or_else(|| a.out.join("mdn"));
+    let started = std::time::Instant::now();
+    let report = divergence::divergence(&tasks, &cache, &a.options(), device, quiet)?;
+    let files = divergence::write_report(&report, &a.out)?;
+    print!("{}", report.markdown_table());
+    println!(
+        "MDN fits {:.1} s, CKLD {:.1} s, total {:.1} s → {}",
+        report.fit_seconds,
+        report.ckld_seconds,
+        started.elapsed().as_secs_f64(),
+        files
+            .iter()
+            .map(|f| f.display().to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    );
+    Ok(())
+}

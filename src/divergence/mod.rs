@@ -1,0 +1,442 @@
+//! CKLD, the conditional KL divergence between the traffic of two tasks (paper
+//! § "Divergence measurement", Algorithm 1): condition vectors per scene
+//! ([`condition`]), one mixture density network per task ([`mdn`]) and Monte-Carlo KL
+//! between the fitted mixtures ([`gmm`]). `grtp divergence` runs it for N tasks.
+
+pub mod condition;
+pub mod gmm;
+pub mod mdn;
+
+use crate::predictor::checkpoint::TaskRef;
+use crate::predictor::data::Samples;
+use crate::scenes::Split;
+use crate::store::Task;
+use anyhow::{ensure, Context, Result};
+use condition::ConditionParams;
+use indicatif::{ProgressBar, ProgressStyle};
+use mdn::{FitEpoch, FitOptions, Mdn, MdnConfig};
+use rand::seq::index::sample;
+use rand::SeedableRng;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use tch::{nn::VarStore, Device, Kind, Tensor};
+
+/// Every setting of a divergence run.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DivergenceOptions {
+    /// Condition vectors.
+    pub condition: ConditionParams,
+    /// Width of the MDN's two tanh layers.
+    pub hidden: i64,
+    /// Gaussian components per mixture.
+    pub components: i64,
+    /// Floor added to every σ (normalised units).
+    pub min_sigma: f64,
+    /// MDN training.
+    pub fit: FitOptions,
+    /// Training and validation scenes per task used for the fit (seeded random
+    /// subsets; 0 = all).
+    pub max_fit_scenes: usize,
+    /// Test-split conditions of the first task over which CKLD is averaged (a seeded
+    /// random subset; 0 = all).
+    pub conditions: usize,
+    /// Monte-Carlo samples per condition.
+    pub mc_samples: i64,
+}
+
+impl Default for DivergenceOptions {
+    /// The paper's MDN (20 components, 64-wide tanh layers, Adam 4e-4, batch 4096) with
+    /// epochs, subsets and sample counts sized for a CPU.
+    fn default() -> Self {
+        DivergenceOptions {
+            condition: ConditionParams::default(),
+            hidden: 64,
+            components: 20,
+            min_sigma: 1e-3,
+            fit: FitOptions {
+                epochs: 200,
+                patience: 10,
+                batch_size: 4096,
+                learning_rate: 4e-4,
+                head_l2: 0.1,
+                clip_norm: 0.0,
+                seed: 1,
+            },
+            max_fit_scenes: 0,
+            conditions: 4096,
+            mc_samples: 1024,
+        }
+    }
+}
+
+/// A fitted MDN's card, written beside its weights; a fit is reused when the card's
+/// task and settings equal the current ones.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct MdnCard {
+    /// grtp version that fitted it.
+    pub created_by: String,
+    /// The task it models.
+    pub task: TaskRef,
+    /// The settings it was fitted with.
+    pub options: DivergenceOptions,
+    /// Its shape.
+    pub config: MdnConfig,
+    /// Training conditions used.
+    pub train_conditions: usize,
+    /// Validation conditions used (0: no early stopping, the last epoch is kept).
+    pub val_conditions: usize,
+    /// Every epoch.
+    pub log: Vec<FitEpoch>,
+    /// Validation NLL of the kept weights (training NLL without a validation split).
+    pub nll: f64,
+    /// Seconds the fit took.
+    pub seconds: f64,
+}
+
+/// One task of a divergence run.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct TaskEntry {
+    /// Task name.
+    pub name: String,
+    /// BLAKE3 of its tensors.
+    pub tensors_blake3: String,
+    /// Training conditions of its MDN.
+    pub train_conditions: usize,
+    /// Conditions over which its row of the matrix is averaged.
+    pub ckld_conditions: usize,
+    /// Epochs its MDN was fitted for.
+    pub fit_epochs: usize,
+    /// The MDN's validation NLL.
+    pub nll: f64,
+    /// Whether the MDN came from the cache.
+    pub cached: bool,
+}
+
+/// Result of `grtp divergence` (`ckld.json`).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct CkldReport {
+    /// grtp version.
+    pub created_by: String,
+    /// The tasks, in matrix order.
+    pub tasks: Vec<TaskEntry>,
+    /// Settings.
+    pub options: DivergenceOptions,
+    /// `matrix[i][j]` = CKLD(p_i ‖ p_j), conditions drawn from task i (nats, in the
+    /// per-scene normalised units of the prediction samples).
+    pub matrix: Vec<Vec<f64>>,
+    /// Monte-Carlo standard error of each entry (spread of the per-condition KL over
+    /// √conditions; covers both condition and sample noise).
+    pub standard_error: Vec<Vec<f64>>,
+    /// Seconds spent fitting MDNs (0 for cached ones).
+    pub fit_seconds: f64,
+    /// Seconds spent on the Monte-Carlo matrix.
+    pub ckld_seconds: f64,
+}
+
+impl CkldReport {
+    /// The matrix as a Markdown table in the layout of the paper's Table I.
+    pub fn markdown_table(&self) -> String {
+        let mut s = String::from("| p1 \\ p2 |");
+        for t in &self.tasks {
+            s += &format!(" {} |", t.name);
+        }
+        s += "\n|---|";
+        s += &"---:|".repeat(self.tasks.len());
+        s += "\n";
+        for (i, t) in self.tasks.iter().enumerate() {
+            s += &format!("| {} |", t.name);
+            for j in 0..self.tasks.len() {
+                s += &format!(
+                    " {:.2} ± {:.2} |",
+                    self.matrix[i][j], self.standard_error[i][j]
+                );
+            }
+            s += "\n";
+        }
+        s
+    }
+}
+
+/// Condition and target tensors of one split, of a seeded random subset of at most
+/// `limit` scenes (0 = all).
+fn split_data(
+    task: &Task,
+    split: Split,
+    opts: &DivergenceOptions,
+    limit: usize,
+    salt: u64,
+) -> Result<(Tensor, Tensor)> {
+    let mut samples = Samples::from_tasks(&[task], split)?;
+    let n = samples.len();
+    if limit > 0 && n > limit {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(opts.fit.seed ^ salt);
+        let mut ids: Vec<i64> = sample(&mut rng, n, limit)
+            .into_iter()
+            .map(|i| i as i64)
+            .collect();
+        ids.sort_unstable();
+        samples = samples.select(&ids);
+    }
+    condition::conditions(&samples, &opts.condition)
+}
+
+fn mdn_config(task: &Task, opts: &DivergenceOptions) -> MdnConfig {
+    let p = &task.manifest.scene_params;
+    MdnConfig {
+        input: opts.condition.dims(p.history) as i64,
+        output: 2 * p.future as i64,
+        hidden: opts.hidden,
+        components: opts.components,
+        min_sigma: opts.min_sigma,
+    }
+}
+
+/// File-name stem of a task's MDN in the cache.
+fn stem(name: &str) -> String {
+    name.chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || "-_.".contains(c) {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect()
+}
+
+/// The MDN of `task`: from `cache` when a fit with the same data and settings is
+/// there, else fitted and written there (atomically). Returns the model and its card,
+/// and whether it was cached.
+pub fn task_mdn(
+    task: &Task,
+    opts: &DivergenceOptions,
+    cache: &Path,
+    device: Device,
+    bar: &ProgressBar,
+) -> Result<(VarStore, Mdn, MdnCard, bool)> {
+    let config = mdn_config(task, opts);
+    let stem = stem(&task.manifest.name);
+    let weights = cache.join(format!("{stem}.safetensors"));
+    let card_path = cache.join(format!("{stem}.json"));
+    let mut vs = VarStore::new(device);
+    let mdn = Mdn::new(&vs.root(), config);
+    if let Ok(text) = std::fs::read_to_string(&card_path) {
+        if let Ok(card) = serde_json::from_str::<MdnCard>(&text) {
+            let same = card.task == TaskRef::of(task)
+                && card.config == config
+                && card.options.condition == opts.condition
+                && card.options.fit == opts.fit
+                && card.options.max_fit_scenes == opts.max_fit_scenes;
+            if same {
+                vs.load(&weights)
+                    .with_context(|| format!("cannot load {}", weights.display()))?;
+                return Ok((vs, mdn, card, true));
+            }
+        }
+    }
+    let started = Instant::now();
+    let train = split_data(task, Split::Train, opts, opts.max_fit_scenes, 0x7472)?;
+    ensure!(
+        train.0.size()[0] > 0,
+        "task {} has no training scenes to fit its MDN",
+        task.manifest.name
+    );
+    let val = split_data(task, Split::Val, opts, opts.max_fit_scenes, 0x7661)?;
+    let val_conditions = val.0.size()[0] as usize;
+    let val_ref = (val_conditions > 0).then_some((&val.0, &val.1));
+    let (fitted, log) = mdn::fit(
+        config,
+        &opts.fit,
+        (&train.0, &train.1),
+        val_ref,
+        device,
+        bar,
+    )?;
+    vs.copy(&fitted)?;
+    let nll = match val_ref {
+        Some((x, y)) => mdn::mean_nll(&mdn, x, y, device),
+        None => mdn::mean_nll(&mdn, &train.0, &train.1, device),
+    };
+    let card = MdnCard {
+        created_by: format!("grtp {}", env!("CARGO_PKG_VERSION")),
+        task: TaskRef::of(task),
+        options: *opts,
+        config,
+        train_conditions: train.0.size()[0] as usize,
+        val_conditions,
+        log,
+        nll,
+        seconds: started.elapsed().as_secs_f64(),
+    };
+    std::fs::create_dir_all(cache).with_context(|| format!("cannot create {}", cache.display()))?;
+    crate::atomic::write_via(&weights, |tmp| Ok(vs.save(tmp)?))?;
+    crate::atomic::write_file(&card_path, &serde_json::to_vec_pretty(&card)?)?;
+    Ok((vs, mdn, card, false))
+}
+
+/// Row `i` of the matrix: CKLD(p_i ‖ p_j) for every j, with standard errors, averaged
+/// over the conditions `x` of task i. Draws are seeded by `seed` and `i` only.
+fn ckld_row(
+    models: &[Mdn],
+    i: usize,
+    x: &Tensor,
+    samples: i64,
+    seed: u64,
+    device: Device,
+) -> (Vec<f64>, Vec<f64>) {
+    tch::manual_seed((seed ^ (i as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15)) as i64);
+    let n = x.size()[0];
+    // About 2^16 sampled points per chunk keeps the [B, S, M] products in memory.
+    let chunk = (65_536 / samples.max(1)).max(1);
+    let mut per_condition: Vec<Vec<Tensor>> = (0..models.len()).map(|_| Vec::new()).collect();
+    tch::no_grad(|| {
+        for start in (0..n).step_by(chunk as usize) {
+            let xb = x.narrow(0, start, chunk.min(n - start)).to_device(device);
+            let mixtures: Vec<gmm::Gmm> = models.iter().map(|m| m.forward(&xb)).collect();
+            let refs: Vec<&gmm::Gmm> = mixtures.iter().collect();
+            for (j, kl) in gmm::monte_carlo_kl(&mixtures[i], &refs, samples)
+                .into_iter()
+                .enumerate()
+            {
+                per_condition[j].push(kl.to_device(Device::Cpu));
+            }
+        }
+    });
+    per_condition
+        .into_iter()
+        .map(|parts| {
+            let kl = Tensor::cat(&parts, 0);
+            let mean = kl.mean(Kind::Double).double_value(&[]);
+            let se = if n > 1 {
+                kl.std(true).double_value(&[]) / (n as f64).sqrt()
+            } else {
+                f64::NAN
+            };
+            (mean, se)
+        })
+        .unzip()
+}
+
+/// Fits (or reuses from `cache`) one MDN per task and computes the full CKLD matrix.
+pub fn divergence(
+    tasks: &[Task],
+    cache: &Path,
+    opts: &DivergenceOptions,
+    device: Device,
+    quiet: bool,
+) -> Result<CkldReport> {
+    ensure!(!tasks.is_empty(), "no task given");
+    opts.condition.validate()?;
+    ensure!(opts.mc_samples >= 1, "--mc-samples must be at least 1");
+    ensure!(
+        opts.components >= 1 && opts.hidden >= 1,
+        "--components and --hidden must be at least 1"
+    );
+    ensure!(
+        opts.min_sigma > 0.0,
+        "--min-sigma must be positive (the likelihood is unbounded otherwise)"
+    );
+    let mut seen = std::collections::BTreeSet::new();
+    for t in tasks {
+        ensure!(
+            seen.insert(stem(&t.manifest.name)),
+            "two tasks are named '{}' (rename one when ingesting with --name)",
+            t.manifest.name
+        );
+        let p = &t.manifest.scene_params;
+        let q = &tasks[0].manifest.scene_params;
+        ensure!(
+            p.history == q.history && p.future == q.future,
+            "task {} has {}+{} points per window, task {} {}+{}",
+            t.manifest.name,
+            p.history,
+            p.future,
+            tasks[0].manifest.name,
+            q.history,
+            q.future
+        );
+    }
+    let style = |t: &str| {
+        ProgressStyle::with_template(t)
+            .expect("valid template")
+            .progress_chars("=> ")
+    };
+    let bar = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(1).with_style(style("MDN {prefix} [{bar:30}] epoch {pos}/{len} {msg}"))
+    };
+    let (mut models, mut entries, mut stores) = (Vec::new(), Vec::new(), Vec::new());
+    let mut fit_seconds = 0.0;
+    let mut conditions = Vec::new();
+    for (i, task) in tasks.iter().enumerate() {
+        bar.set_prefix(format!("{}/{} {}", i + 1, tasks.len(), task.manifest.name));
+        let (vs, mdn, card, cached) = task_mdn(task, opts, cache, device, &bar)?;
+        if !cached {
+            fit_seconds += card.seconds;
+        }
+        let (x, _) = split_data(task, Split::Test, opts, opts.conditions, 0x636b)?;
+        ensure!(
+            x.size()[0] > 0,
+            "task {} has no test scenes to draw CKLD conditions from",
+            task.manifest.name
+        );
+        entries.push(TaskEntry {
+            name: task.manifest.name.clone(),
+            tensors_blake3: task.manifest.tensors_blake3.clone(),
+            train_conditions: card.train_conditions,
+            ckld_conditions: x.size()[0] as usize,
+            fit_epochs: card.log.len(),
+            nll: card.nll,
+            cached,
+        });
+        conditions.push(x);
+        models.push(mdn);
+        stores.push(vs);
+    }
+    bar.finish_and_clear();
+    let started = Instant::now();
+    let bar = if quiet {
+        ProgressBar::hidden()
+    } else {
+        ProgressBar::new(tasks.len() as u64)
+            .with_style(style("CKLD rows [{bar:30}] {pos}/{len} ({eta})"))
+    };
+    let (mut matrix, mut standard_error) = (Vec::new(), Vec::new());
+    for (i, x) in conditions.iter().enumerate() {
+        let (row, se) = ckld_row(&models, i, x, opts.mc_samples, opts.fit.seed, device);
+        matrix.push(row);
+        standard_error.push(se);
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    Ok(CkldReport {
+        created_by: format!("grtp {}", env!("CARGO_PKG_VERSION")),
+        tasks: entries,
+        options: *opts,
+        matrix,
+        standard_error,
+        fit_seconds,
+        ckld_seconds: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// Writes `ckld.json`, `ckld.md` (the table) and `ckld.png` (the heat map) into `out`.
+pub fn write_report(report: &CkldReport, out: &Path) -> Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let json = out.join("ckld.json");
+    crate::atomic::write_file(&json, &serde_json::to_vec_pretty(report)?)?;
+    let md = out.join("ckld.md");
+    let text = format!(
+        "# CKLD between tasks\n\nCKLD(p1 ‖ p2) in nats, conditions drawn from the test split of p1 \
+         ({} Monte-Carlo samples each), ± its standard error.\n\n{}",
+        report.options.mc_samples,
+        report.markdown_table()
+    );
+    crate::atomic::write_file(&md, text.as_bytes())?;
+    let png = out.join("ckld.png");
+    let labels: Vec<String> = report.tasks.iter().map(|t| t.name.clone()).collect();
+    crate::report::heatmap::heatmap(&labels, &report.matrix, "CKLD(p1 ‖ p2), nats", &png)?;
+    Ok(vec![json, md, png])
+}
