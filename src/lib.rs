@@ -10,6 +10,7 @@ pub mod atomic;
 pub mod baseline;
 pub mod data;
 pub mod divergence;
+pub mod generative;
 pub mod ingest;
 pub mod metrics;
 pub mod numeric;

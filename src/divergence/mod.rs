@@ -206,15 +206,15 @@ fn stem(name: &str) -> String {
 }
 
 /// The MDN of `task`: from `cache` when a fit with the same data and settings is
-/// there, else fitted and written there (atomically). Returns the model and its card,
-/// and whether it was cached.
+/// there, else fitted and written there (atomically). Returns the model, its card and
+/// whether it came from the cache.
 pub fn task_mdn(
     task: &Task,
     opts: &DivergenceOptions,
     cache: &Path,
     device: Device,
     bar: &ProgressBar,
-) -> Result<(VarStore, Mdn, MdnCard, bool)> {
+) -> Result<(Mdn, MdnCard, bool)> {
     let config = mdn_config(task, opts);
     let stem = stem(&task.manifest.name);
     let weights = cache.join(format!("{stem}.safetensors"));
@@ -231,7 +231,7 @@ pub fn task_mdn(
             if same {
                 vs.load(&weights)
                     .with_context(|| format!("cannot load {}", weights.display()))?;
-                return Ok((vs, mdn, card, true));
+                return Ok((mdn, card, true));
             }
         }
     }
@@ -272,7 +272,7 @@ pub fn task_mdn(
     std::fs::create_dir_all(cache).with_context(|| format!("cannot create {}", cache.display()))?;
     crate::atomic::write_via(&weights, |tmp| Ok(vs.save(tmp)?))?;
     crate::atomic::write_file(&card_path, &serde_json::to_vec_pretty(&card)?)?;
-    Ok((vs, mdn, card, false))
+    Ok((mdn, card, false))
 }
 
 /// Row `i` of the matrix: CKLD(p_i ‖ p_j) for every j, with standard errors, averaged
@@ -314,6 +314,27 @@ fn ckld_row(
                 f64::NAN
             };
             (mean, se)
+        })
+        .unzip()
+}
+
+/// The full matrix `[i][j]` = CKLD(p_i ‖ p_j) of fitted `models`, each row averaged
+/// over `conditions[i]`, with Monte-Carlo standard errors; `bar` counts rows.
+pub fn ckld_matrix(
+    models: &[Mdn],
+    conditions: &[Tensor],
+    mc_samples: i64,
+    seed: u64,
+    device: Device,
+    bar: &ProgressBar,
+) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
+    conditions
+        .iter()
+        .enumerate()
+        .map(|(i, x)| {
+            let row = ckld_row(models, i, x, mc_samples, seed, device);
+            bar.inc(1);
+            row
         })
         .unzip()
 }
@@ -367,12 +388,12 @@ pub fn divergence(
     } else {
         ProgressBar::new(1).with_style(style("MDN {prefix} [{bar:30}] epoch {pos}/{len} {msg}"))
     };
-    let (mut models, mut entries, mut stores) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut models, mut entries) = (Vec::new(), Vec::new());
     let mut fit_seconds = 0.0;
     let mut conditions = Vec::new();
     for (i, task) in tasks.iter().enumerate() {
         bar.set_prefix(format!("{}/{} {}", i + 1, tasks.len(), task.manifest.name));
-        let (vs, mdn, card, cached) = task_mdn(task, opts, cache, device, &bar)?;
+        let (mdn, card, cached) = task_mdn(task, opts, cache, device, &bar)?;
         if !cached {
             fit_seconds += card.seconds;
         }
@@ -393,7 +414,6 @@ pub fn divergence(
         });
         conditions.push(x);
         models.push(mdn);
-        stores.push(vs);
     }
     bar.finish_and_clear();
     let started = Instant::now();
@@ -403,13 +423,14 @@ pub fn divergence(
         ProgressBar::new(tasks.len() as u64)
             .with_style(style("CKLD rows [{bar:30}] {pos}/{len} ({eta})"))
     };
-    let (mut matrix, mut standard_error) = (Vec::new(), Vec::new());
-    for (i, x) in conditions.iter().enumerate() {
-        let (row, se) = ckld_row(&models, i, x, opts.mc_samples, opts.fit.seed, device);
-        matrix.push(row);
-        standard_error.push(se);
-        bar.inc(1);
-    }
+    let (matrix, standard_error) = ckld_matrix(
+        &models,
+        &conditions,
+        opts.mc_samples,
+        opts.fit.seed,
+        device,
+        &bar,
+    );
     bar.finish_and_clear();
     Ok(CkldReport {
         created_by: format!("grtp {}", env!("CARGO_PKG_VERSION")),

@@ -262,7 +262,7 @@ pub fn extract(rec: &Recording, source: u32, p: &SceneParams) -> anyhow::Result<
             g.lane.iter_mut().for_each(|l| *l = (*l).min(max));
         }
     }
-    let splits = split_by_vehicle(rec);
+    let splits = split_by_vehicle(rec, (p.from_s, p.to_s));
     let t_origin =
         rec.tracks.iter().map(|t| t.first_frame).min().unwrap_or(0) as f64 / rec.frame_rate_hz;
     let mut out = SceneSet::default();

@@ -31,10 +31,21 @@ impl Split {
 /// Assigns every vehicle of `rec` to a split, per neighbourhood group, by the rank of
 /// its id (ids grow with entry time, so this is effectively a temporal split, as in
 /// CS-LSTM): the first round(0.7 n) ids train, up to round(0.8 n) validation, the rest
-/// test. Returns the split of each track of `rec`.
-pub fn split_by_vehicle(rec: &Recording) -> Vec<Split> {
+/// test. Only vehicles seen within `span` (s from the recording's first frame, the
+/// scene filter `--from`/`--to`) are ranked, so a task cut from part of a recording
+/// splits its own vehicles 7:1:2. Returns the split of each track of `rec`.
+pub fn split_by_vehicle(rec: &Recording, span: (Option<f64>, Option<f64>)) -> Vec<Split> {
     let mut ids: BTreeMap<i64, Vec<i64>> = BTreeMap::new();
+    let t_origin = rec.tracks.iter().map(|t| t.first_frame).min().unwrap_or(0) as f64;
+    let (from, to) = span;
     for t in &rec.tracks {
+        // Only vehicles seen inside the time span are ranked, so that a task cut from
+        // part of a recording still splits its own vehicles 7:1:2.
+        let start = (t.first_frame as f64 - t_origin) / rec.frame_rate_hz;
+        let end = start + t.x.len().saturating_sub(1) as f64 / rec.frame_rate_hz;
+        if from.is_some_and(|f| end < f) || to.is_some_and(|e| start > e) {
+            continue;
+        }
         let v = ids.entry(t.group).or_default();
         if v.last() != Some(&t.id) {
             v.push(t.id);
@@ -57,8 +68,14 @@ pub fn split_by_vehicle(rec: &Recording) -> Vec<Split> {
             assign.insert((g, id), s);
         }
     }
+    // Vehicles outside the span give no scene; they are put in train.
     rec.tracks
         .iter()
-        .map(|t| assign[&(t.group, t.id)])
+        .map(|t| {
+            assign
+                .get(&(t.group, t.id))
+                .copied()
+                .unwrap_or(Split::Train)
+        })
         .collect()
 }

@@ -14,6 +14,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 mod divergence;
+mod gan;
 
 /// Lifelong vehicle trajectory prediction with generative replay.
 #[derive(Parser)]
@@ -46,6 +47,11 @@ enum Command {
     Plot(PlotArgs),
     /// CKLD between tasks: one MDN per task, the full matrix as JSON, Markdown and PNG.
     Divergence(Box<divergence::DivergenceArgs>),
+    /// R2GAN generative memory: train / evolve a generator, sample it into a task.
+    Gan {
+        #[command(subcommand)]
+        which: gan::GanCommand,
+    },
     /// Baselines on a task's test split.
     Baseline {
         #[command(subcommand)]
@@ -364,6 +370,7 @@ fn run(cli: Cli) -> Result<()> {
             Ok(())
         }
         Command::Divergence(a) => divergence::run(*a, cli.quiet),
+        Command::Gan { which } => gan::run(which, cli.quiet),
         Command::Baseline {
             which: BaselineCommand::Cv(a),
         } => {

@@ -1,0 +1,180 @@
+//! The condition bank: a small stored sample of the scene configurations (vehicle
+//! count, position conditions and metric extent) of the tasks a generator has learned,
+//! so that it can be sampled, and replayed, without the old recordings.
+
+use super::scenes::GanScenes;
+use anyhow::{ensure, Context, Result};
+use rand::seq::index::sample;
+use rand::SeedableRng;
+use std::path::Path;
+use tch::Tensor;
+
+/// Scene configurations of one or more tasks.
+#[derive(Debug)]
+pub struct ConditionBank {
+    /// Position conditions of every row, `[R, 2]`.
+    conditions: Tensor,
+    /// Rows of entry `e`: `offsets[e]..offsets[e + 1]` (the first is the target).
+    offsets: Vec<i64>,
+    /// Metric extent of each entry's scene, `[E, 2]` (m per normalised unit).
+    scale: Tensor,
+    /// Task (0-based, in learning order) of each entry.
+    task: Vec<i64>,
+}
+
+impl ConditionBank {
+    /// At most `max` scenes of `scenes` (seeded random choice), tagged `task`.
+    pub fn of_task(scenes: &GanScenes, task: u32, max: usize, seed: u64) -> ConditionBank {
+        let n = scenes.len();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x6261_6e6b);
+        let mut picks: Vec<usize> = sample(&mut rng, n, max.min(n).max(1)).into_vec();
+        picks.sort_unstable();
+        let (mut rows, mut offsets) = (Vec::new(), vec![0i64]);
+        for &s in &picks {
+            let (a, e) = (scenes.offsets[s], scenes.offsets[s + 1]);
+            rows.extend(a..e);
+            offsets.push(offsets.last().unwrap() + e - a);
+        }
+        let ids: Vec<i64> = picks.iter().map(|&s| s as i64).collect();
+        ConditionBank {
+            conditions: scenes
+                .conditions
+                .index_select(0, &Tensor::from_slice(&rows)),
+            offsets,
+            scale: scenes.scale.index_select(0, &Tensor::from_slice(&ids)),
+            task: vec![task as i64; picks.len()],
+        }
+    }
+
+    /// Number of stored scenes.
+    pub fn len(&self) -> usize {
+        self.offsets.len() - 1
+    }
+
+    /// True when empty.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Tasks represented.
+    pub fn tasks(&self) -> usize {
+        self.task.iter().max().map_or(0, |t| *t as usize + 1)
+    }
+
+    /// Task of entry `e`.
+    pub fn task_of(&self, e: usize) -> usize {
+        self.task[e] as usize
+    }
+
+    /// Bytes the bank occupies when stored.
+    pub fn bytes(&self) -> u64 {
+        (self.conditions.numel() * 4
+            + self.offsets.len() * 8
+            + self.scale.numel() * 4
+            + self.task.len() * 8) as u64
+    }
+
+    /// Conditions `[rows, 2]` and row offsets of entries `picks` (in that order).
+    pub fn conditions_of(&self, picks: &[usize]) -> (Tensor, Vec<i64>) {
+        let (mut rows, mut offsets) = (Vec::new(), vec![0i64]);
+        for &e in picks {
+            let (a, b) = (self.offsets[e], self.offsets[e + 1]);
+            rows.extend(a..b);
+            offsets.push(offsets.last().unwrap() + b - a);
+        }
+        (
+            self.conditions.index_select(0, &Tensor::from_slice(&rows)),
+            offsets,
+        )
+    }
+
+    /// Metric extents `[picks, 2]` of entries `picks`.
+    pub fn scale_of(&self, picks: &[usize]) -> Tensor {
+        let ids: Vec<i64> = picks.iter().map(|&e| e as i64).collect();
+        self.scale.index_select(0, &Tensor::from_slice(&ids))
+    }
+
+    /// This bank and `other` merged into at most `max` entries with an equal share for
+    /// every task (seeded).
+    pub fn merged_with(&self, other: &ConditionBank, max: usize, seed: u64) -> ConditionBank {
+        let tasks = self.tasks().max(other.tasks());
+        let per_task = (max / tasks.max(1)).max(1);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0x6d65_7267);
+        let (mut conditions, mut offsets, mut scale, mut task) =
+            (Vec::new(), vec![0i64], Vec::new(), Vec::new());
+        for t in 0..tasks {
+            for bank in [self, other] {
+                let entries: Vec<usize> =
+                    (0..bank.len()).filter(|&e| bank.task_of(e) == t).collect();
+                if entries.is_empty() {
+                    continue;
+                }
+                let take = per_task.min(entries.len());
+                let mut chosen: Vec<usize> = sample(&mut rng, entries.len(), take)
+                    .into_iter()
+                    .map(|i| entries[i])
+                    .collect();
+                chosen.sort_unstable();
+                let (c, o) = bank.conditions_of(&chosen);
+                let base = *offsets.last().unwrap();
+                offsets.extend(o[1..].iter().map(|x| x + base));
+                conditions.push(c);
+                scale.push(bank.scale_of(&chosen));
+                task.extend(std::iter::repeat_n(t as i64, take));
+                break;
+            }
+        }
+        ConditionBank {
+            conditions: Tensor::cat(&conditions, 0),
+            offsets,
+            scale: Tensor::cat(&scale, 0),
+            task,
+        }
+    }
+
+    /// Writes the bank to a safetensors file.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let offsets = Tensor::from_slice(&self.offsets);
+        let task = Tensor::from_slice(&self.task);
+        Tensor::write_safetensors(
+            &[
+                ("conditions", &self.conditions),
+                ("offsets", &offsets),
+                ("scale", &self.scale),
+                ("task", &task),
+            ],
+            path,
+        )
+        .with_context(|| format!("cannot write {}", path.display()))
+    }
+
+    /// Reads a bank written by [`ConditionBank::save`].
+    pub fn load(path: &Path) -> Result<ConditionBank> {
+        let tensors = Tensor::read_safetensors(path)
+            .with_context(|| format!("{}: not a readable condition bank", path.display()))?;
+        let get = |name: &str| {
+            tensors
+                .iter()
+                .find(|(n, _)| n == name)
+                .map(|(_, t)| t.shallow_clone())
+                .with_context(|| format!("{}: condition bank lacks '{name}'", path.display()))
+        };
+        let offsets = Vec::<i64>::try_from(get("offsets")?)?;
+        let task = Vec::<i64>::try_from(get("task")?)?;
+        let (conditions, scale) = (get("conditions")?, get("scale")?);
+        ensure!(
+            !offsets.is_empty()
+                && task.len() + 1 == offsets.len()
+                && scale.size() == [task.len() as i64, 2]
+                && conditions.size() == [*offsets.last().unwrap(), 2],
+            "{}: condition bank has inconsistent shapes",
+            path.display()
+        );
+        Ok(ConditionBank {
+            conditions,
+            offsets,
+            scale,
+            task,
+        })
+    }
+}

@@ -1,0 +1,120 @@
+//! The regression discriminator: sees a scene as the predictor does (re-centred on the
+//! target's current point, re-scaled by the history's per-axis extent) and scores the
+//! target's history, its future and the pooled target–neighbour history differences.
+
+use super::scenes::GanBatchLayout;
+use crate::predictor::model::Pooling;
+use serde::{Deserialize, Serialize};
+use tch::nn::{self, Module};
+use tch::{Kind, Tensor};
+
+/// Discriminator widths and pooling.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct DiscriminatorConfig {
+    /// History points (16); the rest of the window is the future.
+    pub history: i64,
+    /// Future points (25).
+    pub future: i64,
+    /// Neighbour pooling (the reference has both; max in `sgan-nsl`).
+    pub pooling: Pooling,
+}
+
+impl Default for DiscriminatorConfig {
+    fn default() -> Self {
+        DiscriminatorConfig {
+            history: 16,
+            future: 25,
+            pooling: Pooling::Max,
+        }
+    }
+}
+
+/// Smallest per-axis history extent (normalised units) used to re-scale a scene.
+const MIN_EXTENT: f64 = 1e-2;
+
+fn lrelu(x: &Tensor) -> Tensor {
+    x.maximum(&(x * 0.1))
+}
+
+/// The discriminator; parameters live in the `VarStore` it was built on.
+#[derive(Debug)]
+pub struct Discriminator {
+    hist: (nn::Linear, nn::Linear),
+    fut: (nn::Linear, nn::Linear),
+    nbr: nn::Linear,
+    dyn_embedding: nn::Linear,
+    joint: nn::Linear,
+    score: nn::Linear,
+    config: DiscriminatorConfig,
+}
+
+impl Discriminator {
+    /// A new discriminator with parameters under `p`.
+    pub fn new(p: &nn::Path, config: DiscriminatorConfig) -> Discriminator {
+        let c = Default::default();
+        let (h, f) = (2 * config.history, 2 * config.future);
+        Discriminator {
+            hist: (
+                nn::linear(p / "hist1", h, 64, c),
+                nn::linear(p / "hist2", 64, 256, c),
+            ),
+            fut: (
+                nn::linear(p / "fut1", f, 64, c),
+                nn::linear(p / "fut2", 64, 256, c),
+            ),
+            nbr: nn::linear(p / "nbr", h, 256, c),
+            dyn_embedding: nn::linear(p / "dyn", 256, 64, c),
+            joint: nn::linear(p / "joint", 192, 256, c),
+            score: nn::linear(p / "score", 256, 1, c),
+            config,
+        }
+    }
+
+    /// Real/fake logits `[B]` of the scenes `windows` `[R, window, 2]` laid out by
+    /// `layout` (the sigmoid of a logit is the probability that the scene is real).
+    pub fn forward(&self, windows: &Tensor, layout: &GanBatchLayout) -> Tensor {
+        let (hl, fl) = (self.config.history, self.config.future);
+        let b = layout.targets.size()[0];
+        // Re-centre on the target's current point and re-scale by the history extent.
+        let origin = windows
+            .index_select(0, &layout.targets)
+            .select(1, hl - 1)
+            .index_select(0, &layout.owner)
+            .unsqueeze(1);
+        let rel = windows - origin;
+        let extent = rel.narrow(1, 0, hl).abs().amax([1i64].as_slice(), false); // [R, 2]
+        let scale = Tensor::zeros([b, 2], (Kind::Float, windows.device()))
+            .index_reduce(0, &layout.owner, &extent, "amax", false)
+            .clamp_min(MIN_EXTENT);
+        let norm = rel / scale.index_select(0, &layout.owner).unsqueeze(1);
+        let target = norm.index_select(0, &layout.targets);
+        let hist = target.narrow(1, 0, hl).flatten(1, -1);
+        let fut = target.narrow(1, hl, fl).flatten(1, -1);
+        let dynamics = |x: &Tensor| lrelu(&self.dyn_embedding.forward(x));
+        let h = dynamics(&lrelu(
+            &self.hist.1.forward(&lrelu(&self.hist.0.forward(&hist))),
+        ));
+        let f = dynamics(&lrelu(
+            &self.fut.1.forward(&lrelu(&self.fut.0.forward(&fut))),
+        ));
+        let pooled = if layout.neighbours.size()[0] > 0 {
+            let nbr_hist = norm
+                .index_select(0, &layout.neighbours)
+                .narrow(1, 0, hl)
+                .flatten(1, -1);
+            let diff = hist.index_select(0, &layout.neighbour_owner) - nbr_hist;
+            let codes = lrelu(&self.nbr.forward(&diff)); // [Nn, 256]
+            let index = &layout.neighbour_owner;
+            let empty = Tensor::zeros([b, 256], (Kind::Float, windows.device()));
+            match self.config.pooling {
+                Pooling::Max => empty.index_reduce(0, index, &codes, "amax", false),
+                Pooling::Mean => empty.index_reduce(0, index, &codes, "mean", false),
+            }
+        } else {
+            Tensor::zeros([b, 256], (Kind::Float, windows.device()))
+        };
+        let pooled = dynamics(&pooled);
+        let joint = lrelu(&self.joint.forward(&Tensor::cat(&[h, pooled, f], 1)));
+        self.score.forward(&joint).squeeze_dim(1)
+    }
+}

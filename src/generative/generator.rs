@@ -1,0 +1,267 @@
+//! The R2GAN generator: GP sample paths → MLP → bidirectional layer-normalised GRU
+//! whose initial states come from each vehicle's position condition → per-vehicle
+//! code → mean pairwise interaction with the scene's other vehicles → tanh output of a
+//! normalised 41 × 2 window for every vehicle.
+
+use super::gp::GaussianProcess;
+use super::scenes::GanBatchLayout;
+use serde::{Deserialize, Serialize};
+use tch::nn::{self, Module};
+use tch::{Kind, Tensor};
+
+/// Generator widths (the reference's defaults).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct GeneratorConfig {
+    /// Points per window (41).
+    pub window: i64,
+    /// GP sample paths per vehicle (2 × latent = 32).
+    pub paths: i64,
+    /// Width of the path embedding fed to the GRUs (64).
+    pub embedding: i64,
+    /// GRU width (128).
+    pub hidden: i64,
+    /// Per-vehicle code width (16).
+    pub code: i64,
+}
+
+impl Default for GeneratorConfig {
+    fn default() -> Self {
+        GeneratorConfig {
+            window: 41,
+            paths: 32,
+            embedding: 64,
+            hidden: 128,
+            code: 16,
+        }
+    }
+}
+
+/// `Linear → LayerNorm (no affine) → LeakyReLU(0.1)`, the reference's building block.
+#[derive(Debug)]
+pub(crate) struct Block {
+    linear: nn::Linear,
+    width: i64,
+}
+
+impl Block {
+    pub(crate) fn new(p: nn::Path, a: i64, b: i64) -> Block {
+        Block {
+            linear: nn::linear(p, a, b, Default::default()),
+            width: b,
+        }
+    }
+}
+
+impl Module for Block {
+    fn forward(&self, x: &Tensor) -> Tensor {
+        layer_norm(&self.linear.forward(x), self.width).leaky_relu_with(0.1)
+    }
+}
+
+trait LeakyRelu {
+    fn leaky_relu_with(&self, slope: f64) -> Tensor;
+}
+
+impl LeakyRelu for Tensor {
+    fn leaky_relu_with(&self, slope: f64) -> Tensor {
+        self.maximum(&(self * slope))
+    }
+}
+
+fn layer_norm(x: &Tensor, width: i64) -> Tensor {
+    x.layer_norm(
+        [width].as_slice(),
+        None::<Tensor>,
+        None::<Tensor>,
+        1e-5,
+        false,
+    )
+}
+
+/// Two layer-normalised GRUs (forward and backward in time) run as one batched
+/// recurrence: every weight has a leading direction axis of 2.
+#[derive(Debug)]
+struct BiGruLn {
+    w_gates: Tensor,
+    b_gates: Tensor,
+    u_gates: Tensor,
+    c_gates: Tensor,
+    w_cand: Tensor,
+    b_cand: Tensor,
+    u_cand: Tensor,
+    c_cand: Tensor,
+    hidden: i64,
+}
+
+impl BiGruLn {
+    fn new(p: &nn::Path, input: i64, hidden: i64) -> BiGruLn {
+        let bound = 1.0 / (hidden as f64).sqrt();
+        let init = nn::Init::Uniform {
+            lo: -bound,
+            up: bound,
+        };
+        let var = |name: &str, dims: &[i64]| p.var(name, dims, init);
+        BiGruLn {
+            w_gates: var("w_gates", &[2, input, 2 * hidden]),
+            b_gates: var("b_gates", &[2, 1, 2 * hidden]),
+            u_gates: var("u_gates", &[2, hidden, 2 * hidden]),
+            c_gates: var("c_gates", &[2, 1, 2 * hidden]),
+            w_cand: var("w_cand", &[2, input, hidden]),
+            b_cand: var("b_cand", &[2, 1, hidden]),
+            u_cand: var("u_cand", &[2, hidden, hidden]),
+            c_cand: var("c_cand", &[2, 1, hidden]),
+            hidden,
+        }
+    }
+
+    /// `x` `[T, R, input]`, initial states `h0` `[2, R, hidden]` (forward, backward) →
+    /// the average of the forward and the (re-reversed) backward outputs `[T, R, hidden]`.
+    fn forward(&self, x: &Tensor, h0: &Tensor) -> Tensor {
+        let (t, r, i) = {
+            let s = x.size();
+            (s[0], s[1], s[2])
+        };
+        let h = self.hidden;
+        // Both directions' inputs, projected for all steps at once: [2, T, R, ·].
+        let both = Tensor::stack(&[x.shallow_clone(), x.flip([0])], 0).view([2, t * r, i]);
+        let gates_x =
+            layer_norm(&(both.bmm(&self.w_gates) + &self.b_gates), 2 * h).view([2, t, r, 2 * h]);
+        let cand_x = layer_norm(&(both.bmm(&self.w_cand) + &self.b_cand), h).view([2, t, r, h]);
+        let mut state = h0.shallow_clone();
+        let mut outputs = Vec::with_capacity(t as usize);
+        for k in 0..t {
+            let gates = (gates_x.select(1, k)
+                + layer_norm(&(state.bmm(&self.u_gates) + &self.c_gates), 2 * h))
+            .sigmoid();
+            let update = gates.narrow(2, 0, h);
+            let reset = gates.narrow(2, h, h);
+            let cand = (cand_x.select(1, k)
+                + reset * layer_norm(&(state.bmm(&self.u_cand) + &self.c_cand), h))
+            .tanh();
+            state = &state + update * (cand - &state);
+            outputs.push(state.shallow_clone());
+        }
+        let out = Tensor::stack(&outputs, 1); // [2, T, R, H]
+        (out.select(0, 0) + out.select(0, 1).flip([0])) * 0.5
+    }
+}
+
+/// The generator; parameters live in the `VarStore` it was built on.
+#[derive(Debug)]
+pub struct Generator {
+    path_embedding: (Block, Block),
+    forward_state: (Block, Block),
+    backward_state: (Block, Block),
+    gru: BiGruLn,
+    code: Block,
+    pair: Block,
+    output: (Block, nn::Linear),
+    prior: GaussianProcess,
+    config: GeneratorConfig,
+}
+
+impl Generator {
+    /// A new generator with parameters under `p`.
+    pub fn new(p: &nn::Path, config: GeneratorConfig) -> Generator {
+        let (e, h, c) = (config.embedding, config.hidden, config.code);
+        Generator {
+            path_embedding: (
+                Block::new(p / "path1", config.paths, config.paths),
+                Block::new(p / "path2", config.paths, e),
+            ),
+            forward_state: (Block::new(p / "fwd1", 2, 64), Block::new(p / "fwd2", 64, h)),
+            backward_state: (Block::new(p / "bwd1", 2, 64), Block::new(p / "bwd2", 64, h)),
+            gru: BiGruLn::new(&(p / "gru"), e, h),
+            code: Block::new(p / "code", h, c),
+            pair: Block::new(p / "pair", c, c),
+            output: (
+                Block::new(p / "out1", 2 * c, 8),
+                nn::linear(p / "out2", 8, 2, Default::default()),
+            ),
+            prior: GaussianProcess::new(config.window as usize, 3.0, 1.0, 1.0),
+            config,
+        }
+    }
+
+    /// Its widths.
+    pub fn config(&self) -> GeneratorConfig {
+        self.config
+    }
+
+    /// Normalised windows `[R, window, 2]` in [−1, 1] for the rows' position
+    /// conditions `[R, 2]`, grouped into scenes by `layout`. Noise comes from
+    /// libtorch's generator.
+    pub fn forward(&self, conditions: &Tensor, layout: &GanBatchLayout) -> Tensor {
+        let rows = conditions.size()[0];
+        let device = conditions.device();
+        let z = self.prior.sample(rows, self.config.paths, device); // [T, R, paths]
+        let e = self
+            .path_embedding
+            .1
+            .forward(&self.path_embedding.0.forward(&z));
+        let h0 = Tensor::stack(
+            &[
+                self.forward_state
+                    .1
+                    .forward(&self.forward_state.0.forward(conditions)),
+                self.backward_state
+                    .1
+                    .forward(&self.backward_state.0.forward(conditions)),
+            ],
+            0,
+        );
+        let q = self.code.forward(&self.gru.forward(&e, &h0)); // [T, R, code]
+        let interaction = if layout.pair_first.size()[0] > 0 {
+            let diff =
+                q.index_select(1, &layout.pair_first) - q.index_select(1, &layout.pair_second);
+            q.zeros_like()
+                .index_add(1, &layout.pair_first, &self.pair.forward(&diff))
+                / &layout.others
+        } else {
+            q.zeros_like()
+        };
+        let out = self
+            .output
+            .1
+            .forward(&self.output.0.forward(&Tensor::cat(&[q, interaction], 2)))
+            .tanh(); // [T, R, 2]
+        out.permute([1, 0, 2]).to_kind(Kind::Float)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    #[test]
+    fn shapes_range_and_scene_independence() {
+        tch::manual_seed(0);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let g = Generator::new(&vs.root(), GeneratorConfig::default());
+        let cond =
+            Tensor::from_slice(&[0f32, 0.0, -1.0, 0.5, 0.0, 0.0, 0.0, 0.0, 1.0, -1.0]).view([5, 2]);
+        let layout = GanBatchLayout::new(&[0, 2, 3, 5], Device::Cpu);
+        assert_eq!(layout.pair_first.size(), vec![4]);
+        tch::manual_seed(1);
+        let out = g.forward(&cond, &layout);
+        assert_eq!(out.size(), vec![5, 41, 2]);
+        assert!(out.abs().max().double_value(&[]) <= 1.0);
+        // A row's output depends on its own scene only: with the same noise, changing
+        // scene 2's conditions leaves scenes 0 and 1 as they were.
+        let moved = cond.copy();
+        let _ = moved.narrow(0, 3, 2).fill_(0.5);
+        tch::manual_seed(1);
+        let again = g.forward(&moved, &layout);
+        let same = (again.narrow(0, 0, 3) - out.narrow(0, 0, 3)).abs().max();
+        assert!(same.double_value(&[]) < 1e-6);
+        let changed = (again.narrow(0, 3, 2) - out.narrow(0, 3, 2)).abs().max();
+        assert!(changed.double_value(&[]) > 1e-4);
+        // Backward flows into every parameter.
+        let loss = out.square().sum(Kind::Float);
+        loss.backward();
+        for (name, v) in vs.variables() {
+            assert!(v.grad().defined(), "{name} has no gradient");
+        }
+    }
+}

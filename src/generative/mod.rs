@@ -1,0 +1,14 @@
+//! R2GAN, the generative memory (paper § "Generative Replay"): a Gaussian-process prior
+//! ([`gp`]), the condition-driven scene generator ([`generator`]), the regression
+//! discriminator ([`discriminator`]), their training and the LDM / LTM evolution steps
+//! ([`training`]), generator directories ([`store`]) with a condition bank ([`bank`]),
+//! and sampling generated scenes into a task store ([`sample`]).
+
+pub mod bank;
+pub mod discriminator;
+pub mod generator;
+pub mod gp;
+pub mod sample;
+pub mod scenes;
+pub mod store;
+pub mod training;

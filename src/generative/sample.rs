@@ -1,0 +1,137 @@
+//! Sampling a generator into a task store, so that every predictor command works on
+//! generated scenes.
+
+use super::scenes::{GanBatchLayout, GanScenes};
+use super::store::LoadedGenerator;
+use crate::scenes::{SceneSet, Split};
+use crate::store::{self, Counts, Manifest, Summary, Task};
+use anyhow::{ensure, Result};
+use rand::{Rng, SeedableRng};
+use tch::Device;
+
+/// Where the scene configurations of the samples come from.
+pub enum SampleConditions<'a> {
+    /// The generator's condition bank (configurations of the tasks it learned).
+    Bank,
+    /// The training scenes of a task (the reference replays the current task's).
+    Task(&'a Task),
+}
+
+/// Draws `n` generated scenes (configurations chosen at random, seeded) and returns
+/// them as a task named `name`: positions in metres (each scene scaled by the extent
+/// of the configuration it was drawn for), split 7:1:2 at random.
+pub fn sample_task(
+    gen: &LoadedGenerator,
+    conditions: SampleConditions,
+    n: usize,
+    name: &str,
+    seed: u64,
+    device: Device,
+) -> Result<(Manifest, SceneSet)> {
+    ensure!(n >= 1, "--n must be at least 1");
+    let p = gen.card.scene_params.clone();
+    let window = p.window();
+    let mid = (p.cells / 2) as f32;
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    tch::manual_seed(seed as i64);
+    let task_scenes = match conditions {
+        SampleConditions::Task(t) => Some(GanScenes::from_task(t, Split::Train)?),
+        SampleConditions::Bank => None,
+    };
+    let available = match &task_scenes {
+        Some(s) => s.len(),
+        None => gen.bank.len(),
+    };
+    ensure!(available > 0, "no scene configurations to sample from");
+    let mut out = SceneSet::default();
+    let mut vehicle = 0i64;
+    for start in (0..n).step_by(512) {
+        let count = 512.min(n - start);
+        let picks: Vec<usize> = (0..count).map(|_| rng.random_range(0..available)).collect();
+        let (cond, offsets, scale) = match &task_scenes {
+            Some(s) => {
+                let ids: Vec<i64> = picks.iter().map(|&i| i as i64).collect();
+                let b = s.batch(&ids, Device::Cpu);
+                (b.conditions, b.offsets, b.scale)
+            }
+            None => {
+                let (c, o) = gen.bank.conditions_of(&picks);
+                (c, o, gen.bank.scale_of(&picks))
+            }
+        };
+        let layout = GanBatchLayout::new(&offsets, device);
+        let windows = tch::no_grad(|| gen.generator.forward(&cond.to_device(device), &layout));
+        let metres = windows.to_device(Device::Cpu)
+            * scale
+                .index_select(0, &layout.owner.to_device(Device::Cpu))
+                .unsqueeze(1);
+        let xy = Vec::<f32>::try_from(metres.flatten(0, -1))?;
+        let c = Vec::<f32>::try_from(cond.flatten(0, -1))?;
+        for s in 0..count {
+            let rows = offsets[s] as usize..offsets[s + 1] as usize;
+            let draw: f64 = rng.random();
+            let split = if draw < 0.7 {
+                Split::Train
+            } else if draw < 0.8 {
+                Split::Val
+            } else {
+                Split::Test
+            };
+            let target_x = |j: usize| xy[(rows.start * window + j) * 2];
+            let lateral = (0..window).map(target_x).fold(f32::MIN, f32::max)
+                - (0..window).map(target_x).fold(f32::MAX, f32::min);
+            for r in rows.clone() {
+                out.track_xy
+                    .extend_from_slice(&xy[r * window * 2..(r + 1) * window * 2]);
+                let last = *out.track_offsets.last().unwrap();
+                out.track_offsets.push(last + window as u32);
+                out.track_first_step.push(0);
+                out.track_vehicle_id.push(vehicle);
+                vehicle += 1;
+                out.track_source.push(0);
+                out.track_size.extend([0.0, 0.0]);
+                out.row_track.push((out.track_offsets.len() - 2) as u32);
+                let lane = (c[2 * r].round() + 1.0).clamp(0.0, 2.0) as usize;
+                let cell = (c[2 * r + 1] * mid + mid).round().clamp(0.0, 2.0 * mid) as usize;
+                out.row_grid.push((lane * p.cells + cell) as u8);
+            }
+            let last = *out.scene_offsets.last().unwrap();
+            out.scene_offsets.push(last + rows.len() as u32);
+            out.scene_step.push(p.history as i64 - 1);
+            out.scene_forward.extend([0.0, 1.0]);
+            out.split.push(split as u8);
+            out.time_s.push(0.0);
+            // Proxy: the target moved sideways by more than half a lane in its window.
+            out.lane_changes
+                .push(u8::from(lateral as f64 > 0.5 * p.lane_width_m));
+        }
+    }
+    let scenes = out.grouped_by_split();
+    let count = |k: u8| scenes.split.iter().filter(|&&s| s == k).count() as u64;
+    let manifest = Manifest {
+        store_version: store::STORE_VERSION,
+        name: name.to_string(),
+        created_by: format!("grtp {}", env!("CARGO_PKG_VERSION")),
+        sources: Vec::new(),
+        reader: serde_json::json!({
+            "generated_by": gen.card.covers.iter().map(|t| t.name.clone()).collect::<Vec<_>>(),
+            "evolution": gen.card.evolution,
+            "conditions": match conditions {
+                SampleConditions::Bank => "bank".to_string(),
+                SampleConditions::Task(t) => format!("task {}", t.manifest.name),
+            },
+            "seed": seed,
+        }),
+        scene_params: p.clone(),
+        units: store::standard_units(),
+        counts: Counts {
+            train: count(Split::Train as u8),
+            val: count(Split::Val as u8),
+            test: count(Split::Test as u8),
+        },
+        summary: Summary::of(&scenes, &p),
+        tensor_layout: store::tensor_layout(),
+        tensors_blake3: String::new(),
+    };
+    Ok((manifest, scenes))
+}

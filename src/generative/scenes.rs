@@ -1,0 +1,176 @@
+//! Scenes as the GAN sees them: every vehicle's full window relative to the target's
+//! first point, divided by the scene's per-axis extent over all points (values in
+//! [−1, 1]), with each vehicle's position condition.
+
+use crate::scenes::Split;
+use crate::store::Task;
+use anyhow::{ensure, Result};
+use tch::{Device, Tensor};
+
+/// Smallest per-axis scene extent (m), so a scene whose vehicles keep their lateral
+/// position exactly (simulated data) is not blown up.
+pub const MIN_EXTENT_M: f32 = 0.5;
+
+/// The GAN view of one or more task splits.
+pub struct GanScenes {
+    /// Windows `[R, window, 2]` (normalised, see the module doc).
+    pub windows: Tensor,
+    /// Position conditions `[R, 2]`: (lane offset, (cell − mid) / mid).
+    pub conditions: Tensor,
+    /// Rows of scene `s`: `offsets[s]..offsets[s + 1]`; the first is the target.
+    pub offsets: Vec<i64>,
+    /// Per-scene extent `[S, 2]` (m per normalised unit).
+    pub scale: Tensor,
+}
+
+/// Index tensors of a batch of scenes (rows numbered from 0 within the batch).
+pub struct GanBatchLayout {
+    /// Scene (0..B) of each row, `[R]`.
+    pub owner: Tensor,
+    /// Target row of each scene, `[B]`.
+    pub targets: Tensor,
+    /// Neighbour rows, `[N]`.
+    pub neighbours: Tensor,
+    /// Scene of each neighbour row, `[N]`.
+    pub neighbour_owner: Tensor,
+    /// First row of every ordered pair of different rows of one scene, `[P]`.
+    pub pair_first: Tensor,
+    /// Second row of each pair, `[P]`.
+    pub pair_second: Tensor,
+    /// Other vehicles in each row's scene (at least 1), `[R, 1]`.
+    pub others: Tensor,
+}
+
+impl GanBatchLayout {
+    /// The layout of scenes whose rows are `offsets[s]..offsets[s + 1]`.
+    pub fn new(offsets: &[i64], device: Device) -> GanBatchLayout {
+        let (mut owner, mut targets, mut nbrs, mut nbr_owner) =
+            (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut first, mut second, mut others) = (Vec::new(), Vec::new(), Vec::new());
+        for (s, w) in offsets.windows(2).enumerate() {
+            targets.push(w[0]);
+            for i in w[0]..w[1] {
+                owner.push(s as i64);
+                others.push((w[1] - w[0] - 1).max(1) as f32);
+                if i > w[0] {
+                    nbrs.push(i);
+                    nbr_owner.push(s as i64);
+                }
+                for j in w[0]..w[1] {
+                    if i != j {
+                        first.push(i);
+                        second.push(j);
+                    }
+                }
+            }
+        }
+        let rows = owner.len() as i64;
+        let t = |v: &[i64]| Tensor::from_slice(v).to_device(device);
+        GanBatchLayout {
+            owner: t(&owner),
+            targets: t(&targets),
+            neighbours: t(&nbrs),
+            neighbour_owner: t(&nbr_owner),
+            pair_first: t(&first),
+            pair_second: t(&second),
+            others: Tensor::from_slice(&others)
+                .view([rows, 1])
+                .to_device(device),
+        }
+    }
+}
+
+/// A batch of scenes on a device.
+pub struct GanBatch {
+    /// `[R, window, 2]`.
+    pub windows: Tensor,
+    /// `[R, 2]`.
+    pub conditions: Tensor,
+    /// Row offsets within the batch, `len = B + 1`.
+    pub offsets: Vec<i64>,
+    /// `[B, 2]` (m per unit).
+    pub scale: Tensor,
+    /// Index tensors.
+    pub layout: GanBatchLayout,
+}
+
+impl GanScenes {
+    /// The GAN view of `split` of `task`.
+    pub fn from_task(task: &Task, split: Split) -> Result<GanScenes> {
+        let p = &task.manifest.scene_params;
+        let s = &task.scenes;
+        let cells = p.cells;
+        let (mut windows, mut conditions, mut scale) = (Vec::new(), Vec::new(), Vec::new());
+        let mut offsets = vec![0i64];
+        let mut window = Vec::with_capacity(2 * p.window());
+        for sc in task.split_range(split) {
+            let rows = s.rows(sc);
+            let start = windows.len();
+            let (x0, y0) = s.position(sc, rows.start, 0, p.history);
+            let (mut ex, mut ey) = (0f32, 0f32);
+            for r in rows.clone() {
+                window.clear();
+                s.window(sc, r, p, &mut window);
+                for xy in window.chunks(2) {
+                    let (x, y) = (xy[0] - x0, xy[1] - y0);
+                    ex = ex.max(x.abs());
+                    ey = ey.max(y.abs());
+                    windows.extend([x, y]);
+                }
+                conditions.extend(s.condition(r, cells));
+            }
+            let (ex, ey) = (ex.max(MIN_EXTENT_M), ey.max(MIN_EXTENT_M));
+            for xy in windows[start..].chunks_mut(2) {
+                xy[0] /= ex;
+                xy[1] /= ey;
+            }
+            scale.extend([ex, ey]);
+            offsets.push(offsets.last().unwrap() + rows.len() as i64);
+        }
+        ensure!(
+            offsets.len() > 1,
+            "task {} has no {} scenes",
+            task.manifest.name,
+            split.name()
+        );
+        let r = *offsets.last().unwrap();
+        let n = offsets.len() as i64 - 1;
+        Ok(GanScenes {
+            windows: Tensor::from_slice(&windows).view([r, p.window() as i64, 2]),
+            conditions: Tensor::from_slice(&conditions).view([r, 2]),
+            offsets,
+            scale: Tensor::from_slice(&scale).view([n, 2]),
+        })
+    }
+
+    /// Number of scenes.
+    pub fn len(&self) -> usize {
+        self.offsets.len() - 1
+    }
+
+    /// True when there is no scene.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// Gathers scenes `ids` into a batch on `device`.
+    pub fn batch(&self, ids: &[i64], device: Device) -> GanBatch {
+        let (mut rows, mut offsets) = (Vec::new(), vec![0i64]);
+        for &s in ids {
+            let (a, e) = (self.offsets[s as usize], self.offsets[s as usize + 1]);
+            rows.extend(a..e);
+            offsets.push(offsets.last().unwrap() + e - a);
+        }
+        let rows = Tensor::from_slice(&rows);
+        GanBatch {
+            windows: self.windows.index_select(0, &rows).to_device(device),
+            conditions: self.conditions.index_select(0, &rows).to_device(device),
+            scale: self
+                .scale
+                .index_select(0, &Tensor::from_slice(ids))
+                .to_device(device),
+            layout: GanBatchLayout::new(&offsets, device),
+            offsets,
+        }
+    }
+}

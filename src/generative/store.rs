@@ -1,0 +1,206 @@
+//! Generator directories: `generator.safetensors` + `generator.json` (card) +
+//! `bank.safetensors` (condition bank) for use, and `checkpoint/` (generator,
+//! discriminator, both Adam states and the run state of the last epoch, replaced as one
+//! directory) for resuming.
+
+use super::bank::ConditionBank;
+use super::generator::Generator;
+use super::training::{GanEpoch, GanOptions};
+use crate::predictor::checkpoint::TaskRef;
+use crate::predictor::Adam;
+use crate::scenes::SceneParams;
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use tch::{nn::VarStore, Device};
+
+const GENERATOR_FILE: &str = "generator.safetensors";
+const CARD_FILE: &str = "generator.json";
+const BANK_FILE: &str = "bank.safetensors";
+const CHECKPOINT_DIR: &str = "checkpoint";
+const STATE_FILE: &str = "state.json";
+const DISCRIMINATOR_FILE: &str = "discriminator.safetensors";
+const G_ADAM_FILE: &str = "generator-adam.safetensors";
+const D_ADAM_FILE: &str = "discriminator-adam.safetensors";
+
+/// What a generator is: settings, the tasks it covers, how it was made, its log and
+/// the memory it takes.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct GeneratorCard {
+    /// grtp version.
+    pub created_by: String,
+    /// Training settings.
+    pub options: GanOptions,
+    /// Tasks it has learned, in order.
+    pub covers: Vec<TaskRef>,
+    /// `single`, `ldm` or `ltm`.
+    pub evolution: String,
+    /// Scene parameters of the task it was trained on (those of its samples).
+    pub scene_params: SceneParams,
+    /// Epochs trained.
+    pub epochs: usize,
+    /// Every epoch.
+    pub log: Vec<GanEpoch>,
+    /// Scenes in its condition bank.
+    pub bank_scenes: usize,
+    /// Bytes of weights plus condition bank: the memory this replay needs.
+    pub memory_bytes: u64,
+}
+
+/// Progress of a GAN run, for resuming.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RunState {
+    /// Settings.
+    pub options: GanOptions,
+    /// Tasks the generator will cover.
+    pub covers: Vec<TaskRef>,
+    /// `single`, `ldm` or `ltm`.
+    pub evolution: String,
+    /// Scene parameters of the training task.
+    pub scene_params: SceneParams,
+    /// Finished epochs.
+    pub log: Vec<GanEpoch>,
+}
+
+fn weight_bytes(vs: &VarStore) -> u64 {
+    vs.variables()
+        .values()
+        .map(|t| (t.numel() * t.kind().elt_size_in_bytes()) as u64)
+        .sum()
+}
+
+/// Writes the checkpoint of the last epoch and the generator files.
+pub fn save(
+    out: &Path,
+    g_vs: &VarStore,
+    d_vs: &VarStore,
+    g_adam: &Adam,
+    d_adam: &Adam,
+    bank: &ConditionBank,
+    state: &RunState,
+) -> Result<()> {
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let state_json = serde_json::to_vec_pretty(state)?;
+    crate::atomic::write_dir(&out.join(CHECKPOINT_DIR), true, |tmp| {
+        g_vs.save(tmp.join(GENERATOR_FILE))?;
+        d_vs.save(tmp.join(DISCRIMINATOR_FILE))?;
+        g_adam.save(&tmp.join(G_ADAM_FILE))?;
+        d_adam.save(&tmp.join(D_ADAM_FILE))?;
+        std::fs::write(tmp.join(STATE_FILE), &state_json)?;
+        Ok(())
+    })?;
+    crate::atomic::write_via(&out.join(GENERATOR_FILE), |tmp| Ok(g_vs.save(tmp)?))?;
+    crate::atomic::write_via(&out.join(BANK_FILE), |tmp| bank.save(tmp))?;
+    let card = GeneratorCard {
+        created_by: format!("grtp {}", env!("CARGO_PKG_VERSION")),
+        options: state.options,
+        covers: state.covers.clone(),
+        evolution: state.evolution.clone(),
+        scene_params: state.scene_params.clone(),
+        epochs: state.log.len(),
+        log: state.log.clone(),
+        bank_scenes: bank.len(),
+        memory_bytes: weight_bytes(g_vs) + bank.bytes(),
+    };
+    crate::atomic::write_file(&out.join(CARD_FILE), &serde_json::to_vec_pretty(&card)?)
+}
+
+/// The state of an earlier run in `out` with the same settings and tasks (None when
+/// there is none); an error when `out` holds another run.
+pub fn resume_state(
+    out: &Path,
+    opts: &GanOptions,
+    covers: &[TaskRef],
+    evolution: &str,
+) -> Result<Option<RunState>> {
+    let path = out.join(CHECKPOINT_DIR).join(STATE_FILE);
+    if !path.exists() {
+        if out.join(CARD_FILE).exists() {
+            bail!(
+                "{} holds a generator without resume state; choose another --out",
+                out.display()
+            );
+        }
+        return Ok(None);
+    }
+    let state: RunState = serde_json::from_slice(&std::fs::read(&path)?)
+        .with_context(|| format!("{}: damaged resume state", path.display()))?;
+    let same_settings = GanOptions {
+        epochs: opts.epochs,
+        ..state.options
+    } == *opts;
+    if state.covers != covers || state.evolution != evolution || !same_settings {
+        bail!(
+            "{} holds a GAN run of other tasks or settings (see checkpoint/state.json); choose another --out",
+            out.display()
+        );
+    }
+    Ok(Some(state))
+}
+
+/// Loads the last checkpoint of `out` into the networks and optimisers.
+pub fn load_last(
+    out: &Path,
+    g_vs: &mut VarStore,
+    d_vs: &mut VarStore,
+    g_adam: &mut Adam,
+    d_adam: &mut Adam,
+) -> Result<()> {
+    let dir = out.join(CHECKPOINT_DIR);
+    g_vs.load(dir.join(GENERATOR_FILE))
+        .with_context(|| format!("{}: cannot load the generator checkpoint", dir.display()))?;
+    d_vs.load(dir.join(DISCRIMINATOR_FILE)).with_context(|| {
+        format!(
+            "{}: cannot load the discriminator checkpoint",
+            dir.display()
+        )
+    })?;
+    g_adam.load(&dir.join(G_ADAM_FILE))?;
+    d_adam.load(&dir.join(D_ADAM_FILE))
+}
+
+/// Reads the card of generator directory `dir`.
+pub fn read_card(dir: &Path) -> Result<GeneratorCard> {
+    let path = dir.join(CARD_FILE);
+    let bytes = std::fs::read(&path).with_context(|| {
+        format!(
+            "{}: no generator card; is this a directory made by `grtp gan train`?",
+            path.display()
+        )
+    })?;
+    serde_json::from_slice(&bytes)
+        .with_context(|| format!("{}: not a valid generator card", path.display()))
+}
+
+/// A trained generator with its card and condition bank.
+pub struct LoadedGenerator {
+    /// Owns the weights.
+    pub vs: VarStore,
+    /// The network.
+    pub generator: Generator,
+    /// Its card.
+    pub card: GeneratorCard,
+    /// Its condition bank.
+    pub bank: ConditionBank,
+}
+
+/// Loads the generator of `dir` onto `device`.
+pub fn load_generator(dir: &Path, device: Device) -> Result<LoadedGenerator> {
+    let card = read_card(dir)?;
+    let mut vs = VarStore::new(device);
+    let generator = Generator::new(&(vs.root() / "generator"), card.options.generator);
+    let weights = dir.join(GENERATOR_FILE);
+    vs.load(&weights).map_err(|e| {
+        anyhow::anyhow!(
+            "{}: cannot load the generator ({e}); missing, truncated or of another configuration",
+            weights.display()
+        )
+    })?;
+    let bank = ConditionBank::load(&dir.join(BANK_FILE))?;
+    Ok(LoadedGenerator {
+        vs,
+        generator,
+        card,
+        bank,
+    })
+}

@@ -1,0 +1,400 @@
+//! GAN training: one task (real scenes against generated ones) or an evolution step
+//! (LDM: old-generator samples + real new scenes; LTM: old-generator samples +
+//! temporary-generator samples). Non-saturating BCE loss, Adam, the reference's critic
+//! schedule, a checkpoint after every epoch with exact resume, and a divergence guard.
+
+use super::bank::ConditionBank;
+use super::discriminator::{Discriminator, DiscriminatorConfig};
+use super::generator::{Generator, GeneratorConfig};
+use super::scenes::{GanBatchLayout, GanScenes};
+use super::store::{self as genstore, GeneratorCard, RunState};
+use crate::predictor::checkpoint::TaskRef;
+use crate::predictor::Adam;
+use crate::scenes::Split;
+use crate::store::Task;
+use anyhow::{bail, ensure, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use rand::seq::SliceRandom;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use tch::{nn::VarStore, Device, Kind, Tensor};
+
+/// How the replayed share of a merge batch is sized.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum ReplayMix {
+    /// Old:new = 1:1 at every merge, as the paper (older tasks halve each time).
+    Paper,
+    /// Every task seen so far gets an equal share: old = (k − 1)/k after k tasks.
+    Balanced,
+}
+
+/// Where the conditions of the replayed (old-generator) scenes come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum ConditionSource {
+    /// The current task's conditions (the reference).
+    Current,
+    /// The old generator's stored condition bank (old tasks' own configurations).
+    Bank,
+}
+
+/// Every setting of a GAN run; recorded in the generator card.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct GanOptions {
+    /// Generator widths.
+    pub generator: GeneratorConfig,
+    /// Discriminator widths and pooling.
+    pub discriminator: DiscriminatorConfig,
+    /// Epochs (passes over the task's training scenes).
+    pub epochs: usize,
+    /// Scenes per batch.
+    pub batch_size: usize,
+    /// Adam learning rate of both networks.
+    pub learning_rate: f64,
+    /// One generator step every this many discriminator steps (the reference's 4).
+    pub critic_steps: usize,
+    /// Training scenes used per epoch (a seeded random subset; 0 = all).
+    pub max_scenes: usize,
+    /// Scenes kept in the generator's condition bank.
+    pub bank_scenes: usize,
+    /// Seed of initialisation, noise and batch order.
+    pub seed: u64,
+}
+
+impl Default for GanOptions {
+    fn default() -> Self {
+        GanOptions {
+            generator: GeneratorConfig::default(),
+            discriminator: DiscriminatorConfig::default(),
+            epochs: 30,
+            batch_size: 512,
+            learning_rate: 1e-4,
+            critic_steps: 4,
+            max_scenes: 0,
+            bank_scenes: 2048,
+            seed: 1,
+        }
+    }
+}
+
+/// The memory a merge replays from.
+pub struct Replay<'a> {
+    /// The long-term generator of the tasks before this one.
+    pub old: &'a Generator,
+    /// Its condition bank.
+    pub old_bank: &'a ConditionBank,
+    /// Tasks it has learned.
+    pub old_tasks: usize,
+    /// The temporary generator of the new task (LTM); None for LDM (real scenes).
+    pub temporary: Option<&'a Generator>,
+    /// Replay share rule.
+    pub mix: ReplayMix,
+    /// Conditions of the replayed scenes.
+    pub conditions: ConditionSource,
+}
+
+impl Replay<'_> {
+    /// Share of each batch taken by the old generator.
+    pub fn old_share(&self) -> f64 {
+        match self.mix {
+            ReplayMix::Paper => 0.5,
+            ReplayMix::Balanced => self.old_tasks as f64 / (self.old_tasks + 1) as f64,
+        }
+    }
+}
+
+/// One epoch of GAN training.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct GanEpoch {
+    /// Epoch number (1-based).
+    pub epoch: usize,
+    /// Mean discriminator loss.
+    pub d_loss: f64,
+    /// Mean generator loss.
+    pub g_loss: f64,
+    /// Mean discriminator probability of real scenes.
+    pub p_real: f64,
+    /// Mean discriminator probability of generated scenes.
+    pub p_fake: f64,
+    /// Standard deviation of generated windows over the epoch's last batch
+    /// (normalised units; near 0 means collapse).
+    pub fake_spread: f64,
+    /// Seconds.
+    pub seconds: f64,
+    /// Scenes per second (real + generated, discriminator view).
+    pub scenes_per_s: f64,
+}
+
+fn bce(logits: &Tensor, real: bool) -> Tensor {
+    let target = if real {
+        logits.ones_like()
+    } else {
+        logits.zeros_like()
+    };
+    logits.binary_cross_entropy_with_logits::<Tensor>(&target, None, None, tch::Reduction::Mean)
+}
+
+/// The "real" side of one batch: windows, conditions and layout.
+struct RealSide {
+    windows: Tensor,
+    conditions: Tensor,
+    offsets: Vec<i64>,
+}
+
+fn concat_offsets(a: &[i64], b: &[i64]) -> Vec<i64> {
+    let last = *a.last().unwrap_or(&0);
+    let mut out = a.to_vec();
+    out.extend(b[1..].iter().map(|o| o + last));
+    out
+}
+
+/// Trains a generator on the training split of `task` (alone, or merged with `replay`)
+/// into `out`, resuming an unfinished run of the same settings there. `tasks` are the
+/// tasks the resulting generator covers (for its card; the last is `task`).
+pub fn train_gan(
+    task: &Task,
+    replay: Option<&Replay>,
+    covers: &[TaskRef],
+    out: &Path,
+    opts: &GanOptions,
+    device: Device,
+    quiet: bool,
+) -> Result<GeneratorCard> {
+    ensure!(
+        opts.epochs >= 1 && opts.batch_size >= 2 && opts.critic_steps >= 1,
+        "GAN epochs, critic steps must be ≥ 1 and the batch ≥ 2 scenes"
+    );
+    ensure!(
+        opts.generator.window == task.manifest.scene_params.window() as i64,
+        "task {} has {}-point windows, the generator {}",
+        task.manifest.name,
+        task.manifest.scene_params.window(),
+        opts.generator.window
+    );
+    let scenes = GanScenes::from_task(task, Split::Train)?;
+    let evolution = match replay {
+        None => "single",
+        Some(r) if r.temporary.is_some() => "ltm",
+        Some(_) => "ldm",
+    };
+    tch::manual_seed(opts.seed as i64);
+    let mut g_vs = VarStore::new(device);
+    let generator = Generator::new(&(g_vs.root() / "generator"), opts.generator);
+    let mut d_vs = VarStore::new(device);
+    let discriminator = Discriminator::new(&(d_vs.root() / "discriminator"), opts.discriminator);
+    let mut g_adam = Adam::new(&g_vs, opts.learning_rate);
+    let mut d_adam = Adam::new(&d_vs, opts.learning_rate);
+    let bank = match replay {
+        None => ConditionBank::of_task(&scenes, 0, opts.bank_scenes, opts.seed),
+        Some(r) => r.old_bank.merged_with(
+            &ConditionBank::of_task(&scenes, r.old_tasks as u32, opts.bank_scenes, opts.seed),
+            opts.bank_scenes,
+            opts.seed,
+        ),
+    };
+    let mut log: Vec<GanEpoch> = Vec::new();
+    if let Some(state) = genstore::resume_state(out, opts, covers, evolution)? {
+        genstore::load_last(out, &mut g_vs, &mut d_vs, &mut g_adam, &mut d_adam)?;
+        log = state.log;
+        if !quiet {
+            eprintln!("resuming {} after epoch {}", out.display(), log.len());
+        }
+    }
+    let n = scenes.len();
+    let used = if opts.max_scenes > 0 {
+        opts.max_scenes.min(n)
+    } else {
+        n
+    };
+    let batches = used.div_ceil(opts.batch_size);
+    while log.len() < opts.epochs {
+        let epoch = log.len() + 1;
+        let started = std::time::Instant::now();
+        let bar = if quiet {
+            ProgressBar::hidden()
+        } else {
+            ProgressBar::new(batches as u64).with_style(
+                ProgressStyle::with_template(
+                    "GAN epoch {prefix} [{bar:30}] {pos}/{len} {msg} ({eta})",
+                )
+                .expect("valid template")
+                .progress_chars("=> "),
+            )
+        };
+        bar.set_prefix(format!("{epoch}/{}", opts.epochs));
+        // Batch order, noise and replay choices depend only on (seed, epoch).
+        let epoch_seed = opts.seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        let mut rng = ChaCha8Rng::seed_from_u64(epoch_seed);
+        tch::manual_seed(epoch_seed as i64);
+        let mut order: Vec<i64> = (0..n as i64).collect();
+        order.shuffle(&mut rng);
+        order.truncate(used);
+        let (mut d_sum, mut g_sum, mut pr_sum, mut pf_sum) = (0.0, 0.0, 0.0, 0.0);
+        let (mut d_count, mut g_count, mut seen) = (0usize, 0usize, 0usize);
+        let mut spread = f64::NAN;
+        for (i, ids) in order.chunks(opts.batch_size).enumerate() {
+            if ids.len() < 2 {
+                continue; // a merge needs an old and a new side
+            }
+            let real = real_side(&scenes, ids, replay, &mut rng, device);
+            let layout = GanBatchLayout::new(&real.offsets, device);
+            let fake = tch::no_grad(|| generator.forward(&real.conditions, &layout));
+            let real_logits = discriminator.forward(&real.windows, &layout);
+            let fake_logits = discriminator.forward(&fake, &layout);
+            let d_loss = (bce(&real_logits, true) + bce(&fake_logits, false)) * 0.5;
+            let d_value = d_loss.double_value(&[]);
+            if !d_value.is_finite() {
+                bar.finish_and_clear();
+                bail!(
+                    "GAN training diverged (discriminator loss {d_value} in epoch {epoch}); the last good \
+                     generator is kept in {} (try a lower --lr)",
+                    out.display()
+                );
+            }
+            d_adam.zero_grad();
+            d_loss.backward();
+            d_adam.step();
+            d_sum += d_value;
+            d_count += 1;
+            pr_sum += real_logits.sigmoid().mean(Kind::Float).double_value(&[]);
+            pf_sum += fake_logits.sigmoid().mean(Kind::Float).double_value(&[]);
+            seen += 2 * (real.offsets.len() - 1);
+            if i % opts.critic_steps == 0 {
+                let fake = generator.forward(&real.conditions, &layout);
+                let g_loss = bce(&discriminator.forward(&fake, &layout), true);
+                let g_value = g_loss.double_value(&[]);
+                if !g_value.is_finite() {
+                    bar.finish_and_clear();
+                    bail!(
+                        "GAN training diverged (generator loss {g_value} in epoch {epoch}); the last good \
+                         generator is kept in {}",
+                        out.display()
+                    );
+                }
+                g_adam.zero_grad();
+                d_adam.zero_grad();
+                g_loss.backward();
+                g_adam.step();
+                g_sum += g_value;
+                g_count += 1;
+                spread = fake.detach().std(true).double_value(&[]);
+            }
+            bar.set_message(format!(
+                "D {:.3} G {:.3}",
+                d_sum / d_count as f64,
+                g_sum / g_count.max(1) as f64
+            ));
+            bar.inc(1);
+        }
+        bar.finish_and_clear();
+        let seconds = started.elapsed().as_secs_f64();
+        let e = GanEpoch {
+            epoch,
+            d_loss: d_sum / d_count as f64,
+            g_loss: g_sum / g_count.max(1) as f64,
+            p_real: pr_sum / d_count as f64,
+            p_fake: pf_sum / d_count as f64,
+            fake_spread: spread,
+            seconds,
+            scenes_per_s: seen as f64 / seconds,
+        };
+        if e.p_fake < 1e-3 && e.p_real > 0.999 {
+            bail!(
+                "GAN training collapsed in epoch {epoch}: the discriminator rejects every generated \
+                 scene (p_fake {:.1e}); the last good generator is kept in {} (try a lower --lr or \
+                 more --critic-steps)",
+                e.p_fake,
+                out.display()
+            );
+        }
+        if e.fake_spread < 1e-3 {
+            bail!(
+                "GAN training collapsed in epoch {epoch}: generated windows have no spread ({:.1e}); \
+                 the last good generator is kept in {}",
+                e.fake_spread,
+                out.display()
+            );
+        }
+        if !quiet {
+            eprintln!(
+                "epoch {epoch}: D {:.3} G {:.3} p(real) {:.2} p(fake) {:.2}, {:.0} scenes/s",
+                e.d_loss, e.g_loss, e.p_real, e.p_fake, e.scenes_per_s
+            );
+        }
+        log.push(e);
+        let state = RunState {
+            options: *opts,
+            covers: covers.to_vec(),
+            evolution: evolution.to_string(),
+            scene_params: task.manifest.scene_params.clone(),
+            log: log.clone(),
+        };
+        genstore::save(out, &g_vs, &d_vs, &g_adam, &d_adam, &bank, &state)?;
+    }
+    genstore::read_card(out)
+}
+
+/// The real side of a batch of current-task scenes `ids`: as they are (one task), or
+/// with a share replaced by old-generator scenes and, for LTM, the rest by the
+/// temporary generator's.
+fn real_side(
+    scenes: &GanScenes,
+    ids: &[i64],
+    replay: Option<&Replay>,
+    rng: &mut ChaCha8Rng,
+    device: Device,
+) -> RealSide {
+    let batch = scenes.batch(ids, device);
+    let Some(r) = replay else {
+        return RealSide {
+            windows: batch.windows,
+            conditions: batch.conditions,
+            offsets: batch.offsets,
+        };
+    };
+    let n_old = (ids.len() as f64 * r.old_share()).round() as usize;
+    let n_old = n_old.clamp(1, ids.len() - 1);
+    // Old-generator scenes: conditions of the first n_old current scenes, or of
+    // scenes drawn from the old generator's bank.
+    let (old_cond, old_offsets) = match r.conditions {
+        ConditionSource::Current => {
+            let rows = batch.offsets[n_old];
+            (
+                batch.conditions.narrow(0, 0, rows),
+                batch.offsets[..=n_old].to_vec(),
+            )
+        }
+        ConditionSource::Bank => {
+            let picks: Vec<usize> = (0..n_old)
+                .map(|_| rng.random_range(0..r.old_bank.len()))
+                .collect();
+            let (c, o) = r.old_bank.conditions_of(&picks);
+            (c.to_device(device), o)
+        }
+    };
+    let old_layout = GanBatchLayout::new(&old_offsets, device);
+    let old_windows = tch::no_grad(|| r.old.forward(&old_cond, &old_layout));
+    // New-task side: the remaining current scenes, real or from the temporary generator.
+    let first_new = batch.offsets[n_old];
+    let rows_new = batch.offsets[ids.len()] - first_new;
+    let new_cond = batch.conditions.narrow(0, first_new, rows_new);
+    let new_offsets: Vec<i64> = batch.offsets[n_old..]
+        .iter()
+        .map(|o| o - first_new)
+        .collect();
+    let new_windows = match r.temporary {
+        Some(t) => {
+            let layout = GanBatchLayout::new(&new_offsets, device);
+            tch::no_grad(|| t.forward(&new_cond, &layout))
+        }
+        None => batch.windows.narrow(0, first_new, rows_new),
+    };
+    RealSide {
+        windows: Tensor::cat(&[old_windows, new_windows], 0),
+        conditions: Tensor::cat(&[old_cond, new_cond], 0),
+        offsets: concat_offsets(&old_offsets, &new_offsets),
+    }
+}

@@ -1,0 +1,322 @@
+//! CKLD: the fitted pipeline against a conditional model whose KL is known in closed
+//! form, and on simulated traffic (two halves of one recording are far closer than two
+//! different presets), through the `grtp divergence` command.
+
+use grtp::divergence::ckld_matrix;
+use grtp::divergence::mdn::{self, FitOptions, Mdn, MdnConfig};
+use indicatif::ProgressBar;
+use std::path::Path;
+use std::process::Command;
+use tch::nn::VarStore;
+use tch::{Device, Kind, Tensor};
+
+/// Linear-Gaussian task: y = W x + b + σ ε, x ~ U(−1, 1)³, y ∈ R⁴.
+struct LinearGaussian {
+    w: Tensor,
+    b: Tensor,
+    sigma: f64,
+}
+
+impl LinearGaussian {
+    fn mean(&self, x: &Tensor) -> Tensor {
+        x.matmul(&self.w.tr()) + &self.b
+    }
+
+    fn draw(&self, n: i64) -> (Tensor, Tensor) {
+        let x = Tensor::rand([n, 3], (Kind::Float, Device::Cpu)) * 2.0 - 1.0;
+        let y = self.mean(&x) + Tensor::randn([n, 4], (Kind::Float, Device::Cpu)) * self.sigma;
+        (x, y)
+    }
+
+    /// Closed-form KL(self(·|x) ‖ other(·|x)) averaged over `x`.
+    fn ckld(&self, other: &LinearGaussian, x: &Tensor) -> f64 {
+        let (s1, s2) = (self.sigma, other.sigma);
+        let shift = (self.mean(x) - other.mean(x)).square().sum_dim_intlist(
+            [1i64].as_slice(),
+            false,
+            Kind::Double,
+        );
+        let per =
+            4.0 * ((s2 / s1).ln() + s1 * s1 / (2.0 * s2 * s2) - 0.5) + shift / (2.0 * s2 * s2);
+        per.mean(Kind::Double).double_value(&[])
+    }
+}
+
+fn fitted(config: MdnConfig, data: &(Tensor, Tensor), val: &(Tensor, Tensor)) -> Mdn {
+    let opts = FitOptions {
+        epochs: 150,
+        patience: 20,
+        batch_size: 512,
+        learning_rate: 3e-3,
+        head_l2: 0.0,
+        clip_norm: 0.0,
+        seed: 4,
+    };
+    let (vs, _log) = mdn::fit(
+        config,
+        &opts,
+        (&data.0, &data.1),
+        Some((&val.0, &val.1)),
+        Device::Cpu,
+        &ProgressBar::hidden(),
+    )
+    .expect("fit");
+    let mut copy = VarStore::new(Device::Cpu);
+    let m = Mdn::new(&copy.root(), config);
+    copy.copy(&vs).unwrap();
+    m
+}
+
+#[test]
+fn fitted_ckld_matches_the_closed_form_of_a_known_conditional_model() {
+    tch::manual_seed(21);
+    let a = LinearGaussian {
+        w: Tensor::randn([4, 3], (Kind::Float, Device::Cpu)),
+        b: Tensor::zeros([4], (Kind::Float, Device::Cpu)),
+        sigma: 0.2,
+    };
+    let b = LinearGaussian {
+        w: &a.w + Tensor::randn([4, 3], (Kind::Float, Device::Cpu)) * 0.3,
+        b: Tensor::from_slice(&[0.2f32, -0.1, 0.0, 0.1]),
+        sigma: 0.3,
+    };
+    let config = MdnConfig {
+        input: 3,
+        output: 4,
+        hidden: 64,
+        components: 5,
+        min_sigma: 1e-3,
+    };
+    let models = [
+        fitted(config, &a.draw(8000), &a.draw(2000)),
+        fitted(config, &b.draw(8000), &b.draw(2000)),
+    ];
+    let xa = Tensor::rand([2000, 3], (Kind::Float, Device::Cpu)) * 2.0 - 1.0;
+    let xb = Tensor::rand([2000, 3], (Kind::Float, Device::Cpu)) * 2.0 - 1.0;
+    let (matrix, se) = ckld_matrix(
+        &models,
+        &[xa.shallow_clone(), xb.shallow_clone()],
+        256,
+        9,
+        Device::Cpu,
+        &ProgressBar::hidden(),
+    );
+    let truth_ab = a.ckld(&b, &xa);
+    let truth_ba = b.ckld(&a, &xb);
+    eprintln!(
+        "CKLD(a‖b) {} ± {} (truth {truth_ab})",
+        matrix[0][1], se[0][1]
+    );
+    eprintln!(
+        "CKLD(b‖a) {} ± {} (truth {truth_ba})",
+        matrix[1][0], se[1][0]
+    );
+    assert_eq!(matrix[0][0], 0.0);
+    assert_eq!(matrix[1][1], 0.0);
+    // The MC error is small; what remains is the MDNs' fitting error.
+    for (est, se, truth) in [
+        (matrix[0][1], se[0][1], truth_ab),
+        (matrix[1][0], se[1][0], truth_ba),
+    ] {
+        assert!(se < 0.05 * truth, "standard error {se} for {truth}");
+        assert!(
+            (est - truth).abs() < 0.15 * truth + 3.0 * se,
+            "estimate {est} vs closed form {truth}"
+        );
+    }
+    // KL is asymmetric here (σ_b > σ_a), and the estimates keep the order.
+    assert!(truth_ba > truth_ab && matrix[1][0] > matrix[0][1]);
+}
+
+fn grtp(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_grtp"))
+        .args(args)
+        .output()
+        .expect("run grtp")
+}
+
+fn ok(out: std::process::Output) -> String {
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(
+        out.status.success(),
+        "grtp failed: {}\n{text}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    text
+}
+
+fn ingest(dir: &Path, file: &Path, format: &str, name: &str, window: &[&str]) {
+    let out = dir.join(name);
+    let mut args = vec![
+        "ingest",
+        "--format",
+        format,
+        "--name",
+        name,
+        "--out",
+        out.to_str().unwrap(),
+        "-q",
+    ];
+    args.extend_from_slice(window);
+    args.push(file.to_str().unwrap());
+    ok(grtp(&args));
+}
+
+#[test]
+fn halves_of_one_recording_are_closer_than_different_presets() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    for (preset, minutes) in [("us-dense", "6"), ("autobahn", "4")] {
+        let raw = d.join("raw").join(preset);
+        ok(grtp(&[
+            "simulate",
+            "--preset",
+            preset,
+            "--minutes",
+            minutes,
+            "--seed",
+            "2",
+            "--out",
+            raw.to_str().unwrap(),
+            "-q",
+        ]));
+    }
+    let tasks = d.join("tasks");
+    ingest(
+        &tasks,
+        &d.join("raw/us-dense/trajectories-us-dense.txt"),
+        "ngsim",
+        "dense-a",
+        &["--to", "3min"],
+    );
+    ingest(
+        &tasks,
+        &d.join("raw/us-dense/trajectories-us-dense.txt"),
+        "ngsim",
+        "dense-b",
+        &["--from", "3min"],
+    );
+    ingest(
+        &tasks,
+        &d.join("raw/autobahn/01_tracks.csv"),
+        "highd",
+        "autobahn",
+        &[],
+    );
+    // Each half splits its own vehicles 7:1:2 (the split ranks only vehicles seen in
+    // the --from/--to span).
+    for half in ["dense-a", "dense-b"] {
+        let m: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(tasks.join(half).join("manifest.json")).unwrap())
+                .unwrap();
+        let c = &m["counts"];
+        let (tr, va, te) = (
+            c["train"].as_f64().unwrap(),
+            c["val"].as_f64().unwrap(),
+            c["test"].as_f64().unwrap(),
+        );
+        let total = tr + va + te;
+        assert!(
+            tr / total > 0.55 && te / total > 0.1 && va > 0.0,
+            "{half}: {c}"
+        );
+    }
+    let out = d.join("ckld");
+    let run = |extra: &[&str]| {
+        let mut args = vec!["divergence", "--out", out.to_str().unwrap(), "-q"];
+        for t in ["dense-a", "dense-b", "autobahn"] {
+            args.push(Box::leak(
+                tasks.join(t).display().to_string().into_boxed_str(),
+            ));
+        }
+        args.extend_from_slice(&[
+            "--max-fit-scenes",
+            "6000",
+            "--epochs",
+            "60",
+            "--conditions",
+            "500",
+            "--mc-samples",
+            "256",
+        ]);
+        args.extend_from_slice(extra);
+        ok(grtp(&args))
+    };
+    let table = run(&[]);
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("ckld.json")).unwrap()).unwrap();
+    let m = |i: usize, j: usize| report["matrix"][i][j].as_f64().unwrap();
+    eprintln!("{table}");
+    for i in 0..3 {
+        assert_eq!(m(i, i), 0.0);
+    }
+    for (i, j) in [(0, 1), (1, 0)] {
+        assert!(
+            m(i, j) < 0.5 * m(i, 2),
+            "halves {} vs other preset {}",
+            m(i, j),
+            m(i, 2)
+        );
+        assert!(m(i, j) > 0.0);
+    }
+    assert!(out.join("ckld.png").metadata().unwrap().len() > 1000);
+    assert!(std::fs::read_to_string(out.join("ckld.md"))
+        .unwrap()
+        .contains("| dense-a |"));
+    // A second run reuses the three fits and gives the same numbers.
+    run(&[]);
+    let again: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("ckld.json")).unwrap()).unwrap();
+    assert_eq!(again["matrix"], report["matrix"]);
+    assert!(again["tasks"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|t| t["cached"] == true));
+    assert_eq!(again["fit_seconds"], 0.0);
+}
+
+#[test]
+fn bad_settings_and_duplicate_tasks_are_refused() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let raw = d.join("raw");
+    ok(grtp(&[
+        "simulate",
+        "--preset",
+        "us-dense",
+        "--minutes",
+        "2",
+        "--seed",
+        "1",
+        "--out",
+        raw.to_str().unwrap(),
+        "-q",
+    ]));
+    ingest(
+        d,
+        &raw.join("trajectories-us-dense.txt"),
+        "ngsim",
+        "one",
+        &[],
+    );
+    let task = d.join("one").display().to_string();
+    let out = d.join("ckld").display().to_string();
+    for (extra, message) in [
+        (
+            vec![task.as_str(), task.as_str()],
+            "two tasks are named 'one'",
+        ),
+        (vec![task.as_str(), "--eigenvectors", "7"], "--eigenvectors"),
+        (vec![task.as_str(), "--min-sigma", "0"], "--min-sigma"),
+        (vec!["/nonexistent/task"], "/nonexistent/task"),
+    ] {
+        let mut args = vec!["divergence", "--out", out.as_str(), "-q"];
+        args.extend(extra);
+        let o = grtp(&args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(err.contains(message), "{err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}
