@@ -341,7 +341,7 @@ pub fn ckld_matrix(
 
 /// Fits (or reuses from `cache`) one MDN per task and computes the full CKLD matrix.
 pub fn divergence(
-    tasks: &[Task],
+    tasks: &[&Task],
     cache: &Path,
     opts: &DivergenceOptions,
     device: Device,

@@ -104,11 +104,23 @@ impl Discriminator {
                 .flatten(1, -1);
             let diff = hist.index_select(0, &layout.neighbour_owner) - nbr_hist;
             let codes = lrelu(&self.nbr.forward(&diff)); // [Nn, 256]
-            let index = &layout.neighbour_owner;
-            let empty = Tensor::zeros([b, 256], (Kind::Float, windows.device()));
+            let owner = &layout.neighbour_owner;
+            let device = windows.device();
             match self.config.pooling {
-                Pooling::Max => empty.index_reduce(0, index, &codes, "amax", false),
-                Pooling::Mean => empty.index_reduce(0, index, &codes, "mean", false),
+                Pooling::Max => {
+                    // Scenes without neighbours keep 0 (include_self = false fills only
+                    // the rows that receive codes).
+                    Tensor::zeros([b, 256], (Kind::Float, device))
+                        .index_reduce(0, owner, &codes, "amax", false)
+                }
+                Pooling::Mean => {
+                    let sum =
+                        Tensor::zeros([b, 256], (Kind::Float, device)).index_add(0, owner, &codes);
+                    let count = Tensor::zeros([b], (Kind::Float, device))
+                        .index_add(0, owner, &owner.ones_like().to_kind(Kind::Float))
+                        .clamp_min(1.0);
+                    sum / count.unsqueeze(1)
+                }
             }
         } else {
             Tensor::zeros([b, 256], (Kind::Float, windows.device()))
@@ -116,5 +128,46 @@ impl Discriminator {
         let pooled = dynamics(&pooled);
         let joint = lrelu(&self.joint.forward(&Tensor::cat(&[h, pooled, f], 1)));
         self.score.forward(&joint).squeeze_dim(1)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    #[test]
+    fn scores_ignore_offset_scale_and_neighbour_order() {
+        tch::manual_seed(2);
+        for pooling in [Pooling::Max, Pooling::Mean] {
+            let vs = nn::VarStore::new(Device::Cpu);
+            let d = Discriminator::new(
+                &vs.root(),
+                DiscriminatorConfig {
+                    pooling,
+                    ..DiscriminatorConfig::default()
+                },
+            );
+            // Scene 0: target + 2 neighbours; scene 1: a lone target.
+            let windows = Tensor::randn([4, 41, 2], (Kind::Float, Device::Cpu));
+            let layout = GanBatchLayout::new(&[0, 3, 4], Device::Cpu);
+            let score = d.forward(&windows, &layout);
+            assert_eq!(score.size(), vec![2]);
+            // Shifted and stretched per axis: the predictor's view is unchanged.
+            let moved =
+                &windows * Tensor::from_slice(&[3f32, 0.5]) + Tensor::from_slice(&[7f32, -2.0]);
+            let diff = (d.forward(&moved, &layout) - &score)
+                .abs()
+                .max()
+                .double_value(&[]);
+            assert!(diff < 1e-4, "{pooling:?}: {diff}");
+            // Neighbours swapped.
+            let swapped = windows.index_select(0, &Tensor::from_slice(&[0i64, 2, 1, 3]));
+            let diff = (d.forward(&swapped, &layout) - &score)
+                .abs()
+                .max()
+                .double_value(&[]);
+            assert!(diff < 1e-5, "{pooling:?}: {diff}");
+        }
     }
 }

@@ -2,12 +2,14 @@
 //! ([`gp`]), the condition-driven scene generator ([`generator`]), the regression
 //! discriminator ([`discriminator`]), their training and the LDM / LTM evolution steps
 //! ([`training`]), generator directories ([`store`]) with a condition bank ([`bank`]),
-//! and sampling generated scenes into a task store ([`sample`]).
+//! sampling generated scenes into a task store ([`sample`]) and quality checks
+//! ([`quality`]).
 
 pub mod bank;
 pub mod discriminator;
 pub mod generator;
 pub mod gp;
+pub mod quality;
 pub mod sample;
 pub mod scenes;
 pub mod store;

@@ -117,7 +117,8 @@ pub fn run(a: DivergenceArgs, quiet: bool) -> Result<()> {
         .collect::<Result<Vec<_>>>()?;
     let cache = a.mdn_cache.clone().unwrap_or_else(|| a.out.join("mdn"));
     let started = std::time::Instant::now();
-    let report = divergence::divergence(&tasks, &cache, &a.options(), device, quiet)?;
+    let refs: Vec<&store::Task> = tasks.iter().collect();
+    let report = divergence::divergence(&refs, &cache, &a.options(), device, quiet)?;
     let files = divergence::write_report(&report, &a.out)?;
     print!("{}", report.markdown_table());
     println!(

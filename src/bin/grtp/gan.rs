@@ -3,13 +3,17 @@
 use super::DeviceArgs;
 use anyhow::{bail, Result};
 use clap::{Args, Subcommand};
+use grtp::divergence::mdn::FitOptions;
+use grtp::divergence::{self, DivergenceOptions};
 use grtp::generative::discriminator::DiscriminatorConfig;
+use grtp::generative::quality;
 use grtp::generative::sample::{sample_task, SampleConditions};
 use grtp::generative::store::{load_generator, LoadedGenerator};
 use grtp::generative::training::{train_gan, ConditionSource, GanOptions, Replay, ReplayMix};
 use grtp::predictor::checkpoint::TaskRef;
-use grtp::predictor::model::Pooling;
-use grtp::predictor::{self, Precision};
+use grtp::predictor::model::{ModelConfig, Pooling};
+use grtp::predictor::training::{self, TrainOptions};
+use grtp::predictor::{self, checkpoint, inference, Precision};
 use grtp::store;
 use std::path::PathBuf;
 
@@ -20,6 +24,9 @@ pub enum GanCommand {
     Train(Box<GanTrainArgs>),
     /// Draw generated scenes into a task store.
     Sample(GanSampleArgs),
+    /// Quality of a generator as a memory of a real task: train-on-generated /
+    /// test-on-real RMSE, CKLD(real ‖ generated), distribution checks, example scenes.
+    Eval(Box<GanEvalArgs>),
 }
 
 /// How a new task enters an existing generator.
@@ -85,6 +92,43 @@ pub struct GanTrainArgs {
     device: DeviceArgs,
 }
 
+/// Arguments of `grtp gan eval`.
+#[derive(Args)]
+pub struct GanEvalArgs {
+    /// Generator directory.
+    #[arg(long)]
+    gen: PathBuf,
+    /// Real task to compare with (its training conditions drive the samples, its test
+    /// split scores both predictors).
+    #[arg(long)]
+    task: PathBuf,
+    /// Output directory: quality.json, quality.md, scenes.png, the generated task and
+    /// both predictors (reused when run again).
+    #[arg(long)]
+    out: PathBuf,
+    /// Generated scenes (default: as many as give the real training count after the
+    /// 7:1:2 split).
+    #[arg(long)]
+    n: Option<usize>,
+    /// Predictor epochs (both predictors).
+    #[arg(long, default_value_t = 10)]
+    epochs: usize,
+    /// Predictor early-stopping patience.
+    #[arg(long, default_value_t = 3)]
+    patience: usize,
+    /// MDN epochs of the CKLD fit.
+    #[arg(long, default_value_t = 100)]
+    mdn_epochs: usize,
+    /// Scenes per task for the MDN fits (0: all).
+    #[arg(long, default_value_t = 20000)]
+    max_fit_scenes: usize,
+    /// Seed.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    #[command(flatten)]
+    device: DeviceArgs,
+}
+
 /// Arguments of `grtp gan sample`.
 #[derive(Args)]
 pub struct GanSampleArgs {
@@ -136,6 +180,7 @@ pub fn run(command: GanCommand, quiet: bool) -> Result<()> {
     match command {
         GanCommand::Train(a) => run_train(*a, quiet),
         GanCommand::Sample(a) => run_sample(a),
+        GanCommand::Eval(a) => run_eval(*a, quiet),
     }
 }
 
@@ -250,5 +295,118 @@ fn run_sample(a: GanSampleArgs) -> Result<()> {
         c.test,
         a.out.display()
     );
+    Ok(())
+}
+
+fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
+    let device = predictor::device(a.device.device, a.device.threads)?;
+    let gen = load_generator(&a.gen, device)?;
+    let real = store::read_task(&a.task)?;
+    let n =
+        a.n.unwrap_or(((real.manifest.counts.train as f64) / 0.7).ceil() as usize);
+    let (mut manifest, scenes) = sample_task(
+        &gen,
+        SampleConditions::Task(&real),
+        n,
+        &format!("{}-generated", real.manifest.name),
+        a.seed,
+        device,
+    )?;
+    let generated_dir = a.out.join("generated");
+    store::write_task(&generated_dir, &mut manifest, &scenes, true)?;
+    let generated = store::read_task(&generated_dir)?;
+    let train_opts = TrainOptions {
+        model: ModelConfig::preset("small")?,
+        epochs: a.epochs,
+        batch_size: 128,
+        learning_rate: 1e-3,
+        lr_decay: 0.5,
+        clip_norm: 10.0,
+        patience: a.patience,
+        seed: a.seed,
+    };
+    let mut rmse_5s = Vec::new();
+    for (label, task) in [("generated", &generated), ("real", &real)] {
+        let dir = a.out.join(format!("model-trained-on-{label}"));
+        if !quiet {
+            eprintln!("training the predictor on {label} scenes");
+        }
+        training::train(std::slice::from_ref(task), &dir, &train_opts, device, quiet)?;
+        let (_vs, model, _card) = checkpoint::load_model(&dir, device, Precision::F32)?;
+        let report = inference::evaluate(&model, &real, device)?;
+        rmse_5s.push(report);
+    }
+    let ckld_opts = DivergenceOptions {
+        fit: FitOptions {
+            epochs: a.mdn_epochs,
+            seed: a.seed,
+            ..DivergenceOptions::default().fit
+        },
+        max_fit_scenes: a.max_fit_scenes,
+        ..DivergenceOptions::default()
+    };
+    let ckld = divergence::divergence(
+        &[&real, &generated],
+        &a.out.join("mdn"),
+        &ckld_opts,
+        device,
+        quiet,
+    )?;
+    let distributions = quality::compare_distributions(&real, &generated);
+    quality::draw_examples(&real, &generated, 4, &a.out.join("scenes.png"))?;
+    let at5 = |r: &grtp::metrics::ErrorReport| r.rmse_m.last().copied().unwrap_or(f64::NAN);
+    let (tstr, trtr) = (at5(&rmse_5s[0]), at5(&rmse_5s[1]));
+    let report = serde_json::json!({
+        "generator": a.gen,
+        "generator_covers": gen.card.covers,
+        "task": real.manifest.name,
+        "generated_scenes": n,
+        "rmse_5s_train_on_generated_m": tstr,
+        "rmse_5s_train_on_real_m": trtr,
+        "tstr_over_real": tstr / trtr,
+        "train_on_generated": rmse_5s[0],
+        "train_on_real": rmse_5s[1],
+        "ckld_real_to_generated": ckld.matrix[0][1],
+        "ckld_generated_to_real": ckld.matrix[1][0],
+        "ckld_standard_error": [ckld.standard_error[0][1], ckld.standard_error[1][0]],
+        "distributions": distributions,
+        "generator_memory_bytes": gen.card.memory_bytes,
+    });
+    std::fs::create_dir_all(&a.out)?;
+    grtp::atomic::write_file(
+        &a.out.join("quality.json"),
+        &serde_json::to_vec_pretty(&report)?,
+    )?;
+    let mut md = format!(
+        "# Generator quality: {} on {}\n\n| measure | value |\n|---|---:|\n\
+         | RMSE at 5 s, predictor trained on generated (m) | {tstr:.3} |\n\
+         | RMSE at 5 s, predictor trained on real (m) | {trtr:.3} |\n\
+         | ratio | {:.3} |\n| CKLD(real ‖ generated) | {:.2} ± {:.2} |\n\
+         | CKLD(generated ‖ real) | {:.2} ± {:.2} |\n\n\
+         | quantity | real p5 / p50 / p95 | generated p5 / p50 / p95 | W1 | real IQR |\n|---|---|---|---:|---:|\n",
+        a.gen.display(),
+        real.manifest.name,
+        tstr / trtr,
+        ckld.matrix[0][1],
+        ckld.standard_error[0][1],
+        ckld.matrix[1][0],
+        ckld.standard_error[1][0],
+    );
+    for c in &distributions {
+        md += &format!(
+            "| {} | {:.2} / {:.2} / {:.2} | {:.2} / {:.2} / {:.2} | {:.3} | {:.3} |\n",
+            c.quantity,
+            c.real[0],
+            c.real[2],
+            c.real[4],
+            c.generated[0],
+            c.generated[2],
+            c.generated[4],
+            c.wasserstein,
+            c.real_iqr
+        );
+    }
+    grtp::atomic::write_file(&a.out.join("quality.md"), md.as_bytes())?;
+    print!("{md}");
     Ok(())
 }

@@ -1,0 +1,220 @@
+//! How good a generator is as a memory: distribution checks of generated against real
+//! scenes (speed, acceleration, lateral offset, gap to the leader) and a picture of
+//! example scenes. Train-on-generated / test-on-real RMSE and CKLD(real ‖ generated)
+//! are assembled by `grtp gan eval` from the predictor and divergence modules.
+
+use crate::scenes::Split;
+use crate::store::Task;
+use anyhow::{anyhow, Result};
+use plotters::prelude::*;
+use serde::Serialize;
+use std::path::Path;
+
+/// One quantity's distribution, real against generated.
+#[derive(Debug, Clone, Serialize)]
+pub struct Comparison {
+    /// Quantity and unit.
+    pub quantity: String,
+    /// Real 5/25/50/75/95th percentiles.
+    pub real: [f64; 5],
+    /// Generated percentiles.
+    pub generated: [f64; 5],
+    /// 1-Wasserstein distance between the two empirical distributions (same unit),
+    /// from 100 quantiles.
+    pub wasserstein: f64,
+    /// The real distribution's interquartile range, to judge the distance against.
+    pub real_iqr: f64,
+}
+
+/// Per-scene quantities of one split of a task, in metres and seconds.
+struct Quantities {
+    speed: Vec<f64>,
+    acceleration: Vec<f64>,
+    lateral: Vec<f64>,
+    gap: Vec<f64>,
+}
+
+fn quantities(task: &Task, split: Split) -> Quantities {
+    let p = &task.manifest.scene_params;
+    let s = &task.scenes;
+    let dt = 1.0 / p.rate_hz;
+    let now = p.history - 1;
+    let mid = p.cells / 2;
+    let mut q = Quantities {
+        speed: Vec::new(),
+        acceleration: Vec::new(),
+        lateral: Vec::new(),
+        gap: Vec::new(),
+    };
+    for sc in task.split_range(split) {
+        let rows = s.rows(sc);
+        let at = |r: usize, j: usize| {
+            let (x, y) = s.position(sc, r, j, p.history);
+            (x as f64, y as f64)
+        };
+        let t = rows.start;
+        let speed = |j: usize| {
+            let (a, b) = (at(t, j - 1), at(t, j));
+            (b.0 - a.0).hypot(b.1 - a.1) / dt
+        };
+        q.speed.push(speed(now));
+        q.acceleration.push((speed(now) - speed(now - 1)) / dt);
+        q.lateral.push(at(t, p.window() - 1).0 - at(t, 0).0);
+        // Nearest vehicle ahead in the own lane row at the current step.
+        let gap = (rows.start + 1..rows.end)
+            .filter(|&r| {
+                let g = s.row_grid[r] as usize;
+                g / p.cells == 1 && g % p.cells > mid
+            })
+            .map(|r| at(r, now).1)
+            .filter(|&y| y > 0.0)
+            .fold(f64::INFINITY, f64::min);
+        if gap.is_finite() {
+            q.gap.push(gap);
+        }
+    }
+    q
+}
+
+fn percentiles(v: &mut [f64], qs: &[f64]) -> Vec<f64> {
+    v.sort_by(f64::total_cmp);
+    qs.iter()
+        .map(|&f| {
+            if v.is_empty() {
+                f64::NAN
+            } else {
+                v[((v.len() - 1) as f64 * f).round() as usize]
+            }
+        })
+        .collect()
+}
+
+fn compare(quantity: &str, real: &mut [f64], generated: &mut [f64]) -> Comparison {
+    let five = [0.05, 0.25, 0.5, 0.75, 0.95];
+    let grid: Vec<f64> = (0..100).map(|i| (i as f64 + 0.5) / 100.0).collect();
+    let (r, g) = (percentiles(real, &grid), percentiles(generated, &grid));
+    let wasserstein = r.iter().zip(&g).map(|(a, b)| (a - b).abs()).sum::<f64>() / 100.0;
+    let rp = percentiles(real, &five);
+    let gp = percentiles(generated, &five);
+    Comparison {
+        quantity: quantity.to_string(),
+        real: [rp[0], rp[1], rp[2], rp[3], rp[4]],
+        generated: [gp[0], gp[1], gp[2], gp[3], gp[4]],
+        wasserstein,
+        real_iqr: rp[3] - rp[1],
+    }
+}
+
+/// Distribution checks of the training scenes of `generated` against the test scenes
+/// of `real`.
+pub fn compare_distributions(real: &Task, generated: &Task) -> Vec<Comparison> {
+    let mut r = quantities(real, Split::Test);
+    let mut g = quantities(generated, Split::Train);
+    vec![
+        compare("target speed (m/s)", &mut r.speed, &mut g.speed),
+        compare(
+            "target acceleration (m/s²)",
+            &mut r.acceleration,
+            &mut g.acceleration,
+        ),
+        compare(
+            "target lateral offset over 8 s (m)",
+            &mut r.lateral,
+            &mut g.lateral,
+        ),
+        compare("gap to the leader (m)", &mut r.gap, &mut g.gap),
+    ]
+}
+
+/// Draws `count` real test scenes (top row) above `count` generated scenes (bottom
+/// row): every vehicle's whole window, target blue, others grey, history solid and
+/// the current point marked.
+pub fn draw_examples(real: &Task, generated: &Task, count: usize, out: &Path) -> Result<()> {
+    crate::report::register_font();
+    let count = count.clamp(1, 6);
+    let err = |e: &dyn std::fmt::Display| anyhow!("cannot draw {}: {e}", out.display());
+    crate::atomic::write_via(out, |tmp| {
+        let root = BitMapBackend::new(tmp, (300 * count as u32, 760)).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| err(&e))?;
+        let rows = root.split_evenly((2, count));
+        for (k, panel) in rows.iter().enumerate() {
+            let (task, split, label) = if k < count {
+                (real, Split::Test, "real")
+            } else {
+                (generated, Split::Train, "generated")
+            };
+            let range = task.split_range(split);
+            if range.is_empty() {
+                continue;
+            }
+            let i = k % count;
+            let sc = range.start + i * range.len() / count;
+            let p = &task.manifest.scene_params;
+            let s = &task.scenes;
+            let paths: Vec<Vec<(f64, f64)>> = s
+                .rows(sc)
+                .map(|r| {
+                    (0..p.window())
+                        .map(|j| {
+                            let (x, y) = s.position(sc, r, j, p.history);
+                            (x as f64, y as f64)
+                        })
+                        .collect()
+                })
+                .collect();
+            let (mut x0, mut x1, mut y0, mut y1) = (-6f64, 6f64, -20f64, 20f64);
+            for &(x, y) in paths.iter().flatten() {
+                (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+            }
+            let mut chart = ChartBuilder::on(panel)
+                .caption(
+                    format!(
+                        "{label} {} #{sc} ({} veh.)",
+                        task.manifest.name,
+                        paths.len()
+                    ),
+                    ("sans-serif", 14),
+                )
+                .margin(6)
+                .x_label_area_size(24)
+                .y_label_area_size(36)
+                .build_cartesian_2d(x0 - 1.0..x1 + 1.0, y0 - 2.0..y1 + 2.0)
+                .map_err(|e| err(&e))?;
+            chart
+                .configure_mesh()
+                .x_desc("lateral (m)")
+                .y_desc("longitudinal (m)")
+                .label_style(("sans-serif", 11))
+                .draw()
+                .map_err(|e| err(&e))?;
+            for (v, path) in paths.iter().enumerate() {
+                let colour = if v == 0 {
+                    BLUE
+                } else {
+                    RGBColor(120, 120, 120)
+                };
+                chart
+                    .draw_series(LineSeries::new(
+                        path[..p.history].to_vec(),
+                        ShapeStyle::from(&colour).stroke_width(3),
+                    ))
+                    .map_err(|e| err(&e))?;
+                chart
+                    .draw_series(LineSeries::new(
+                        path[p.history - 1..].to_vec(),
+                        ShapeStyle::from(&colour.mix(0.45)).stroke_width(2),
+                    ))
+                    .map_err(|e| err(&e))?;
+                chart
+                    .draw_series(std::iter::once(Circle::new(
+                        path[p.history - 1],
+                        3,
+                        colour.filled(),
+                    )))
+                    .map_err(|e| err(&e))?;
+            }
+        }
+        root.present()
+            .map_err(|e| anyhow!("cannot write {}: {e}", tmp.display()))
+    })
+}

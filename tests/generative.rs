@@ -1,0 +1,286 @@
+//! R2GAN: exact resume, sampling into a task store that the predictor reads, LDM and
+//! LTM evolution with the condition bank, and refusals of bad settings.
+
+use grtp::generative::sample::{sample_task, SampleConditions};
+use grtp::generative::store::load_generator;
+use grtp::generative::training::{train_gan, ConditionSource, GanOptions, Replay, ReplayMix};
+use grtp::ingest::{ingest, Format, ReaderOptions};
+use grtp::predictor::checkpoint::TaskRef;
+use grtp::scenes::SceneParams;
+use grtp::store::{self, Task};
+use std::path::Path;
+use std::process::Command;
+use std::sync::Mutex;
+
+/// libtorch's random generator is global: tests that seed it run one at a time.
+static TORCH_RNG: Mutex<()> = Mutex::new(());
+use tch::{Device, Tensor};
+
+fn task(dir: &Path, preset: &str, name: &str) -> Task {
+    let sim = grtp::sim::simulate(preset, 2.0, 4, &dir.join(name), false).unwrap();
+    let format = if sim.format == "highd" {
+        Format::Highd
+    } else {
+        Format::Ngsim
+    };
+    let reader = ReaderOptions {
+        format,
+        location: None,
+        csv: None,
+    };
+    let (manifest, scenes) = ingest(
+        &sim.files[..1],
+        &reader,
+        &SceneParams::default(),
+        name,
+        true,
+    )
+    .unwrap();
+    Task { manifest, scenes }
+}
+
+fn small(epochs: usize) -> GanOptions {
+    GanOptions {
+        epochs,
+        batch_size: 32,
+        max_scenes: 128,
+        bank_scenes: 64,
+        critic_steps: 2,
+        learning_rate: 5e-4,
+        ..GanOptions::default()
+    }
+}
+
+fn weights(dir: &Path) -> Vec<(String, Vec<f32>)> {
+    let mut t: Vec<(String, Vec<f32>)> =
+        Tensor::read_safetensors(dir.join("generator.safetensors"))
+            .unwrap()
+            .into_iter()
+            .map(|(n, t)| (n, Vec::<f32>::try_from(t.flatten(0, -1)).unwrap()))
+            .collect();
+    t.sort_by(|a, b| a.0.cmp(&b.0));
+    t
+}
+
+#[test]
+fn a_resumed_run_ends_with_the_same_generator() {
+    let _rng = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let t = task(dir.path(), "us-dense", "dense");
+    let covers = [TaskRef::of(&t)];
+    let (a, b) = (dir.path().join("a"), dir.path().join("b"));
+    let card = train_gan(&t, None, &covers, &a, &small(2), Device::Cpu, true).unwrap();
+    assert_eq!(card.epochs, 2);
+    assert_eq!(card.evolution, "single");
+    assert!(card
+        .log
+        .iter()
+        .all(|e| e.d_loss.is_finite() && e.g_loss.is_finite()));
+    // One epoch, then "killed"; the second run continues from the checkpoint.
+    train_gan(&t, None, &covers, &b, &small(1), Device::Cpu, true).unwrap();
+    let resumed = train_gan(&t, None, &covers, &b, &small(2), Device::Cpu, true).unwrap();
+    assert_eq!(resumed.epochs, 2);
+    assert_eq!(weights(&a), weights(&b));
+    // Another task's run refuses to continue in the same directory.
+    let other = task(dir.path(), "autobahn", "auto");
+    let err = train_gan(
+        &other,
+        None,
+        &[TaskRef::of(&other)],
+        &b,
+        &small(3),
+        Device::Cpu,
+        true,
+    )
+    .unwrap_err();
+    assert!(
+        format!("{err:#}").contains("other tasks or settings"),
+        "{err:#}"
+    );
+}
+
+#[test]
+fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
+    let _rng = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let first = task(d, "us-dense", "dense");
+    let second = task(d, "autobahn", "auto");
+    let g1 = d.join("g1");
+    train_gan(
+        &first,
+        None,
+        &[TaskRef::of(&first)],
+        &g1,
+        &small(1),
+        Device::Cpu,
+        true,
+    )
+    .unwrap();
+    let old = load_generator(&g1, Device::Cpu).unwrap();
+    assert_eq!(old.bank.tasks(), 1);
+
+    // Sampling: a valid task store in metres, readable by every task command.
+    let (mut m, s) = sample_task(&old, SampleConditions::Bank, 300, "gen", 3, Device::Cpu).unwrap();
+    assert_eq!(m.counts.train + m.counts.val + m.counts.test, 300);
+    let out = d.join("gen-task");
+    store::write_task(&out, &mut m, &s, false).unwrap();
+    let generated = store::read_task(&out).unwrap();
+    let (m2, _) = sample_task(&old, SampleConditions::Bank, 300, "gen", 3, Device::Cpu).unwrap();
+    assert_eq!(
+        m2.summary, generated.manifest.summary,
+        "same seed, same samples"
+    );
+    let samples =
+        grtp::predictor::data::Samples::from_tasks(&[&generated], grtp::scenes::Split::Train)
+            .unwrap();
+    assert_eq!(samples.len() as u64, generated.manifest.counts.train);
+    // Scaled by real extents: windows span metres, not the generator's [−1, 1].
+    let p95 = generated.manifest.summary.speed_mps.p95;
+    assert!(p95 > 0.5, "generated speeds look unscaled: p95 {p95}");
+
+    // LDM (real new scenes) and LTM (temporary generator) both cover the two tasks.
+    let covers = [TaskRef::of(&first), TaskRef::of(&second)];
+    for (name, temporary) in [("ldm", false), ("ltm", true)] {
+        let tmp_dir = d.join(format!("tmp-{name}"));
+        let temp = temporary.then(|| {
+            train_gan(
+                &second,
+                None,
+                &[TaskRef::of(&second)],
+                &tmp_dir,
+                &small(1),
+                Device::Cpu,
+                true,
+            )
+            .unwrap();
+            load_generator(&tmp_dir, Device::Cpu).unwrap()
+        });
+        for (mix, conditions) in [
+            (ReplayMix::Paper, ConditionSource::Current),
+            (ReplayMix::Balanced, ConditionSource::Bank),
+        ] {
+            let replay = Replay {
+                old: &old.generator,
+                old_bank: &old.bank,
+                old_tasks: 1,
+                temporary: temp.as_ref().map(|t| &t.generator),
+                mix,
+                conditions,
+            };
+            assert_eq!(replay.old_share(), 0.5);
+            let dir = d.join(format!("{name}-{mix:?}"));
+            let card = train_gan(
+                &second,
+                Some(&replay),
+                &covers,
+                &dir,
+                &small(1),
+                Device::Cpu,
+                true,
+            )
+            .unwrap();
+            assert_eq!(card.evolution, name);
+            assert_eq!(card.covers.len(), 2);
+            let merged = load_generator(&dir, Device::Cpu).unwrap();
+            assert_eq!(merged.bank.tasks(), 2);
+            let per_task: Vec<usize> = (0..2)
+                .map(|t| {
+                    (0..merged.bank.len())
+                        .filter(|&e| merged.bank.task_of(e) == t)
+                        .count()
+                })
+                .collect();
+            assert_eq!(
+                per_task[0], per_task[1],
+                "bank is task-balanced: {per_task:?}"
+            );
+        }
+    }
+    // Balanced replay gives the old generator (k − 1)/k after k tasks.
+    let replay = Replay {
+        old: &old.generator,
+        old_bank: &old.bank,
+        old_tasks: 3,
+        temporary: None,
+        mix: ReplayMix::Balanced,
+        conditions: ConditionSource::Current,
+    };
+    assert_eq!(replay.old_share(), 0.75);
+}
+
+fn grtp(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_grtp"))
+        .args(args)
+        .output()
+        .expect("run grtp")
+}
+
+#[test]
+fn bad_gan_settings_are_refused_with_exit_2() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let t = task(d, "us-dense", "dense");
+    let task_dir = d.join("task");
+    let (mut m, s) = (t.manifest, t.scenes);
+    store::write_task(&task_dir, &mut m, &s, false).unwrap();
+    let task_arg = task_dir.display().to_string();
+    let out = d.join("gen").display().to_string();
+    for (args, message) in [
+        (
+            vec![
+                "gan",
+                "train",
+                "--task",
+                &task_arg,
+                "--out",
+                &out,
+                "--evolution",
+                "ltm",
+            ],
+            "need --merge-with",
+        ),
+        (
+            vec![
+                "gan",
+                "train",
+                "--task",
+                &task_arg,
+                "--out",
+                &out,
+                "--lr",
+                "inf",
+                "--max-scenes",
+                "64",
+                "--batch-size",
+                "32",
+                "--epochs",
+                "2",
+            ],
+            "diverged",
+        ),
+        (
+            vec![
+                "gan",
+                "sample",
+                "--gen",
+                "/nonexistent/gen",
+                "--n",
+                "5",
+                "--out",
+                &out,
+            ],
+            "no generator card",
+        ),
+        (
+            vec!["gan", "train", "--task", "/nonexistent/task", "--out", &out],
+            "/nonexistent/task",
+        ),
+    ] {
+        let o = grtp(&args);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(message), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+}
