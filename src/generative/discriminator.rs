@@ -36,6 +36,24 @@ fn lrelu(x: &Tensor) -> Tensor {
     x.maximum(&(x * 0.1))
 }
 
+/// Per-scene maximum of `values` `[N, C]` over the rows listed in `index` `[B, K]`,
+/// where the index `N` stands for padding (filled with `pad`) → `[B, C]`.
+fn per_scene_max(values: &Tensor, index: &Tensor, pad: f64) -> Tensor {
+    let c = values.size()[1];
+    let padded = Tensor::cat(
+        &[
+            values.shallow_clone(),
+            values.new_full([1, c], pad, (values.kind(), values.device())),
+        ],
+        0,
+    );
+    let (b, k) = (index.size()[0], index.size()[1]);
+    padded
+        .index_select(0, &index.flatten(0, -1))
+        .view([b, k, c])
+        .amax([1i64].as_slice(), false)
+}
+
 /// The discriminator; parameters live in the `VarStore` it was built on.
 #[derive(Debug)]
 pub struct Discriminator {
@@ -83,9 +101,7 @@ impl Discriminator {
             .unsqueeze(1);
         let rel = windows - origin;
         let extent = rel.narrow(1, 0, hl).abs().amax([1i64].as_slice(), false); // [R, 2]
-        let scale = Tensor::zeros([b, 2], (Kind::Float, windows.device()))
-            .index_reduce(0, &layout.owner, &extent, "amax", false)
-            .clamp_min(MIN_EXTENT);
+        let scale = per_scene_max(&extent, &layout.scene_rows, 0.0).clamp_min(MIN_EXTENT);
         let norm = rel / scale.index_select(0, &layout.owner).unsqueeze(1);
         let target = norm.index_select(0, &layout.targets);
         let hist = target.narrow(1, 0, hl).flatten(1, -1);
@@ -108,10 +124,8 @@ impl Discriminator {
             let device = windows.device();
             match self.config.pooling {
                 Pooling::Max => {
-                    // Scenes without neighbours keep 0 (include_self = false fills only
-                    // the rows that receive codes).
-                    Tensor::zeros([b, 256], (Kind::Float, device))
-                        .index_reduce(0, owner, &codes, "amax", false)
+                    let max = per_scene_max(&codes, &layout.scene_neighbours, -1e30);
+                    max.where_self(&layout.has_neighbours, &max.zeros_like())
                 }
                 Pooling::Mean => {
                     let sum =

@@ -39,6 +39,13 @@ pub struct GanBatchLayout {
     pub pair_second: Tensor,
     /// Other vehicles in each row's scene (at least 1), `[R, 1]`.
     pub others: Tensor,
+    /// Rows of each scene, padded with `R` (one past the last row), `[B, max rows]`.
+    pub scene_rows: Tensor,
+    /// Neighbour-list positions of each scene's neighbours, padded with `N`,
+    /// `[B, max neighbours]`.
+    pub scene_neighbours: Tensor,
+    /// Whether each scene has a neighbour, `[B, 1]`.
+    pub has_neighbours: Tensor,
 }
 
 impl GanBatchLayout {
@@ -65,6 +72,29 @@ impl GanBatchLayout {
             }
         }
         let rows = owner.len() as i64;
+        let b = offsets.len().saturating_sub(1);
+        let widest = offsets
+            .windows(2)
+            .map(|w| w[1] - w[0])
+            .max()
+            .unwrap_or(0)
+            .max(1);
+        let (mut scene_rows, mut scene_nbrs, mut has) = (Vec::new(), Vec::new(), Vec::new());
+        let mut next_nbr = 0i64;
+        for w in offsets.windows(2) {
+            let n = w[1] - w[0];
+            scene_rows.extend((0..widest).map(|k| if k < n { w[0] + k } else { rows }));
+            let total_nbrs = nbrs.len() as i64;
+            scene_nbrs.extend((0..widest - 1).map(|k| {
+                if k < n - 1 {
+                    next_nbr + k
+                } else {
+                    total_nbrs
+                }
+            }));
+            next_nbr += n - 1;
+            has.push(n > 1);
+        }
         let t = |v: &[i64]| Tensor::from_slice(v).to_device(device);
         GanBatchLayout {
             owner: t(&owner),
@@ -75,6 +105,11 @@ impl GanBatchLayout {
             pair_second: t(&second),
             others: Tensor::from_slice(&others)
                 .view([rows, 1])
+                .to_device(device),
+            scene_rows: t(&scene_rows).view([b as i64, widest]),
+            scene_neighbours: t(&scene_nbrs).view([b as i64, widest - 1]),
+            has_neighbours: Tensor::from_slice(&has)
+                .view([b as i64, 1])
                 .to_device(device),
         }
     }
