@@ -2,11 +2,13 @@
 //! form, and on simulated traffic (two halves of one recording are far closer than two
 //! different presets), through the `grtp divergence` command.
 
+mod common;
+
+use common::grtp;
 use grtp::divergence::ckld_matrix;
 use grtp::divergence::mdn::{self, FitOptions, Mdn, MdnConfig};
 use indicatif::ProgressBar;
 use std::path::Path;
-use std::process::Command;
 use tch::nn::VarStore;
 use tch::{Device, Kind, Tensor};
 
@@ -126,13 +128,6 @@ fn fitted_ckld_matches_the_closed_form_of_a_known_conditional_model() {
     }
     // KL is asymmetric here (σ_b > σ_a), and the estimates keep the order.
     assert!(truth_ba > truth_ab && matrix[1][0] > matrix[0][1]);
-}
-
-fn grtp(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_grtp"))
-        .args(args)
-        .output()
-        .expect("run grtp")
 }
 
 fn ok(out: std::process::Output) -> String {

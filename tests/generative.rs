@@ -1,6 +1,9 @@
 //! R2GAN: exact resume, sampling into a task store that the predictor reads, LDM and
 //! LTM evolution with the condition bank, and refusals of bad settings.
 
+mod common;
+
+use common::grtp;
 use grtp::generative::sample::{sample_task, SampleConditions};
 use grtp::generative::store::load_generator;
 use grtp::generative::training::{train_gan, ConditionSource, GanOptions, Replay, ReplayMix};
@@ -9,7 +12,6 @@ use grtp::predictor::checkpoint::TaskRef;
 use grtp::scenes::SceneParams;
 use grtp::store::{self, Task};
 use std::path::Path;
-use std::process::Command;
 use std::sync::Mutex;
 
 /// libtorch's random generator is global: tests that seed it run one at a time.
@@ -207,13 +209,6 @@ fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
         conditions: ConditionSource::Current,
     };
     assert_eq!(replay.old_share(), 0.75);
-}
-
-fn grtp(args: &[&str]) -> std::process::Output {
-    Command::new(env!("CARGO_BIN_EXE_grtp"))
-        .args(args)
-        .output()
-        .expect("run grtp")
 }
 
 #[test]

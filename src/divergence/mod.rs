@@ -254,8 +254,9 @@ pub fn task_mdn(
         bar,
     )?;
     vs.copy(&fitted)?;
-    let nll = match val_ref {
-        Some((x, y)) => mdn::mean_nll(&mdn, x, y, device),
+    // With a validation split the kept epoch's validation NLL is already in the log.
+    let nll = match log.iter().rev().find(|l| l.best).and_then(|l| l.val_nll) {
+        Some(v) => v,
         None => mdn::mean_nll(&mdn, &train.0, &train.1, device),
     };
     let card = MdnCard {

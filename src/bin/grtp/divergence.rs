@@ -1,12 +1,11 @@
 //! `grtp divergence`: the CKLD matrix of N tasks.
 
 use super::DeviceArgs;
-use anyhow::{bail, Result};
+use anyhow::Result;
 use clap::Args;
 use grtp::divergence::condition::ConditionParams;
 use grtp::divergence::mdn::FitOptions;
 use grtp::divergence::{self, DivergenceOptions};
-use grtp::predictor::{self, Precision};
 use grtp::store;
 use std::path::PathBuf;
 
@@ -106,15 +105,10 @@ impl DivergenceArgs {
 
 /// Runs `grtp divergence`.
 pub fn run(a: DivergenceArgs, quiet: bool) -> Result<()> {
-    if a.device.precision != Precision::F32 {
-        bail!("--precision does not apply to divergence (it runs in f32 / f64)");
-    }
-    let device = predictor::device(a.device.device, a.device.threads)?;
-    let tasks = a
-        .tasks
-        .iter()
-        .map(|t| store::read_task(t))
-        .collect::<Result<Vec<_>>>()?;
+    let device = a
+        .device
+        .f32_device("--precision does not apply to divergence (it runs in f32 / f64)")?;
+    let tasks = super::read_tasks(&a.tasks)?;
     let cache = a.mdn_cache.clone().unwrap_or_else(|| a.out.join("mdn"));
     let started = std::time::Instant::now();
     let refs: Vec<&store::Task> = tasks.iter().collect();

@@ -185,10 +185,9 @@ pub fn run(command: GanCommand, quiet: bool) -> Result<()> {
 }
 
 fn run_train(a: GanTrainArgs, quiet: bool) -> Result<()> {
-    if a.device.precision != Precision::F32 {
-        bail!("--precision does not apply to GAN training (always f32)");
-    }
-    let device = predictor::device(a.device.device, a.device.threads)?;
+    let device = a
+        .device
+        .f32_device("--precision does not apply to GAN training (always f32)")?;
     let task = store::read_task(&a.task)?;
     let opts = options(&a);
     let old: Option<LoadedGenerator> = a

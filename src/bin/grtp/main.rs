@@ -130,6 +130,22 @@ struct ModelOnTask {
     device: DeviceArgs,
 }
 
+impl DeviceArgs {
+    /// The device of a command that always computes in f32; any other `--precision`
+    /// is refused with `refusal`.
+    pub fn f32_device(&self, refusal: &str) -> Result<tch::Device> {
+        if self.precision != Precision::F32 {
+            bail!("{refusal}");
+        }
+        predictor::device(self.device, self.threads)
+    }
+}
+
+/// Reads every task directory of `dirs`.
+pub fn read_tasks(dirs: &[PathBuf]) -> Result<Vec<store::Task>> {
+    dirs.iter().map(|t| store::read_task(t)).collect()
+}
+
 impl ModelOnTask {
     /// Loads the model and the task; the `VarStore` owns the weights.
     fn load(
@@ -392,15 +408,10 @@ fn print_report(report: &grtp::metrics::ErrorReport, json: bool) -> Result<()> {
 }
 
 fn run_train(a: TrainArgs, quiet: bool) -> Result<()> {
-    if a.device.precision != Precision::F32 {
-        bail!("--precision applies to inference only; training is always f32");
-    }
-    let device = predictor::device(a.device.device, a.device.threads)?;
-    let tasks = a
-        .tasks
-        .iter()
-        .map(|t| store::read_task(t))
-        .collect::<Result<Vec<_>>>()?;
+    let device = a
+        .device
+        .f32_device("--precision applies to inference only; training is always f32")?;
+    let tasks = read_tasks(&a.tasks)?;
     let model = ModelConfig {
         pooling: a.pooling,
         ..ModelConfig::preset(&a.preset)?
