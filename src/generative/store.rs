@@ -62,7 +62,8 @@ pub struct RunState {
     pub log: Vec<GanEpoch>,
 }
 
-fn weight_bytes(vs: &VarStore) -> u64 {
+/// Bytes of every variable of `vs`.
+pub fn weight_bytes(vs: &VarStore) -> u64 {
     vs.variables()
         .values()
         .map(|t| (t.numel() * t.kind().elt_size_in_bytes()) as u64)

@@ -113,6 +113,33 @@ impl Samples {
         self.len() == 0
     }
 
+    /// Bytes the sample tensors take (f32 values and i64 offsets): what a replay
+    /// buffer holding these scenes stores.
+    pub fn bytes(&self) -> u64 {
+        let values = self.hist.numel() + self.fut.numel() + self.scale.numel() + self.nbrs.numel();
+        4 * values as u64 + 8 * self.nbr_offsets.len() as u64
+    }
+
+    /// The sample sets `parts` one after the other (None when `parts` is empty).
+    pub fn concat(parts: &[Samples]) -> Option<Samples> {
+        let first = parts.first()?;
+        let mut nbr_offsets = first.nbr_offsets.clone();
+        for p in &parts[1..] {
+            let last = *nbr_offsets.last().unwrap();
+            nbr_offsets.extend(p.nbr_offsets[1..].iter().map(|o| o + last));
+        }
+        let cat = |f: fn(&Samples) -> &Tensor| {
+            Tensor::cat(&parts.iter().map(f).collect::<Vec<_>>(), 0)
+        };
+        Some(Samples {
+            hist: cat(|s| &s.hist),
+            fut: cat(|s| &s.fut),
+            scale: cat(|s| &s.scale),
+            nbrs: cat(|s| &s.nbrs),
+            nbr_offsets,
+        })
+    }
+
     /// The scenes `ids` (in that order) as their own sample set.
     pub fn select(&self, ids: &[i64]) -> Samples {
         let (mut rows, mut nbr_offsets) = (Vec::new(), vec![0i64]);

@@ -57,12 +57,38 @@ pub struct EpochLog {
     pub best: bool,
 }
 
-fn loss(model: &TaskModel, b: &Batch) -> Tensor {
+/// Continual-learning additions to plain training (implemented in `grtp::strategies`):
+/// a start from earlier weights, extra loss terms and replayed batches. Every hook must
+/// be deterministic given the epoch seed, so that a resumed run repeats exactly.
+pub trait Regime {
+    /// Called once on the fresh variables, before a resumed checkpoint is loaded.
+    fn prepare(&mut self, _vs: &mut VarStore) -> Result<()> {
+        Ok(())
+    }
+    /// Called at the start of every epoch with that epoch's seed.
+    fn start_epoch(&mut self, _epoch_seed: u64) {}
+    /// The loss to minimise on `batch`, given its plain loss.
+    fn loss(&mut self, _model: &TaskModel, _vs: &VarStore, _batch: &Batch, plain: Tensor) -> Tensor {
+        plain
+    }
+}
+
+/// Plain training from a fresh initialisation.
+pub struct Plain;
+
+impl Regime for Plain {}
+
+/// Mean squared Euclidean error of `model` on `b`, per scene, in normalised units.
+pub fn scene_losses(model: &TaskModel, b: &Batch) -> Tensor {
     let pred = model.forward(&b.hist, &b.nbrs, &b.owner);
     (pred - &b.fut)
         .square()
         .sum_dim_intlist([2i64].as_slice(), false, tch::Kind::Float)
-        .mean(tch::Kind::Float)
+        .mean_dim([1i64].as_slice(), false, tch::Kind::Float)
+}
+
+fn loss(model: &TaskModel, b: &Batch) -> Tensor {
+    scene_losses(model, b).mean(tch::Kind::Float)
 }
 
 fn mean(v: &[f64]) -> f64 {
@@ -79,14 +105,26 @@ pub fn train(
     device: Device,
     quiet: bool,
 ) -> Result<ModelCard> {
+    let refs: Vec<&Task> = tasks.iter().collect();
+    train_with(&refs, out, opts, device, quiet, &mut Plain)
+}
+
+/// [`train`] with the continual-learning hooks of `regime`.
+pub fn train_with(
+    tasks: &[&Task],
+    out: &Path,
+    opts: &TrainOptions,
+    device: Device,
+    quiet: bool,
+    regime: &mut dyn Regime,
+) -> Result<ModelCard> {
     ensure!(!tasks.is_empty(), "no task given (use --task TASK)");
     ensure!(
         opts.batch_size >= 1 && opts.epochs >= 1,
         "--batch-size and --epochs must be at least 1"
     );
-    let refs: Vec<&Task> = tasks.iter().collect();
-    let train = Samples::from_tasks(&refs, Split::Train)?;
-    let val = Samples::from_tasks(&refs, Split::Val)?;
+    let train = Samples::from_tasks(tasks, Split::Train)?;
+    let val = Samples::from_tasks(tasks, Split::Val)?;
     let names = tasks
         .iter()
         .map(|t| t.manifest.name.as_str())
@@ -97,11 +135,12 @@ pub fn train(
         !val.is_empty(),
         "task(s) {names} have no validation scenes (needed for early stopping)"
     );
-    let data: Vec<TaskRef> = tasks.iter().map(TaskRef::of).collect();
+    let data: Vec<TaskRef> = tasks.iter().map(|t| TaskRef::of(t)).collect();
 
     tch::manual_seed(opts.seed as i64);
     let mut vs = VarStore::new(device);
     let model = TaskModel::new(&vs.root(), opts.model);
+    regime.prepare(&mut vs)?;
     let mut adam = Adam::new(&vs, opts.learning_rate);
     let mut log: Vec<EpochLog> = Vec::new();
     if let Some(state) = checkpoint::resume_state(out, opts, &data)? {
@@ -136,14 +175,14 @@ pub fn train(
         };
         bar.set_prefix(format!("{epoch}/{}", opts.epochs));
         // The batch order depends only on (seed, epoch): a resumed run sees the same.
+        let epoch_seed = opts.seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
         let mut order: Vec<i64> = (0..train.len() as i64).collect();
-        order.shuffle(&mut rand_chacha::ChaCha8Rng::seed_from_u64(
-            opts.seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15),
-        ));
+        order.shuffle(&mut rand_chacha::ChaCha8Rng::seed_from_u64(epoch_seed));
+        regime.start_epoch(epoch_seed);
         let mut losses = Vec::with_capacity(batches);
         for ids in order.chunks(opts.batch_size) {
             let b = train.batch(ids, device);
-            let l = loss(&model, &b);
+            let l = regime.loss(&model, &vs, &b, loss(&model, &b));
             let value = l.double_value(&[]);
             if !value.is_finite() {
                 bar.finish_and_clear();

@@ -1,6 +1,7 @@
 //! Human-readable output: figures (PNG, with an embedded font, no system font needed).
 
 pub mod heatmap;
+pub mod lifelong;
 pub mod plot;
 
 use std::sync::Once;

@@ -15,6 +15,7 @@ use std::process::ExitCode;
 
 mod divergence;
 mod gan;
+mod lifelong;
 
 /// Lifelong vehicle trajectory prediction with generative replay.
 #[derive(Parser)]
@@ -35,8 +36,10 @@ enum Command {
     Ingest(Box<IngestArgs>),
     /// Print the counts and statistics of a task.
     Inspect(InspectArgs),
-    /// Simulate, ingest and inspect the five built-in presets (the demo).
-    Demo(DemoArgs),
+    /// The demo: simulate five presets, ingest them, CKLD, and every strategy on the chain.
+    Demo(lifelong::DemoArgs),
+    /// Run (or resume) a lifelong chain from a TOML config: every strategy, metrics, report.
+    Lifelong(lifelong::LifelongArgs),
     /// Train the task model on the training splits of one or more tasks.
     Train(Box<TrainArgs>),
     /// Test-split RMSE (m) at 1–5 s, ADE and FDE of a trained model on a task.
@@ -289,19 +292,6 @@ struct InspectArgs {
     json: bool,
 }
 
-#[derive(Args)]
-struct DemoArgs {
-    /// Working directory for the demo's files.
-    #[arg(long, default_value = "demo-run")]
-    out: PathBuf,
-    /// Simulated minutes per preset.
-    #[arg(long, default_value_t = 10.0)]
-    minutes: f64,
-    /// Seed.
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
-}
-
 fn parse_range(s: &str) -> Result<(usize, usize), String> {
     let parse = |t: &str| {
         t.trim()
@@ -359,7 +349,8 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Ingest(a) => run_ingest(*a, cli.quiet),
         Command::Inspect(a) => run_inspect(&a.task, a.json),
-        Command::Demo(a) => run_demo(a, cli.quiet),
+        Command::Demo(a) => lifelong::run_demo(a, cli.quiet),
+        Command::Lifelong(a) => lifelong::run(a, cli.quiet),
         Command::Train(a) => run_train(*a, cli.quiet),
         Command::Evaluate(a) => {
             let (device, _vs, model, task) = a.on.load()?;
@@ -556,66 +547,6 @@ fn run_inspect(dir: &std::path::Path, json: bool) -> Result<()> {
     println!(
         "  lane changes       {:.1} % of scenes",
         100.0 * s.lane_change_share
-    );
-    Ok(())
-}
-
-fn run_demo(a: DemoArgs, quiet: bool) -> Result<()> {
-    let params = SceneParams::default();
-    let mut results = Vec::new();
-    let mut table = String::from(
-        "| task | format | raw rows | train | val | test | neighbours/scene | speed p50 (m/s) | lane changes |\n\
-         |---|---|---:|---:|---:|---:|---:|---:|---:|\n",
-    );
-    for preset in grtp::sim::PRESETS {
-        let raw = a.out.join("raw").join(preset);
-        let sim = grtp::sim::simulate(preset, a.minutes, a.seed, &raw, !quiet)?;
-        let format = match sim.format.as_str() {
-            "ngsim" => Format::Ngsim,
-            "highd" => Format::Highd,
-            "interaction" => Format::Interaction,
-            other => bail!("simulator wrote unknown format {other}"),
-        };
-        let reader = ReaderOptions {
-            format,
-            location: None,
-            csv: None,
-        };
-        let task_dir = a.out.join("tasks").join(preset);
-        let (mut manifest, scenes) = ingest(&sim.files[..1], &reader, &params, preset, quiet)?;
-        store::write_task(&task_dir, &mut manifest, &scenes, true)?;
-        let (c, s) = (manifest.counts, &manifest.summary);
-        table.push_str(&format!(
-            "| {preset} | {} | {} | {} | {} | {} | {:.2} | {:.1} | {:.1} % |\n",
-            sim.format,
-            sim.rows,
-            c.train,
-            c.val,
-            c.test,
-            s.mean_neighbours,
-            s.speed_mps.p50,
-            100.0 * s.lane_change_share
-        ));
-        results.push(serde_json::json!({
-            "task": preset,
-            "task_dir": task_dir,
-            "simulation": sim,
-            "train": c.train,
-            "val": c.val,
-            "test": c.test,
-            "summary": s,
-        }));
-    }
-    let json = serde_json::to_vec_pretty(
-        &serde_json::json!({ "minutes": a.minutes, "seed": a.seed, "tasks": results }),
-    )?;
-    grtp::atomic::write_file(&a.out.join("demo.json"), &json)?;
-    grtp::atomic::write_file(&a.out.join("demo.md"), table.as_bytes())?;
-    println!("{table}");
-    println!(
-        "tasks in {}, summary in {}",
-        a.out.join("tasks").display(),
-        a.out.join("demo.json").display()
     );
     Ok(())
 }

@@ -1,0 +1,339 @@
+//! The chain config (TOML): the ordered tasks, the strategies to compare and every
+//! setting of the run. Paths are relative to the config file.
+
+use crate::divergence::DivergenceOptions;
+use crate::generative::training::{ConditionSource, GanOptions, ReplayMix};
+use crate::ingest::{Format, ReaderOptions};
+use crate::predictor::model::ModelConfig;
+use crate::predictor::training::TrainOptions;
+use crate::scenes::SceneParams;
+use crate::strategies::{GrtpSettings, Strategy, StrategySettings};
+use anyhow::{bail, ensure, Context, Result};
+use clap::ValueEnum;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// A whole lifelong run.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ChainConfig {
+    /// Seed of every random choice of the run.
+    #[serde(default = "default_seed")]
+    pub seed: u64,
+    /// Strategies to compare, in report order.
+    #[serde(default = "default_strategies")]
+    pub strategies: Vec<Strategy>,
+    /// The tasks, in the order they arrive.
+    #[serde(rename = "task")]
+    pub tasks: Vec<TaskSpec>,
+    /// Task-model settings.
+    #[serde(default)]
+    pub predictor: PredictorSection,
+    /// Generative-memory settings.
+    #[serde(default)]
+    pub gan: GanSection,
+    /// Settings of the ER, EWC, DER++ and MIR baselines.
+    #[serde(default)]
+    pub baselines: StrategySettings,
+    /// CKLD settings.
+    #[serde(default)]
+    pub divergence: DivergenceSection,
+}
+
+fn default_seed() -> u64 {
+    1
+}
+
+fn default_strategies() -> Vec<Strategy> {
+    Strategy::ALL.to_vec()
+}
+
+/// One task: an ingested task store, or raw files ingested by the run.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TaskSpec {
+    /// Task name in reports.
+    pub name: String,
+    /// An ingested task store (`grtp ingest` output).
+    pub store: Option<PathBuf>,
+    /// Raw recordings (instead of `store`).
+    #[serde(default)]
+    pub files: Vec<PathBuf>,
+    /// Their format: ngsim, highd or interaction.
+    pub format: Option<String>,
+    /// NGSIM DOT export: the location to keep (e.g. us-101).
+    pub location: Option<String>,
+    /// Keep scenes from this time on (s from the recording's first frame).
+    pub from: Option<f64>,
+    /// Keep scenes up to this time (s).
+    pub to: Option<f64>,
+    /// A scene every this many 0.2 s steps.
+    pub scene_stride: Option<usize>,
+    /// Clamp lane ids above this value.
+    pub max_lane: Option<i32>,
+}
+
+/// Task-model settings.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PredictorSection {
+    /// Model preset: small or large.
+    pub preset: String,
+    /// Most epochs per stage.
+    pub epochs: usize,
+    /// Scenes per batch.
+    pub batch_size: usize,
+    /// Adam learning rate.
+    pub learning_rate: f64,
+    /// Learning-rate factor after an epoch without improvement.
+    pub lr_decay: f64,
+    /// Gradient-norm clip.
+    pub clip_norm: f64,
+    /// Early-stopping patience (epochs).
+    pub patience: usize,
+}
+
+impl Default for PredictorSection {
+    fn default() -> Self {
+        PredictorSection {
+            preset: "small".into(),
+            epochs: 8,
+            batch_size: 128,
+            learning_rate: 1e-3,
+            lr_decay: 1.0,
+            clip_norm: 10.0,
+            patience: 3,
+        }
+    }
+}
+
+/// Generative-memory settings (widths are the reference's).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GanSection {
+    /// Epochs per generator.
+    pub epochs: usize,
+    /// Scenes per batch.
+    pub batch_size: usize,
+    /// Adam learning rate.
+    pub learning_rate: f64,
+    /// Discriminator steps per generator step.
+    pub critic_steps: usize,
+    /// Training scenes per epoch (0 = all).
+    pub max_scenes: usize,
+    /// Scenes in each generator's condition bank.
+    pub bank_scenes: usize,
+    /// Replay share: paper (1:1) or balanced.
+    pub mix: ReplayMix,
+    /// Conditions of replayed scenes in merges: current or bank.
+    pub conditions: ConditionSource,
+}
+
+impl Default for GanSection {
+    fn default() -> Self {
+        let g = GanOptions::default();
+        GanSection {
+            epochs: g.epochs,
+            batch_size: g.batch_size,
+            learning_rate: g.learning_rate,
+            critic_steps: g.critic_steps,
+            max_scenes: g.max_scenes,
+            bank_scenes: g.bank_scenes,
+            mix: ReplayMix::Paper,
+            conditions: ConditionSource::Current,
+        }
+    }
+}
+
+/// CKLD settings.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct DivergenceSection {
+    /// Compute Table I.
+    pub enabled: bool,
+    /// Training scenes per MDN fit (0 = all).
+    pub max_fit_scenes: usize,
+    /// Most MDN epochs.
+    pub epochs: usize,
+    /// Early-stopping patience of the MDN fits.
+    pub patience: usize,
+    /// Conditions per matrix entry.
+    pub conditions: usize,
+    /// Monte-Carlo samples per condition.
+    pub mc_samples: i64,
+}
+
+impl Default for DivergenceSection {
+    fn default() -> Self {
+        let d = DivergenceOptions::default();
+        DivergenceSection {
+            enabled: true,
+            max_fit_scenes: d.max_fit_scenes,
+            epochs: d.fit.epochs,
+            patience: d.fit.patience,
+            conditions: d.conditions,
+            mc_samples: d.mc_samples,
+        }
+    }
+}
+
+impl ChainConfig {
+    /// Reads and checks the config file `path`; relative task paths are resolved
+    /// against its folder.
+    pub fn read(path: &Path) -> Result<ChainConfig> {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read the chain config {}", path.display()))?;
+        let mut config: ChainConfig = toml::from_str(&text)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        for t in &mut config.tasks {
+            if let Some(s) = &mut t.store {
+                *s = base.join(&*s);
+            }
+            for f in &mut t.files {
+                *f = base.join(&*f);
+            }
+        }
+        config
+            .validate()
+            .with_context(|| format!("{}: invalid chain config", path.display()))?;
+        Ok(config)
+    }
+
+    /// Checks the settings that cannot be checked by their types.
+    pub fn validate(&self) -> Result<()> {
+        ensure!(!self.tasks.is_empty(), "no [[task]] given");
+        ensure!(!self.strategies.is_empty(), "`strategies` is empty");
+        let mut names = std::collections::HashSet::new();
+        for t in &self.tasks {
+            ensure!(
+                names.insert(t.name.as_str()),
+                "task name '{}' appears twice",
+                t.name
+            );
+            ensure!(
+                !t.name.is_empty() && !t.name.contains(['/', '\\']),
+                "task name '{}' must be non-empty and contain no slash",
+                t.name
+            );
+            match (&t.store, t.files.is_empty()) {
+                (Some(_), true) => {}
+                (None, false) => {
+                    ensure!(
+                        t.format.is_some(),
+                        "task '{}': raw files need `format` (ngsim, highd or interaction)",
+                        t.name
+                    );
+                }
+                (Some(_), false) => bail!("task '{}': give either `store` or `files`, not both", t.name),
+                (None, true) => bail!("task '{}': give `store` (a task store) or `files` + `format`", t.name),
+            }
+        }
+        let mut seen = std::collections::HashSet::new();
+        for s in &self.strategies {
+            ensure!(seen.insert(*s), "strategy {} is listed twice", s.name());
+        }
+        ModelConfig::preset(&self.predictor.preset)?;
+        let p = &self.predictor;
+        ensure!(
+            p.epochs >= 1 && p.batch_size >= 1 && p.learning_rate > 0.0,
+            "[predictor] epochs, batch_size and learning_rate must be positive"
+        );
+        let g = &self.gan;
+        ensure!(
+            g.epochs >= 1 && g.batch_size >= 2 && g.critic_steps >= 1 && g.learning_rate > 0.0,
+            "[gan] epochs and critic_steps must be ≥ 1, batch_size ≥ 2, learning_rate > 0"
+        );
+        let b = &self.baselines;
+        ensure!(
+            b.ewc_lambda >= 0.0 && b.der_alpha >= 0.0 && b.der_beta >= 0.0 && b.mir_virtual_lr > 0.0,
+            "[baselines] weights must be ≥ 0 and mir_virtual_lr > 0"
+        );
+        Ok(())
+    }
+
+    /// The task-model training settings.
+    pub fn train_options(&self) -> Result<TrainOptions> {
+        let p = &self.predictor;
+        Ok(TrainOptions {
+            model: ModelConfig::preset(&p.preset)?,
+            epochs: p.epochs,
+            batch_size: p.batch_size,
+            learning_rate: p.learning_rate,
+            lr_decay: p.lr_decay,
+            clip_norm: p.clip_norm,
+            patience: p.patience,
+            seed: self.seed,
+        })
+    }
+
+    /// The GRTP settings.
+    pub fn grtp(&self) -> GrtpSettings {
+        let g = &self.gan;
+        GrtpSettings {
+            gan: GanOptions {
+                epochs: g.epochs,
+                batch_size: g.batch_size,
+                learning_rate: g.learning_rate,
+                critic_steps: g.critic_steps,
+                max_scenes: g.max_scenes,
+                bank_scenes: g.bank_scenes,
+                seed: self.seed,
+                ..GanOptions::default()
+            },
+            mix: g.mix,
+            conditions: g.conditions,
+        }
+    }
+
+    /// The CKLD settings.
+    pub fn divergence_options(&self) -> DivergenceOptions {
+        let d = DivergenceOptions::default();
+        let s = &self.divergence;
+        DivergenceOptions {
+            max_fit_scenes: s.max_fit_scenes,
+            conditions: s.conditions,
+            mc_samples: s.mc_samples,
+            fit: crate::divergence::mdn::FitOptions {
+                epochs: s.epochs,
+                patience: s.patience,
+                seed: self.seed,
+                ..d.fit
+            },
+            ..d
+        }
+    }
+}
+
+impl TaskSpec {
+    /// Reader and scene settings of a raw-file task.
+    pub fn reader(&self) -> Result<(ReaderOptions, SceneParams)> {
+        let name = self.format.as_deref().unwrap_or_default();
+        let format = Format::from_str(name, true).map_err(|_| {
+            anyhow::anyhow!(
+                "task '{}': unknown format '{name}' (ngsim, highd or interaction)",
+                self.name
+            )
+        })?;
+        ensure!(
+            format != Format::Csv,
+            "task '{}': column-mapped CSV needs `grtp ingest --format csv`; give the resulting `store`",
+            self.name
+        );
+        let d = SceneParams::default();
+        Ok((
+            ReaderOptions {
+                format,
+                location: self.location.clone(),
+                csv: None,
+            },
+            SceneParams {
+                from_s: self.from,
+                to_s: self.to,
+                scene_stride: self.scene_stride.unwrap_or(d.scene_stride),
+                max_lane: self.max_lane,
+                ..d
+            },
+        ))
+    }
+}

@@ -1,0 +1,178 @@
+//! GRTP: the generative memory (R2GAN) evolves along the chain by LDM (GRTP-D) or LTM
+//! (GRTP-T), and the task model learns from what it replays.
+//!
+//! Generators live in the run's `gan/` directory and are shared by the strategies that
+//! use them: `single/<task>` (one task alone; the first merged generator and LTM's
+//! temporary ones), `ldm/stage-k` and `ltm/stage-k` (merged over tasks 1..k).
+//!
+//! Solvers: GRTP-D/T as the paper, a fresh task model trained on scenes the merged
+//! generator draws for the current task's configurations; GRTP-D+R/T+R fine-tune the
+//! previous task model on the real new scenes plus scenes the previous merged generator
+//! draws from its condition bank (the old tasks' configurations).
+
+use super::{FineTune, Stage, StageOutcome, Strategy};
+use crate::generative::bank::ConditionBank;
+use crate::generative::generator::Generator;
+use crate::generative::sample::{sample_task, SampleConditions};
+use crate::generative::scenes::GanScenes;
+use crate::generative::store::{self as genstore, load_generator, weight_bytes};
+use crate::generative::training::{train_gan, ConditionSource, GanOptions, Replay, ReplayMix};
+use crate::predictor::checkpoint::TaskRef;
+use crate::predictor::training::Plain;
+use crate::scenes::Split;
+use crate::store::{self, Task};
+use anyhow::Result;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use tch::nn::VarStore;
+
+/// GRTP settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GrtpSettings {
+    /// GAN training settings (the seed is derived per generator from it).
+    pub gan: GanOptions,
+    /// Replay share rule of the merges and of the `+R` solvers.
+    pub mix: ReplayMix,
+    /// Conditions of the old generator's scenes in a merge.
+    pub conditions: ConditionSource,
+}
+
+impl Default for GrtpSettings {
+    fn default() -> Self {
+        GrtpSettings {
+            gan: GanOptions::default(),
+            mix: ReplayMix::Paper,
+            conditions: ConditionSource::Current,
+        }
+    }
+}
+
+#[derive(Clone, Copy, PartialEq)]
+enum Evolution {
+    Ldm,
+    Ltm,
+}
+
+fn finished(dir: &Path, opts: &GanOptions) -> bool {
+    genstore::read_card(dir).is_ok_and(|c| c.epochs >= opts.epochs && c.options == *opts)
+}
+
+fn options(grtp: &GrtpSettings, offset: u64) -> GanOptions {
+    GanOptions {
+        seed: grtp.gan.seed.wrapping_add(offset),
+        ..grtp.gan
+    }
+}
+
+/// The single-task generator of task `j`.
+fn single(stage: &Stage, j: usize) -> Result<PathBuf> {
+    let task = &stage.tasks[j];
+    let dir = stage.gan_root.join("single").join(&task.manifest.name);
+    let opts = options(stage.grtp, j as u64);
+    if !finished(&dir, &opts) {
+        if !stage.quiet {
+            eprintln!("GAN: single-task generator of {}", task.manifest.name);
+        }
+        train_gan(task, None, &[TaskRef::of(task)], &dir, &opts, stage.device, stage.quiet)?;
+    }
+    Ok(dir)
+}
+
+/// The merged generator over tasks `0..=k`.
+fn merged(stage: &Stage, evolution: Evolution, k: usize) -> Result<PathBuf> {
+    if k == 0 {
+        return single(stage, 0);
+    }
+    let name = if evolution == Evolution::Ldm { "ldm" } else { "ltm" };
+    let dir = stage.gan_root.join(name).join(format!("stage-{}", k + 1));
+    let opts = options(stage.grtp, 100 + k as u64);
+    if !finished(&dir, &opts) {
+        let old = load_generator(&merged(stage, evolution, k - 1)?, stage.device)?;
+        let temporary = match evolution {
+            Evolution::Ltm => Some(load_generator(&single(stage, k)?, stage.device)?),
+            Evolution::Ldm => None,
+        };
+        if !stage.quiet {
+            eprintln!(
+                "GAN: {} merge of tasks 1..{}",
+                name.to_uppercase(),
+                k + 1
+            );
+        }
+        let replay = Replay {
+            old: &old.generator,
+            old_bank: &old.bank,
+            old_tasks: k,
+            temporary: temporary.as_ref().map(|t| &t.generator),
+            mix: stage.grtp.mix,
+            conditions: stage.grtp.conditions,
+        };
+        let covers: Vec<TaskRef> = stage.tasks[..=k].iter().map(TaskRef::of).collect();
+        train_gan(&stage.tasks[k], Some(&replay), &covers, &dir, &opts, stage.device, stage.quiet)?;
+    }
+    Ok(dir)
+}
+
+/// Samples `n` training scenes (plus the matching validation and test shares) from
+/// the generator in `gen` into the task store `dir` and reads it back.
+fn generated_task(stage: &Stage, gen: &Path, conditions: Option<&Task>, n: usize, dir: &Path) -> Result<Task> {
+    if let Ok(task) = store::read_task(dir) {
+        return Ok(task);
+    }
+    let gen = load_generator(gen, stage.device)?;
+    let source = match conditions {
+        Some(t) => SampleConditions::Task(t),
+        None => SampleConditions::Bank,
+    };
+    let total = (n as f64 / 0.7).ceil() as usize;
+    let name = format!("{}-replay", stage.task().manifest.name);
+    let seed = stage.options().seed ^ 0x6E_7265_706C;
+    let (mut manifest, scenes) = sample_task(&gen, source, total.max(10), &name, seed, stage.device)?;
+    store::write_task(dir, &mut manifest, &scenes, true)?;
+    store::read_task(dir)
+}
+
+pub(super) fn run(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
+    let evolution = match strategy {
+        Strategy::GrtpD | Strategy::GrtpDReal => Evolution::Ldm,
+        _ => Evolution::Ltm,
+    };
+    let k = stage.index;
+    let task = stage.task();
+    let train_scenes = task.split_range(Split::Train).len();
+    let memory_dir = merged(stage, evolution, k)?;
+    let model = match strategy {
+        Strategy::GrtpD | Strategy::GrtpT => {
+            let replay = generated_task(stage, &memory_dir, Some(task), train_scenes, &stage.dir().join("replay"))?;
+            stage.fit(&[&replay], &mut Plain)?
+        }
+        _ if k == 0 => stage.fit(&[task], &mut Plain)?,
+        _ => {
+            let old = merged(stage, evolution, k - 1)?;
+            let n = match stage.grtp.mix {
+                ReplayMix::Paper => train_scenes,
+                ReplayMix::Balanced => k * train_scenes,
+            };
+            let replay = generated_task(stage, &old, None, n, &stage.dir().join("replay"))?;
+            stage.fit(&[task, &replay], &mut FineTune::of(stage))?
+        }
+    };
+    let card = genstore::read_card(&memory_dir)?;
+    Ok(StageOutcome {
+        model,
+        memory_bytes: card.memory_bytes,
+        memory: format!(
+            "{} generator + condition bank ({} scenes)",
+            card.evolution, card.bank_scenes
+        ),
+    })
+}
+
+/// Bytes of a generator of `grtp`'s widths plus a condition bank of `first`.
+pub(super) fn memory_bytes(grtp: &GrtpSettings, first: &Task) -> Result<u64> {
+    let vs = VarStore::new(tch::Device::Cpu);
+    let _generator = Generator::new(&(vs.root() / "generator"), grtp.gan.generator);
+    let scenes = GanScenes::from_task(first, Split::Train)?;
+    let bank = ConditionBank::of_task(&scenes, 0, grtp.gan.bank_scenes, grtp.gan.seed);
+    Ok(weight_bytes(&vs) + bank.bytes())
+}

@@ -1,0 +1,304 @@
+//! Continual-learning strategies: how the task model is trained at each stage of a task
+//! chain and what it keeps between stages. The paper's (JT, FM, FT, GRTP-D, GRTP-T) and
+//! stronger baselines (ER, EWC, DER++, MIR with a memory budget equal to the GRTP
+//! generator's bytes, and GRTP with real current-task data, `+R`).
+//!
+//! A stage writes into its own directory: the task model in `model/` and the state the
+//! strategy carries to the next stage (replay buffer, Fisher information, generated
+//! replay). Every stage is deterministic given the run seed, so a stage that was
+//! interrupted repeats exactly.
+
+mod ewc;
+mod generative_replay;
+mod rehearsal;
+
+pub use generative_replay::GrtpSettings;
+
+use crate::predictor::data::Samples;
+use crate::predictor::training::{train_with, Plain, Regime, TrainOptions};
+use crate::scenes::Split;
+use crate::store::Task;
+use anyhow::{Context, Result};
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use tch::{nn::VarStore, Device};
+
+/// A continual-learning strategy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub enum Strategy {
+    /// Joint training on every task so far (the upper reference; keeps all data).
+    #[serde(rename = "JT")]
+    Jt,
+    /// Trained on the first task only.
+    #[serde(rename = "FM")]
+    Fm,
+    /// Fine-tuned on each new task.
+    #[serde(rename = "FT")]
+    Ft,
+    /// Generative replay, LDM evolution; solver trained on generated scenes (the paper).
+    #[serde(rename = "GRTP-D")]
+    GrtpD,
+    /// Generative replay, LTM evolution; solver trained on generated scenes (the paper).
+    #[serde(rename = "GRTP-T")]
+    GrtpT,
+    /// LDM generator; solver fine-tuned on real new scenes plus generated old ones.
+    #[serde(rename = "GRTP-D+R")]
+    GrtpDReal,
+    /// LTM generator; solver fine-tuned on real new scenes plus generated old ones.
+    #[serde(rename = "GRTP-T+R")]
+    GrtpTReal,
+    /// Experience replay from a reservoir buffer of the memory budget.
+    #[serde(rename = "ER")]
+    Er,
+    /// Elastic weight consolidation (online, accumulated Fisher).
+    #[serde(rename = "EWC")]
+    Ewc,
+    /// Dark experience replay++: buffer of scenes with the model's outputs.
+    #[serde(rename = "DER++")]
+    DerPp,
+    /// Maximally interfered retrieval from a reservoir buffer.
+    #[serde(rename = "MIR")]
+    Mir,
+}
+
+impl Strategy {
+    /// Every strategy, in report order.
+    pub const ALL: [Strategy; 11] = [
+        Strategy::Jt,
+        Strategy::Fm,
+        Strategy::Ft,
+        Strategy::GrtpD,
+        Strategy::GrtpT,
+        Strategy::GrtpDReal,
+        Strategy::GrtpTReal,
+        Strategy::Er,
+        Strategy::Ewc,
+        Strategy::DerPp,
+        Strategy::Mir,
+    ];
+
+    /// The name used in configs and reports.
+    pub fn name(self) -> &'static str {
+        match self {
+            Strategy::Jt => "JT",
+            Strategy::Fm => "FM",
+            Strategy::Ft => "FT",
+            Strategy::GrtpD => "GRTP-D",
+            Strategy::GrtpT => "GRTP-T",
+            Strategy::GrtpDReal => "GRTP-D+R",
+            Strategy::GrtpTReal => "GRTP-T+R",
+            Strategy::Er => "ER",
+            Strategy::Ewc => "EWC",
+            Strategy::DerPp => "DER++",
+            Strategy::Mir => "MIR",
+        }
+    }
+
+    /// The strategy called `name` (as in [`Strategy::name`], case-insensitive).
+    pub fn parse(name: &str) -> Result<Strategy> {
+        Strategy::ALL
+            .into_iter()
+            .find(|s| s.name().eq_ignore_ascii_case(name.trim()))
+            .with_context(|| {
+                format!(
+                    "unknown strategy '{name}' (strategies: {})",
+                    Strategy::ALL.map(|s| s.name()).join(", ")
+                )
+            })
+    }
+
+    /// Directory name of the strategy inside a run.
+    pub fn dir_name(self) -> String {
+        self.name().replace('+', "p")
+    }
+}
+
+/// Settings of the baseline strategies.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct StrategySettings {
+    /// Replay-buffer bytes of ER, DER++ and MIR; None = the GRTP generator's memory
+    /// (weights + condition bank), the fair match.
+    pub memory_bytes: Option<u64>,
+    /// EWC penalty weight λ (the penalty is λ/2 Σ F (θ − θ*)²).
+    pub ewc_lambda: f64,
+    /// Training scenes used for each task's Fisher information.
+    pub ewc_fisher_scenes: usize,
+    /// DER++ weight of the output-matching term.
+    pub der_alpha: f64,
+    /// DER++ weight of the replayed-label term.
+    pub der_beta: f64,
+    /// MIR candidates drawn per batch, as a multiple of the batch size.
+    pub mir_candidates: usize,
+    /// Step size of MIR's virtual SGD update.
+    pub mir_virtual_lr: f64,
+}
+
+impl Default for StrategySettings {
+    fn default() -> Self {
+        StrategySettings {
+            memory_bytes: None,
+            ewc_lambda: 100.0,
+            ewc_fisher_scenes: 1024,
+            der_alpha: 0.3,
+            der_beta: 0.5,
+            mir_candidates: 2,
+            mir_virtual_lr: 0.01,
+        }
+    }
+}
+
+/// Everything one stage of one strategy needs.
+pub struct Stage<'a> {
+    /// The whole chain (later tasks are used only for evaluation).
+    pub tasks: &'a [Task],
+    /// Index of the task this stage learns.
+    pub index: usize,
+    /// Directory of the strategy in the run (stages are `stage-1`, `stage-2`, …).
+    pub root: PathBuf,
+    /// Directory of the run's generators (shared by the GRTP strategies).
+    pub gan_root: PathBuf,
+    /// Task-model training settings.
+    pub train: &'a TrainOptions,
+    /// Baseline settings.
+    pub settings: &'a StrategySettings,
+    /// GRTP settings.
+    pub grtp: &'a GrtpSettings,
+    /// Replay-buffer bytes of ER, DER++ and MIR.
+    pub memory_budget: u64,
+    /// Compute device.
+    pub device: Device,
+    /// No progress output.
+    pub quiet: bool,
+}
+
+/// What a finished stage produced.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct StageOutcome {
+    /// The task-model directory to evaluate.
+    pub model: PathBuf,
+    /// Bytes the strategy keeps for later stages besides the task model.
+    pub memory_bytes: u64,
+    /// What those bytes are.
+    pub memory: String,
+}
+
+impl Stage<'_> {
+    /// Directory of stage `index` (0-based) of this strategy.
+    pub fn dir_of(&self, index: usize) -> PathBuf {
+        self.root.join(format!("stage-{}", index + 1))
+    }
+
+    /// Directory of this stage.
+    pub fn dir(&self) -> PathBuf {
+        self.dir_of(self.index)
+    }
+
+    /// The previous stage's directory (None at the first stage).
+    pub fn previous(&self) -> Option<PathBuf> {
+        self.index.checked_sub(1).map(|i| self.dir_of(i))
+    }
+
+    /// The task this stage learns.
+    pub fn task(&self) -> &Task {
+        &self.tasks[self.index]
+    }
+
+    /// Training options with a seed of their own for this stage.
+    fn options(&self) -> TrainOptions {
+        TrainOptions {
+            seed: self.train.seed.wrapping_add(1000 * self.index as u64),
+            ..self.train.clone()
+        }
+    }
+
+    fn fit(&self, tasks: &[&Task], regime: &mut dyn Regime) -> Result<PathBuf> {
+        let out = self.dir().join("model");
+        train_with(tasks, &out, &self.options(), self.device, self.quiet, regime)?;
+        Ok(out)
+    }
+}
+
+/// Starts from the previous stage's best weights (fresh at the first stage).
+pub(crate) struct FineTune {
+    from: Option<PathBuf>,
+}
+
+impl FineTune {
+    fn of(stage: &Stage) -> FineTune {
+        FineTune {
+            from: stage.previous().map(|p| p.join("model")),
+        }
+    }
+}
+
+impl Regime for FineTune {
+    fn prepare(&mut self, vs: &mut VarStore) -> Result<()> {
+        load_weights(vs, self.from.as_deref())
+    }
+}
+
+fn load_weights(vs: &mut VarStore, from: Option<&Path>) -> Result<()> {
+    if let Some(dir) = from {
+        let path = dir.join(crate::predictor::checkpoint::MODEL_FILE);
+        vs.load(&path)
+            .with_context(|| format!("cannot load the previous stage's model {}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// Runs one stage of `strategy`.
+pub fn run_stage(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
+    let task = stage.task();
+    match strategy {
+        Strategy::Jt => {
+            let seen: Vec<&Task> = stage.tasks[..=stage.index].iter().collect();
+            let model = stage.fit(&seen, &mut Plain)?;
+            let bytes = Samples::from_tasks(&seen, Split::Train)?.bytes();
+            Ok(StageOutcome {
+                model,
+                memory_bytes: bytes,
+                memory: format!("training scenes of {} task(s)", seen.len()),
+            })
+        }
+        Strategy::Fm => {
+            let model = if stage.index == 0 {
+                stage.fit(&[task], &mut Plain)?
+            } else {
+                stage.dir_of(0).join("model")
+            };
+            Ok(StageOutcome {
+                model,
+                memory_bytes: 0,
+                memory: "none".into(),
+            })
+        }
+        Strategy::Ft => Ok(StageOutcome {
+            model: stage.fit(&[task], &mut FineTune::of(stage))?,
+            memory_bytes: 0,
+            memory: "none".into(),
+        }),
+        Strategy::Ewc => ewc::run(stage),
+        Strategy::Er | Strategy::DerPp | Strategy::Mir => rehearsal::run(strategy, stage),
+        Strategy::GrtpD | Strategy::GrtpT | Strategy::GrtpDReal | Strategy::GrtpTReal => {
+            generative_replay::run(strategy, stage)
+        }
+    }
+}
+
+/// The memory budget matching the GRTP generator: its weights plus a condition bank
+/// of `bank_scenes` scenes of `first`.
+pub fn generator_memory_bytes(grtp: &GrtpSettings, first: &Task) -> Result<u64> {
+    generative_replay::memory_bytes(grtp, first)
+}
+
+/// Trainable variables of `vs`, sorted by name.
+fn trainable(vs: &VarStore) -> Vec<(String, tch::Tensor)> {
+    let mut vars: Vec<(String, tch::Tensor)> = vs
+        .variables()
+        .into_iter()
+        .filter(|(_, v)| v.requires_grad())
+        .collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    vars
+}
