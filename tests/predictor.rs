@@ -36,6 +36,7 @@ fn options(epochs: usize) -> TrainOptions {
         clip_norm: 10.0,
         patience: 3,
         seed: 5,
+        max_train_scenes: 0,
     }
 }
 

@@ -71,6 +71,8 @@ pub struct TaskSpec {
     pub scene_stride: Option<usize>,
     /// Clamp lane ids above this value.
     pub max_lane: Option<i32>,
+    /// Keep scenes with this many vehicles, target included: `[min, max]`.
+    pub vehicles: Option<[usize; 2]>,
 }
 
 /// Task-model settings.
@@ -91,6 +93,8 @@ pub struct PredictorSection {
     pub clip_norm: f64,
     /// Early-stopping patience (epochs).
     pub patience: usize,
+    /// Training scenes used per task and stage (a fixed seeded subset; 0 = all).
+    pub max_train_scenes: usize,
 }
 
 impl Default for PredictorSection {
@@ -103,6 +107,7 @@ impl Default for PredictorSection {
             lr_decay: 1.0,
             clip_norm: 10.0,
             patience: 3,
+            max_train_scenes: 0,
         }
     }
 }
@@ -183,8 +188,8 @@ impl ChainConfig {
     pub fn read(path: &Path) -> Result<ChainConfig> {
         let text = std::fs::read_to_string(path)
             .with_context(|| format!("cannot read the chain config {}", path.display()))?;
-        let mut config: ChainConfig = toml::from_str(&text)
-            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        let mut config: ChainConfig =
+            toml::from_str(&text).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
         let base = path.parent().unwrap_or(Path::new("."));
         for t in &mut config.tasks {
             if let Some(s) = &mut t.store {
@@ -225,8 +230,14 @@ impl ChainConfig {
                         t.name
                     );
                 }
-                (Some(_), false) => bail!("task '{}': give either `store` or `files`, not both", t.name),
-                (None, true) => bail!("task '{}': give `store` (a task store) or `files` + `format`", t.name),
+                (Some(_), false) => bail!(
+                    "task '{}': give either `store` or `files`, not both",
+                    t.name
+                ),
+                (None, true) => bail!(
+                    "task '{}': give `store` (a task store) or `files` + `format`",
+                    t.name
+                ),
             }
         }
         let mut seen = std::collections::HashSet::new();
@@ -246,7 +257,10 @@ impl ChainConfig {
         );
         let b = &self.baselines;
         ensure!(
-            b.ewc_lambda >= 0.0 && b.der_alpha >= 0.0 && b.der_beta >= 0.0 && b.mir_virtual_lr > 0.0,
+            b.ewc_lambda >= 0.0
+                && b.der_alpha >= 0.0
+                && b.der_beta >= 0.0
+                && b.mir_virtual_lr > 0.0,
             "[baselines] weights must be ≥ 0 and mir_virtual_lr > 0"
         );
         Ok(())
@@ -264,6 +278,7 @@ impl ChainConfig {
             clip_norm: p.clip_norm,
             patience: p.patience,
             seed: self.seed,
+            max_train_scenes: p.max_train_scenes,
         })
     }
 
@@ -332,8 +347,41 @@ impl TaskSpec {
                 to_s: self.to,
                 scene_stride: self.scene_stride.unwrap_or(d.scene_stride),
                 max_lane: self.max_lane,
+                vehicles: self.vehicles.map(|[a, b]| (a, b)),
                 ..d
             },
         ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_shipped_paper_config_is_valid() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/paper.toml");
+        let c = ChainConfig::read(&path).unwrap();
+        assert_eq!(c.tasks.len(), 5);
+        assert_eq!(c.strategies, Strategy::ALL.to_vec());
+        assert_eq!(c.tasks[0].vehicles, Some([4, 5]));
+        assert!(c.tasks.iter().all(|t| t.reader().is_ok()));
+        assert_eq!(
+            c.train_options().unwrap().model,
+            ModelConfig::preset("large").unwrap()
+        );
+    }
+
+    #[test]
+    fn defaults_fill_what_a_config_leaves_out() {
+        let c: ChainConfig = toml::from_str("[[task]]\nname = \"a\"\nstore = \"a\"\n").unwrap();
+        c.validate().unwrap();
+        assert_eq!(c.seed, 1);
+        assert_eq!(c.strategies.len(), Strategy::ALL.len());
+        assert_eq!(
+            c.grtp().gan.critic_steps,
+            GanOptions::default().critic_steps
+        );
+        assert!(c.divergence.enabled);
     }
 }

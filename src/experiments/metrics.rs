@@ -44,7 +44,8 @@ impl ChainMetrics {
                 last[j] - best
             })),
             fwt_m: mean((1..t).map(|j| untrained[j] - e[j - 1][j])),
-            intransigence_m: jt.map(|jt| mean((0..t).map(|j| e[j][j] - jt[j][j])).unwrap_or(f64::NAN)),
+            intransigence_m: jt
+                .map(|jt| mean((0..t).map(|j| e[j][j] - jt[j][j])).unwrap_or(f64::NAN)),
         }
     }
 }
@@ -84,6 +85,9 @@ mod tests {
     fn one_task_has_no_transfer() {
         let m = ChainMetrics::of(&[vec![2.0]], &[5.0], None);
         assert_eq!(m.final_rmse_m, 2.0);
-        assert_eq!((m.bwt_m, m.forgetting_m, m.fwt_m, m.intransigence_m), (None, None, None, None));
+        assert_eq!(
+            (m.bwt_m, m.forgetting_m, m.fwt_m, m.intransigence_m),
+            (None, None, None, None)
+        );
     }
 }

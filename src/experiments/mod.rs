@@ -23,12 +23,16 @@ pub fn write_report(results: &LifelongResults, out: &Path, device: Device) -> Re
     let mut figures: Vec<(&str, String)> = Vec::new();
     let chain = out.join("rmse_through_chain.png");
     lifelong::chain_figure(results, &chain)?;
-    figures.push(("RMSE through the chain per task (Fig. 7)", "rmse_through_chain.png".into()));
+    figures.push((
+        "RMSE through the chain per task (Fig. 7)",
+        "rmse_through_chain.png".into(),
+    ));
     if results.ckld.is_some() {
         figures.push(("CKLD heat map", "ckld/ckld.png".into()));
     }
     let examples = out.join("examples");
-    std::fs::create_dir_all(&examples).with_context(|| format!("cannot create {}", examples.display()))?;
+    std::fs::create_dir_all(&examples)
+        .with_context(|| format!("cannot create {}", examples.display()))?;
     let first = &results.config.tasks[0];
     let first_dir = match &first.store {
         Some(s) => s.clone(),
@@ -37,15 +41,23 @@ pub fn write_report(results: &LifelongResults, out: &Path, device: Device) -> Re
     let task = store::read_task(&first_dir)?;
     let mut written = vec![json, chain];
     for st in &results.strategies {
-        let Some(last) = st.stages.last() else { continue };
+        let Some(last) = st.stages.last() else {
+            continue;
+        };
         let (_vs, model, _) = load_model(&last.outcome.model, device, Precision::F32)?;
         let file = format!("{}-on-{}.png", st.name.replace('+', "p"), first.name);
         let path = examples.join(&file);
         let drawn = plot::predictions(&model, &task, device, 4, &path)?;
-        crate::atomic::write_file(&path.with_extension("json"), &serde_json::to_vec_pretty(&drawn)?)?;
+        crate::atomic::write_file(
+            &path.with_extension("json"),
+            &serde_json::to_vec_pretty(&drawn)?,
+        )?;
         written.push(path);
     }
-    figures.push(("example predictions of each final model on the first task", "examples/".into()));
+    figures.push((
+        "example predictions of each final model on the first task",
+        "examples/".into(),
+    ));
     let md = out.join("report.md");
     crate::atomic::write_file(&md, lifelong::markdown(results, &figures).as_bytes())?;
     written.push(md);

@@ -80,7 +80,12 @@ pub struct LifelongResults {
 }
 
 /// Runs (or resumes) the chain of `config` in `out`.
-pub fn run(config: &ChainConfig, out: &Path, device: Device, quiet: bool) -> Result<LifelongResults> {
+pub fn run(
+    config: &ChainConfig,
+    out: &Path,
+    device: Device,
+    quiet: bool,
+) -> Result<LifelongResults> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     check_same_config(config, out)?;
     let tasks = load_tasks(config, out, quiet)?;
@@ -89,7 +94,13 @@ pub fn run(config: &ChainConfig, out: &Path, device: Device, quiet: bool) -> Res
     let grtp = config.grtp();
 
     let ckld = if config.divergence.enabled && tasks.len() >= 2 {
-        Some(ckld_table(config, &tasks, &out.join("ckld"), device, quiet)?)
+        Some(ckld_table(
+            config,
+            &tasks,
+            &out.join("ckld"),
+            device,
+            quiet,
+        )?)
     } else {
         None
     };
@@ -120,9 +131,11 @@ pub fn run(config: &ChainConfig, out: &Path, device: Device, quiet: bool) -> Res
         ProgressBar::hidden()
     } else {
         ProgressBar::new(total).with_style(
-            ProgressStyle::with_template("lifelong [{bar:30}] {pos}/{len} stages {msg} ({elapsed})")
-                .expect("valid template")
-                .progress_chars("=> "),
+            ProgressStyle::with_template(
+                "lifelong [{bar:30}] {pos}/{len} stages {msg} ({elapsed})",
+            )
+            .expect("valid template")
+            .progress_chars("=> "),
         )
     };
     let mut results = Vec::new();
@@ -148,9 +161,16 @@ pub fn run(config: &ChainConfig, out: &Path, device: Device, quiet: bool) -> Res
                 Some(r) => r,
                 None => {
                     let started = std::time::Instant::now();
-                    let outcome = bar.suspend(|| run_stage(strategy, &stage)).with_context(|| {
-                        format!("{} stage {} ({})", strategy.name(), index + 1, names[index])
-                    })?;
+                    let outcome =
+                        bar.suspend(|| run_stage(strategy, &stage))
+                            .with_context(|| {
+                                format!(
+                                    "{} stage {} ({})",
+                                    strategy.name(),
+                                    index + 1,
+                                    names[index]
+                                )
+                            })?;
                     let (_vs, model, _) = load_model(&outcome.model, device, Precision::F32)?;
                     let errors = evaluate_all(&model, &tasks, &tests, device)?;
                     let r = StageResult {
@@ -159,6 +179,8 @@ pub fn run(config: &ChainConfig, out: &Path, device: Device, quiet: bool) -> Res
                         errors,
                         seconds: started.elapsed().as_secs_f64(),
                     };
+                    std::fs::create_dir_all(stage.dir())
+                        .with_context(|| format!("cannot create {}", stage.dir().display()))?;
                     crate::atomic::write_file(&done, &serde_json::to_vec_pretty(&r)?)?;
                     r
                 }
@@ -172,7 +194,10 @@ pub fn run(config: &ChainConfig, out: &Path, device: Device, quiet: bool) -> Res
 
     let last = |r: &ErrorReport| r.rmse_m.last().copied().unwrap_or(f64::NAN);
     let matrix = |stages: &[StageResult]| -> Vec<Vec<f64>> {
-        stages.iter().map(|s| s.errors.iter().map(last).collect()).collect()
+        stages
+            .iter()
+            .map(|s| s.errors.iter().map(last).collect())
+            .collect()
     };
     let jt = config
         .strategies
@@ -217,7 +242,12 @@ pub fn run(config: &ChainConfig, out: &Path, device: Device, quiet: bool) -> Res
     })
 }
 
-fn evaluate_all(model: &TaskModel, tasks: &[Task], tests: &[Samples], device: Device) -> Result<Vec<ErrorReport>> {
+fn evaluate_all(
+    model: &TaskModel,
+    tasks: &[Task],
+    tests: &[Samples],
+    device: Device,
+) -> Result<Vec<ErrorReport>> {
     tasks
         .iter()
         .zip(tests)
@@ -230,9 +260,12 @@ fn read_result(path: &Path) -> Result<Option<StageResult>> {
         return Ok(None);
     }
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    serde_json::from_slice(&bytes)
-        .map(Some)
-        .with_context(|| format!("{}: damaged stage result (delete it to redo the stage)", path.display()))
+    serde_json::from_slice(&bytes).map(Some).with_context(|| {
+        format!(
+            "{}: damaged stage result (delete it to redo the stage)",
+            path.display()
+        )
+    })
 }
 
 /// Refuses to mix runs: `out` either is new or holds a run of the same config.
@@ -240,7 +273,8 @@ fn check_same_config(config: &ChainConfig, out: &Path) -> Result<()> {
     let path = out.join("config.json");
     let current = serde_json::to_value(config)?;
     if path.exists() {
-        let bytes = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
+        let bytes =
+            std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
         let earlier: serde_json::Value = serde_json::from_slice(&bytes)
             .with_context(|| format!("{}: damaged run config", path.display()))?;
         if earlier != current {
@@ -274,7 +308,8 @@ fn load_tasks(config: &ChainConfig, out: &Path, quiet: bool) -> Result<Vec<Task>
                     dir
                 }
             };
-            let mut task = store::read_task(&dir).with_context(|| format!("task '{}'", spec.name))?;
+            let mut task =
+                store::read_task(&dir).with_context(|| format!("task '{}'", spec.name))?;
             // Reports use the chain's names.
             task.manifest.name = spec.name.clone();
             Ok(task)
@@ -282,7 +317,13 @@ fn load_tasks(config: &ChainConfig, out: &Path, quiet: bool) -> Result<Vec<Task>
         .collect()
 }
 
-fn ckld_table(config: &ChainConfig, tasks: &[Task], dir: &Path, device: Device, quiet: bool) -> Result<CkldReport> {
+fn ckld_table(
+    config: &ChainConfig,
+    tasks: &[Task],
+    dir: &Path,
+    device: Device,
+    quiet: bool,
+) -> Result<CkldReport> {
     let json = dir.join("ckld.json");
     if let Ok(bytes) = std::fs::read(&json) {
         if let Ok(report) = serde_json::from_slice::<CkldReport>(&bytes) {
@@ -290,7 +331,13 @@ fn ckld_table(config: &ChainConfig, tasks: &[Task], dir: &Path, device: Device, 
         }
     }
     let refs: Vec<&Task> = tasks.iter().collect();
-    let report = divergence::divergence(&refs, &dir.join("mdn"), &config.divergence_options(), device, quiet)?;
+    let report = divergence::divergence(
+        &refs,
+        &dir.join("mdn"),
+        &config.divergence_options(),
+        device,
+        quiet,
+    )?;
     divergence::write_report(&report, dir)?;
     Ok(report)
 }

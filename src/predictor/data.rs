@@ -128,9 +128,8 @@ impl Samples {
             let last = *nbr_offsets.last().unwrap();
             nbr_offsets.extend(p.nbr_offsets[1..].iter().map(|o| o + last));
         }
-        let cat = |f: fn(&Samples) -> &Tensor| {
-            Tensor::cat(&parts.iter().map(f).collect::<Vec<_>>(), 0)
-        };
+        let cat =
+            |f: fn(&Samples) -> &Tensor| Tensor::cat(&parts.iter().map(f).collect::<Vec<_>>(), 0);
         Some(Samples {
             hist: cat(|s| &s.hist),
             fut: cat(|s| &s.fut),
@@ -138,6 +137,21 @@ impl Samples {
             nbrs: cat(|s| &s.nbrs),
             nbr_offsets,
         })
+    }
+
+    /// At most `max` scenes, a seeded random choice kept in scene order (all of them
+    /// when there are not more).
+    pub fn subset(self, max: usize, seed: u64) -> Samples {
+        if self.len() <= max {
+            return self;
+        }
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(seed);
+        let mut ids: Vec<i64> = rand::seq::index::sample(&mut rng, self.len(), max)
+            .into_iter()
+            .map(|i| i as i64)
+            .collect();
+        ids.sort_unstable();
+        self.select(&ids)
     }
 
     /// The scenes `ids` (in that order) as their own sample set.

@@ -38,6 +38,9 @@ pub struct TrainOptions {
     pub patience: usize,
     /// Seed of the initialisation and of the batch order.
     pub seed: u64,
+    /// Training scenes used per task: a fixed seeded subset (0 = all).
+    #[serde(default)]
+    pub max_train_scenes: usize,
 }
 
 /// One line of the training log.
@@ -68,7 +71,13 @@ pub trait Regime {
     /// Called at the start of every epoch with that epoch's seed.
     fn start_epoch(&mut self, _epoch_seed: u64) {}
     /// The loss to minimise on `batch`, given its plain loss.
-    fn loss(&mut self, _model: &TaskModel, _vs: &VarStore, _batch: &Batch, plain: Tensor) -> Tensor {
+    fn loss(
+        &mut self,
+        _model: &TaskModel,
+        _vs: &VarStore,
+        _batch: &Batch,
+        plain: Tensor,
+    ) -> Tensor {
         plain
     }
 }
@@ -123,7 +132,19 @@ pub fn train_with(
         opts.batch_size >= 1 && opts.epochs >= 1,
         "--batch-size and --epochs must be at least 1"
     );
-    let train = Samples::from_tasks(tasks, Split::Train)?;
+    let train = if opts.max_train_scenes > 0 {
+        let parts = tasks
+            .iter()
+            .enumerate()
+            .map(|(i, t)| {
+                let all = Samples::from_tasks(&[t], Split::Train)?;
+                Ok(all.subset(opts.max_train_scenes, opts.seed ^ i as u64))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Samples::concat(&parts).ok_or_else(|| anyhow::anyhow!("no task given"))?
+    } else {
+        Samples::from_tasks(tasks, Split::Train)?
+    };
     let val = Samples::from_tasks(tasks, Split::Val)?;
     let names = tasks
         .iter()

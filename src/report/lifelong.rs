@@ -55,7 +55,11 @@ pub fn markdown(r: &LifelongResults, figures: &[(&str, String)]) -> String {
     for (j, task) in r.tasks.iter().enumerate() {
         for st in &r.strategies {
             let last = st.stages.last().expect("every strategy has stages");
-            let cells: Vec<String> = last.errors[j].rmse_m.iter().map(|v| format!("{v:.3}")).collect();
+            let cells: Vec<String> = last.errors[j]
+                .rmse_m
+                .iter()
+                .map(|v| format!("{v:.3}"))
+                .collect();
             let _ = writeln!(s, "| {task} | {} | {} |", st.name, cells.join(" | "));
         }
     }
@@ -89,7 +93,13 @@ pub fn markdown(r: &LifelongResults, figures: &[(&str, String)]) -> String {
         "\n## Error matrices (RMSE at 5 s, m; row = after stage, column = task)\n"
     );
     for st in &r.strategies {
-        let _ = writeln!(s, "**{}**\n\n| after | {} |\n|---|{}", st.name, r.tasks.join(" | "), "---:|".repeat(r.tasks.len()));
+        let _ = writeln!(
+            s,
+            "**{}**\n\n| after | {} |\n|---|{}",
+            st.name,
+            r.tasks.join(" | "),
+            "---:|".repeat(r.tasks.len())
+        );
         for (i, row) in st.error_matrix_m.iter().enumerate() {
             let cells: Vec<String> = row.iter().map(|v| format!("{v:.2}")).collect();
             let _ = writeln!(s, "| {} | {} |", r.tasks[i], cells.join(" | "));
@@ -165,7 +175,11 @@ pub fn chain_figure(r: &LifelongResults, out: &Path) -> Result<()> {
                     .draw_series(LineSeries::new(points.clone(), colour.stroke_width(2)))
                     .map_err(|e| err(&e))?;
                 chart
-                    .draw_series(points.into_iter().map(|p| Circle::new(p, 3, colour.filled())))
+                    .draw_series(
+                        points
+                            .into_iter()
+                            .map(|p| Circle::new(p, 3, colour.filled())),
+                    )
                     .map_err(|e| err(&e))?;
             }
         }

@@ -112,7 +112,12 @@ fn fisher(
     for chunk in chunks {
         let b = samples.batch(chunk, vs.device());
         let l = scene_losses(model, &b).mean(Kind::Float);
-        let grads = Tensor::run_backward(&[&l], &vars.iter().map(|v| &v.1).collect::<Vec<_>>(), false, false);
+        let grads = Tensor::run_backward(
+            &[&l],
+            &vars.iter().map(|v| &v.1).collect::<Vec<_>>(),
+            false,
+            false,
+        );
         for (s, g) in sums.iter_mut().zip(grads) {
             *s += g.square();
         }

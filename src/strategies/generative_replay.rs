@@ -73,7 +73,15 @@ fn single(stage: &Stage, j: usize) -> Result<PathBuf> {
         if !stage.quiet {
             eprintln!("GAN: single-task generator of {}", task.manifest.name);
         }
-        train_gan(task, None, &[TaskRef::of(task)], &dir, &opts, stage.device, stage.quiet)?;
+        train_gan(
+            task,
+            None,
+            &[TaskRef::of(task)],
+            &dir,
+            &opts,
+            stage.device,
+            stage.quiet,
+        )?;
     }
     Ok(dir)
 }
@@ -83,7 +91,11 @@ fn merged(stage: &Stage, evolution: Evolution, k: usize) -> Result<PathBuf> {
     if k == 0 {
         return single(stage, 0);
     }
-    let name = if evolution == Evolution::Ldm { "ldm" } else { "ltm" };
+    let name = if evolution == Evolution::Ldm {
+        "ldm"
+    } else {
+        "ltm"
+    };
     let dir = stage.gan_root.join(name).join(format!("stage-{}", k + 1));
     let opts = options(stage.grtp, 100 + k as u64);
     if !finished(&dir, &opts) {
@@ -93,11 +105,7 @@ fn merged(stage: &Stage, evolution: Evolution, k: usize) -> Result<PathBuf> {
             Evolution::Ldm => None,
         };
         if !stage.quiet {
-            eprintln!(
-                "GAN: {} merge of tasks 1..{}",
-                name.to_uppercase(),
-                k + 1
-            );
+            eprintln!("GAN: {} merge of tasks 1..{}", name.to_uppercase(), k + 1);
         }
         let replay = Replay {
             old: &old.generator,
@@ -108,14 +116,28 @@ fn merged(stage: &Stage, evolution: Evolution, k: usize) -> Result<PathBuf> {
             conditions: stage.grtp.conditions,
         };
         let covers: Vec<TaskRef> = stage.tasks[..=k].iter().map(TaskRef::of).collect();
-        train_gan(&stage.tasks[k], Some(&replay), &covers, &dir, &opts, stage.device, stage.quiet)?;
+        train_gan(
+            &stage.tasks[k],
+            Some(&replay),
+            &covers,
+            &dir,
+            &opts,
+            stage.device,
+            stage.quiet,
+        )?;
     }
     Ok(dir)
 }
 
 /// Samples `n` training scenes (plus the matching validation and test shares) from
 /// the generator in `gen` into the task store `dir` and reads it back.
-fn generated_task(stage: &Stage, gen: &Path, conditions: Option<&Task>, n: usize, dir: &Path) -> Result<Task> {
+fn generated_task(
+    stage: &Stage,
+    gen: &Path,
+    conditions: Option<&Task>,
+    n: usize,
+    dir: &Path,
+) -> Result<Task> {
     if let Ok(task) = store::read_task(dir) {
         return Ok(task);
     }
@@ -127,7 +149,8 @@ fn generated_task(stage: &Stage, gen: &Path, conditions: Option<&Task>, n: usize
     let total = (n as f64 / 0.7).ceil() as usize;
     let name = format!("{}-replay", stage.task().manifest.name);
     let seed = stage.options().seed ^ 0x6E_7265_706C;
-    let (mut manifest, scenes) = sample_task(&gen, source, total.max(10), &name, seed, stage.device)?;
+    let (mut manifest, scenes) =
+        sample_task(&gen, source, total.max(10), &name, seed, stage.device)?;
     store::write_task(dir, &mut manifest, &scenes, true)?;
     store::read_task(dir)
 }
@@ -139,11 +162,20 @@ pub(super) fn run(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
     };
     let k = stage.index;
     let task = stage.task();
-    let train_scenes = task.split_range(Split::Train).len();
+    let train_scenes = match stage.train.max_train_scenes {
+        0 => task.split_range(Split::Train).len(),
+        cap => task.split_range(Split::Train).len().min(cap),
+    };
     let memory_dir = merged(stage, evolution, k)?;
     let model = match strategy {
         Strategy::GrtpD | Strategy::GrtpT => {
-            let replay = generated_task(stage, &memory_dir, Some(task), train_scenes, &stage.dir().join("replay"))?;
+            let replay = generated_task(
+                stage,
+                &memory_dir,
+                Some(task),
+                train_scenes,
+                &stage.dir().join("replay"),
+            )?;
             stage.fit(&[&replay], &mut Plain)?
         }
         _ if k == 0 => stage.fit(&[task], &mut Plain)?,

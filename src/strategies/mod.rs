@@ -214,7 +214,14 @@ impl Stage<'_> {
 
     fn fit(&self, tasks: &[&Task], regime: &mut dyn Regime) -> Result<PathBuf> {
         let out = self.dir().join("model");
-        train_with(tasks, &out, &self.options(), self.device, self.quiet, regime)?;
+        train_with(
+            tasks,
+            &out,
+            &self.options(),
+            self.device,
+            self.quiet,
+            regime,
+        )?;
         Ok(out)
     }
 }
@@ -241,8 +248,9 @@ impl Regime for FineTune {
 fn load_weights(vs: &mut VarStore, from: Option<&Path>) -> Result<()> {
     if let Some(dir) = from {
         let path = dir.join(crate::predictor::checkpoint::MODEL_FILE);
-        vs.load(&path)
-            .with_context(|| format!("cannot load the previous stage's model {}", path.display()))?;
+        vs.load(&path).with_context(|| {
+            format!("cannot load the previous stage's model {}", path.display())
+        })?;
     }
     Ok(())
 }

@@ -45,7 +45,14 @@ fn scene_bytes(samples: &Samples, scene: i64, with_outputs: bool) -> u64 {
 impl Reservoir {
     /// Streams the training scenes of task `task` through Algorithm R, then drops
     /// random items until the buffer fits `budget` bytes.
-    fn insert_task(&mut self, task: usize, train: &[Samples], budget: u64, with_outputs: bool, rng: &mut ChaCha8Rng) {
+    fn insert_task(
+        &mut self,
+        task: usize,
+        train: &[Samples],
+        budget: u64,
+        with_outputs: bool,
+        rng: &mut ChaCha8Rng,
+    ) {
         if self.capacity == 0 {
             let per_scene = (0..train[task].len() as i64)
                 .map(|s| scene_bytes(&train[task], s, with_outputs))
@@ -72,7 +79,9 @@ impl Reservoir {
         };
         let mut total = bytes(&self.items);
         while total > budget && !self.items.is_empty() {
-            let (t, s) = self.items.swap_remove(rng.random_range(0..self.items.len()));
+            let (t, s) = self
+                .items
+                .swap_remove(rng.random_range(0..self.items.len()));
             total -= scene_bytes(&train[t], s, with_outputs);
         }
         self.items.sort_unstable();
@@ -117,20 +126,29 @@ struct Rehearsal {
 }
 
 impl Rehearsal {
-    fn draw(&mut self, n: usize) -> Vec<i64> {
-        let len = self.buffer.as_ref().map_or(0, |b| b.len());
-        (0..n).map(|_| self.rng.random_range(0..len) as i64).collect()
+    /// `n` buffer positions drawn uniformly from `0..len` (`len` ≥ 1).
+    fn draw(&mut self, n: usize, len: usize) -> Vec<i64> {
+        (0..n)
+            .map(|_| self.rng.random_range(0..len) as i64)
+            .collect()
     }
 
     /// MIR: the `batch_size` of `candidates` whose loss grows most under a virtual
-    /// SGD step on the new batch's loss `plain` (weights restored exactly afterwards).
-    fn most_interfered(&mut self, model: &TaskModel, vs: &VarStore, plain: &Tensor, buffer: &Samples) -> Vec<i64> {
-        let ids = self.draw(self.candidates * self.batch_size);
+    /// SGD step on the new batch's loss `plain` (weights restored exactly afterwards;
+    /// `plain`'s graph is consumed).
+    fn most_interfered(
+        &mut self,
+        model: &TaskModel,
+        vs: &VarStore,
+        plain: &Tensor,
+        buffer: &Samples,
+    ) -> Vec<i64> {
+        let ids = self.draw(self.candidates * self.batch_size, buffer.len());
         let device = vs.device();
         let cand = buffer.batch(&ids, device);
         let vars = trainable(vs);
         let refs: Vec<&Tensor> = vars.iter().map(|v| &v.1).collect();
-        let grads = Tensor::run_backward(&[plain], &refs, true, false);
+        let grads = Tensor::run_backward(&[plain], &refs, false, false);
         let increase = tch::no_grad(|| {
             let before = scene_losses(model, &cand);
             let saved: Vec<Tensor> = refs.iter().map(|v| v.copy()).collect();
@@ -161,14 +179,14 @@ impl Regime for Rehearsal {
         self.rng = ChaCha8Rng::seed_from_u64(epoch_seed ^ 0x5EED_5EED);
     }
 
-    fn loss(&mut self, model: &TaskModel, vs: &VarStore, _batch: &Batch, plain: Tensor) -> Tensor {
+    fn loss(&mut self, model: &TaskModel, vs: &VarStore, batch: &Batch, plain: Tensor) -> Tensor {
         let Some(buffer) = self.buffer.take() else {
             return plain;
         };
         let device = vs.device();
         let total = match self.strategy {
             Strategy::DerPp => {
-                let ids = self.draw(self.batch_size);
+                let ids = self.draw(self.batch_size, buffer.len());
                 let b = buffer.batch(&ids, device);
                 let idx = Tensor::from_slice(&ids).to_device(device);
                 let stored = self
@@ -180,17 +198,20 @@ impl Regime for Rehearsal {
                     .square()
                     .sum_dim_intlist([2i64].as_slice(), false, Kind::Float)
                     .mean(Kind::Float);
-                let labels = buffer.batch(&self.draw(self.batch_size), device);
+                let labels = buffer.batch(&self.draw(self.batch_size, buffer.len()), device);
                 let replay = scene_losses(model, &labels).mean(Kind::Float);
                 &plain + logits * self.alpha + replay * self.beta
             }
             Strategy::Mir => {
                 let ids = self.most_interfered(model, vs, &plain, &buffer);
+                // The virtual step changed the weights in place (then restored them),
+                // so the new batch's loss is recomputed for the real step.
+                let fresh = scene_losses(model, batch).mean(Kind::Float);
                 let replay = scene_losses(model, &buffer.batch(&ids, device)).mean(Kind::Float);
-                (&plain + replay) * 0.5
+                (fresh + replay) * 0.5
             }
             _ => {
-                let ids = self.draw(self.batch_size);
+                let ids = self.draw(self.batch_size, buffer.len());
                 let replay = scene_losses(model, &buffer.batch(&ids, device)).mean(Kind::Float);
                 (&plain + replay) * 0.5
             }
@@ -203,12 +224,14 @@ impl Regime for Rehearsal {
 fn read_reservoir(dir: &Path) -> Result<Reservoir> {
     let path = dir.join(BUFFER_FILE);
     let bytes = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
-    serde_json::from_slice(&bytes).with_context(|| format!("{}: damaged buffer index", path.display()))
+    serde_json::from_slice(&bytes)
+        .with_context(|| format!("{}: damaged buffer index", path.display()))
 }
 
 fn read_outputs(dir: &Path, device: Device) -> Result<Tensor> {
     let path = dir.join(OUTPUTS_FILE);
-    let named = Tensor::read_safetensors(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    let named = Tensor::read_safetensors(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
     named
         .into_iter()
         .find(|(n, _)| n == "outputs")
@@ -256,7 +279,13 @@ pub(super) fn run(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
     // The new task's scenes enter the buffer.
     let mut next = reservoir.clone();
     let mut rng = ChaCha8Rng::seed_from_u64(stage.options().seed ^ 0xB0FF_E4);
-    next.insert_task(stage.index, &train, stage.memory_budget, with_outputs, &mut rng);
+    next.insert_task(
+        stage.index,
+        &train,
+        stage.memory_budget,
+        with_outputs,
+        &mut rng,
+    );
     let dir = stage.dir();
     if with_outputs {
         // Kept items keep their stored outputs; new ones get this model's outputs.
@@ -264,7 +293,12 @@ pub(super) fn run(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
             .items
             .iter()
             .filter(|i| i.0 < stage.index)
-            .map(|i| reservoir.items.binary_search(i).expect("kept item was buffered") as i64)
+            .map(|i| {
+                reservoir
+                    .items
+                    .binary_search(i)
+                    .expect("kept item was buffered") as i64
+            })
             .collect();
         let new_ids: Vec<i64> = next
             .items
@@ -276,7 +310,10 @@ pub(super) fn run(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
         let new_samples = train[stage.index].select(&new_ids);
         let mut parts = Vec::new();
         if let (Some(old), false) = (&regime.outputs, kept.is_empty()) {
-            parts.push(old.index_select(0, &Tensor::from_slice(&kept).to_device(old.device())).to_device(Device::Cpu));
+            parts.push(
+                old.index_select(0, &Tensor::from_slice(&kept).to_device(old.device()))
+                    .to_device(Device::Cpu),
+            );
         }
         if !new_ids.is_empty() {
             let (pred, _) = predict_samples(&model, &new_samples, stage.device, 1024);

@@ -323,6 +323,7 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         clip_norm: 10.0,
         patience: a.patience,
         seed: a.seed,
+        max_train_scenes: 0,
     };
     let mut rmse_5s = Vec::new();
     for (label, task) in [("generated", &generated), ("real", &real)] {

@@ -3,7 +3,9 @@
 use crate::DeviceArgs;
 use anyhow::{bail, Result};
 use clap::Args;
-use grtp::experiments::config::{ChainConfig, DivergenceSection, GanSection, PredictorSection, TaskSpec};
+use grtp::experiments::config::{
+    ChainConfig, DivergenceSection, GanSection, PredictorSection, TaskSpec,
+};
 use grtp::experiments::{runner, write_report};
 use grtp::ingest::{ingest, Format, ReaderOptions};
 use grtp::scenes::SceneParams;
@@ -47,7 +49,9 @@ pub struct DemoArgs {
 
 /// Runs the chain of a config file and writes its report.
 pub fn run(a: LifelongArgs, quiet: bool) -> Result<()> {
-    let device = a.device.f32_device("grtp lifelong trains in f32; drop --precision")?;
+    let device = a
+        .device
+        .f32_device("grtp lifelong trains in f32; drop --precision")?;
     let config = ChainConfig::read(&a.config)?;
     run_chain(&config, &a.out, device, quiet)
 }
@@ -86,7 +90,13 @@ const DEMO_TASKS: [(&str, &str, u64); 5] = [
 
 /// Simulates and ingests the demo's tasks into `out/tasks` (kept when `demo.json`
 /// records the same settings); returns the chain's task entries.
-fn demo_tasks(out: &Path, minutes: f64, stride: usize, seed: u64, quiet: bool) -> Result<Vec<TaskSpec>> {
+fn demo_tasks(
+    out: &Path,
+    minutes: f64,
+    stride: usize,
+    seed: u64,
+    quiet: bool,
+) -> Result<Vec<TaskSpec>> {
     let settings = serde_json::json!({ "minutes": minutes, "scene_stride": stride, "seed": seed });
     let summary = out.join("demo.json");
     let reuse = std::fs::read(&summary)
@@ -126,7 +136,10 @@ fn demo_tasks(out: &Path, minutes: f64, stride: usize, seed: u64, quiet: bool) -
         let (c, s) = (m.counts, &m.summary);
         table.push_str(&format!(
             "| {name} | {preset} | {} | {} | {} | {} | {:.2} | {:.1} | {:.1} % |\n",
-            m.reader.get("format").and_then(|f| f.as_str()).unwrap_or("-"),
+            m.reader
+                .get("format")
+                .and_then(|f| f.as_str())
+                .unwrap_or("-"),
             c.train,
             c.val,
             c.test,
@@ -148,6 +161,7 @@ fn demo_tasks(out: &Path, minutes: f64, stride: usize, seed: u64, quiet: bool) -
             to: None,
             scene_stride: None,
             max_lane: None,
+            vehicles: None,
         });
     }
     let json = serde_json::json!({ "settings": settings, "tasks": entries });
@@ -161,7 +175,9 @@ fn demo_tasks(out: &Path, minutes: f64, stride: usize, seed: u64, quiet: bool) -
 
 /// The demo: the five presets as a chain, every strategy, the report in `out`.
 pub fn run_demo(a: DemoArgs, quiet: bool) -> Result<()> {
-    let device = a.device.f32_device("grtp demo trains in f32; drop --precision")?;
+    let device = a
+        .device
+        .f32_device("grtp demo trains in f32; drop --precision")?;
     let minutes = a.minutes.unwrap_or(if a.full { 30.0 } else { 10.0 });
     // A scene every second (5 steps) keeps the small demo to a few thousand scenes
     // per task without shortening the recordings.
@@ -199,14 +215,15 @@ fn demo_config(tasks: Vec<TaskSpec>, seed: u64, full: bool) -> ChainConfig {
             PredictorSection {
                 epochs: 6,
                 patience: 2,
+                max_train_scenes: 3000,
                 ..PredictorSection::default()
             },
             GanSection {
-                epochs: 4,
+                epochs: 2,
                 batch_size: 256,
                 learning_rate: 2e-4,
                 critic_steps: 1,
-                max_scenes: 2048,
+                max_scenes: 1024,
                 bank_scenes: 1024,
                 ..GanSection::default()
             },

@@ -116,6 +116,9 @@ struct TrainArgs {
     /// Seed of initialisation and batch order.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// Training scenes used per task (a fixed seeded subset; 0: all).
+    #[arg(long, default_value_t = 0)]
+    max_train_scenes: usize,
     #[command(flatten)]
     device: DeviceArgs,
 }
@@ -416,6 +419,7 @@ fn run_train(a: TrainArgs, quiet: bool) -> Result<()> {
         clip_norm: a.clip,
         patience: a.patience,
         seed: a.seed,
+        max_train_scenes: a.max_train_scenes,
     };
     let card = predictor::training::train(&tasks, &a.out, &opts, device, quiet)?;
     let v = card.validation.as_ref();

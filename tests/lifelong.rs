@@ -1,0 +1,330 @@
+//! The lifelong runner end to end through the `grtp` binary: every strategy on a
+//! two-task chain, the report files, resuming after lost stages, refused configs, and
+//! a chain of two real NGSIM US-101 periods.
+
+mod common;
+
+use common::grtp;
+use serde_json::Value;
+use std::path::Path;
+
+fn ok(out: std::process::Output) -> String {
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(
+        out.status.success(),
+        "grtp failed: {}\n{text}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    text
+}
+
+/// Simulates `preset` for `minutes` and ingests it into `dir/tasks/name`.
+fn simulated_task(dir: &Path, preset: &str, minutes: &str, name: &str) {
+    let raw = dir.join("raw").join(name);
+    ok(grtp(&[
+        "simulate",
+        "--preset",
+        preset,
+        "--minutes",
+        minutes,
+        "--seed",
+        "4",
+        "--out",
+        raw.to_str().unwrap(),
+        "-q",
+    ]));
+    let sim: Value =
+        serde_json::from_slice(&std::fs::read(raw.join("simulation.json")).unwrap()).unwrap();
+    let file = sim["files"][0].as_str().unwrap().to_string();
+    let format = sim["format"].as_str().unwrap().to_string();
+    let out = dir.join("tasks").join(name);
+    ok(grtp(&[
+        "ingest",
+        "--format",
+        &format,
+        "--name",
+        name,
+        "--out",
+        out.to_str().unwrap(),
+        "--scene-stride",
+        "2",
+        "-q",
+        &file,
+    ]));
+}
+
+const TINY: &str = r#"
+[predictor]
+epochs = 2
+batch_size = 64
+max_train_scenes = 400
+
+[gan]
+epochs = 1
+batch_size = 64
+max_scenes = 256
+bank_scenes = 128
+critic_steps = 1
+learning_rate = 2e-4
+
+[divergence]
+max_fit_scenes = 600
+epochs = 5
+patience = 2
+conditions = 64
+mc_samples = 32
+"#;
+
+fn results(run: &Path) -> Value {
+    serde_json::from_slice(&std::fs::read(run.join("results.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    simulated_task(d, "us-dense", "2", "dense");
+    simulated_task(d, "autobahn", "3", "autobahn");
+    let config = d.join("chain.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "seed = 7\n\n[[task]]\nname = \"dense\"\nstore = \"tasks/dense\"\n\n\
+             [[task]]\nname = \"autobahn\"\nstore = \"tasks/autobahn\"\n{TINY}"
+        ),
+    )
+    .unwrap();
+    let run = d.join("run");
+    let run_s = run.to_str().unwrap();
+    let cfg_s = config.to_str().unwrap();
+    let table = ok(grtp(&[
+        "-q", "lifelong", "--config", cfg_s, "--out", run_s, "--device", "cpu",
+    ]));
+    assert!(table.contains("| GRTP-D |"), "{table}");
+
+    let first = results(&run);
+    let names = [
+        "JT", "FM", "FT", "GRTP-D", "GRTP-T", "GRTP-D+R", "GRTP-T+R", "ER", "EWC", "DER++", "MIR",
+    ];
+    let untrained: Vec<f64> = first["untrained"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|r| {
+            r["rmse_m"]
+                .as_array()
+                .unwrap()
+                .last()
+                .unwrap()
+                .as_f64()
+                .unwrap()
+        })
+        .collect();
+    for name in names {
+        let row = &first["final_rmse"][name];
+        for task in ["dense", "autobahn"] {
+            let v = row[task].as_f64().unwrap_or(f64::NAN);
+            assert!(v.is_finite() && v > 0.0, "{name} on {task}: {v}");
+        }
+    }
+    let strategy = |name: &str| {
+        first["strategies"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|s| s["name"] == name)
+            .unwrap_or_else(|| panic!("{name} missing"))
+            .clone()
+    };
+    let matrix = |name: &str| -> Vec<Vec<f64>> {
+        serde_json::from_value(strategy(name)["error_matrix_m"].clone()).unwrap()
+    };
+    // FM never trains again; JT and FM share their first stage (same seed, data).
+    assert_eq!(matrix("FM")[0], matrix("FM")[1]);
+    assert_eq!(matrix("JT")[0], matrix("FM")[0]);
+    // Training on the first task beats the untrained model there.
+    assert!(
+        matrix("FT")[0][0] < untrained[0],
+        "{:?} vs {untrained:?}",
+        matrix("FT")
+    );
+    // Memory: replay buffers within the generator's budget, JT keeps all its data.
+    let budget = first["memory_budget_bytes"].as_u64().unwrap();
+    for name in ["ER", "DER++", "MIR"] {
+        let m = strategy(name)["memory_bytes"].as_u64().unwrap();
+        assert!(m > 0 && m <= budget, "{name}: {m} bytes, budget {budget}");
+    }
+    assert!(strategy("JT")["memory_bytes"].as_u64().unwrap() > budget);
+    assert_eq!(strategy("FT")["memory_bytes"].as_u64(), Some(0));
+    assert!(strategy("EWC")["memory_bytes"].as_u64().unwrap() > 0);
+    let bwt = strategy("FT")["metrics"]["bwt_m"].as_f64().unwrap();
+    assert_eq!(bwt, matrix("FT")[1][0] - matrix("FT")[0][0]);
+
+    for file in [
+        "report.md",
+        "rmse_through_chain.png",
+        "ckld/ckld.json",
+        "ckld/ckld.png",
+        "examples/GRTP-D-on-dense.png",
+        "examples/GRTP-D-on-dense.json",
+    ] {
+        assert!(run.join(file).exists(), "{file} missing");
+    }
+    let report = std::fs::read_to_string(run.join("report.md")).unwrap();
+    for part in ["Table I", "Table III", "BWT", "| DER++ |"] {
+        assert!(report.contains(part), "report lacks {part}");
+    }
+
+    // Lose one whole stage and one stage result: the re-run redoes them and ends with
+    // the same numbers.
+    std::fs::remove_dir_all(run.join("strategies/MIR/stage-2")).unwrap();
+    std::fs::remove_file(run.join("strategies/DERpp/stage-2/result.json")).unwrap();
+    std::fs::remove_file(run.join("results.json")).unwrap();
+    ok(grtp(&[
+        "-q", "lifelong", "--config", cfg_s, "--out", run_s, "--device", "cpu",
+    ]));
+    let again = results(&run);
+    assert_eq!(again["final_rmse"], first["final_rmse"]);
+    for (a, b) in again["strategies"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .zip(first["strategies"].as_array().unwrap())
+    {
+        assert_eq!(a["error_matrix_m"], b["error_matrix_m"], "{}", a["name"]);
+        assert_eq!(a["memory_bytes"], b["memory_bytes"], "{}", a["name"]);
+    }
+
+    // Another config in the same run directory is refused.
+    std::fs::write(
+        &config,
+        std::fs::read_to_string(&config)
+            .unwrap()
+            .replace("seed = 7", "seed = 8"),
+    )
+    .unwrap();
+    let out = grtp(&["-q", "lifelong", "--config", cfg_s, "--out", run_s]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("another config"));
+}
+
+#[test]
+fn bad_chain_configs_exit_2_naming_the_problem() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let cases = [
+        (
+            "strategies = [\"JT\", \"XYZ\"]\n[[task]]\nname = \"a\"\nstore = \"a\"\n",
+            "XYZ",
+        ),
+        ("seed = 1\n", "task"),
+        (
+            "[[task]]\nname = \"a\"\nstore = \"x\"\n[[task]]\nname = \"a\"\nstore = \"y\"\n",
+            "appears twice",
+        ),
+        ("[[task]]\nname = \"a\"\n", "give `store`"),
+        (
+            "[[task]]\nname = \"a\"\nfiles = [\"f.txt\"]\n",
+            "need `format`",
+        ),
+        (
+            "[[task]]\nname = \"a\"\nstore = \"a\"\n[predictor]\nepoch = 3\n",
+            "epoch",
+        ),
+        (
+            "[[task]]\nname = \"a\"\nstore = \"missing-store\"\n",
+            "missing-store",
+        ),
+        ("[[task]\nname = ", "chain.toml"),
+    ];
+    for (i, (text, expected)) in cases.iter().enumerate() {
+        let config = d.join(format!("case{i}")).join("chain.toml");
+        std::fs::create_dir_all(config.parent().unwrap()).unwrap();
+        std::fs::write(&config, text).unwrap();
+        let run = d.join(format!("run{i}"));
+        let out = grtp(&[
+            "-q",
+            "lifelong",
+            "--config",
+            config.to_str().unwrap(),
+            "--out",
+            run.to_str().unwrap(),
+        ]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "case {i}: {err}");
+        assert!(
+            err.contains(expected),
+            "case {i}: expected '{expected}' in: {err}"
+        );
+        assert!(!err.contains("panicked"), "case {i}: {err}");
+    }
+}
+
+#[test]
+fn a_chain_of_two_real_us101_periods_learns_and_reports() {
+    let Some(real) = common::real_data("a_chain_of_two_real_us101_periods_learns_and_reports")
+    else {
+        return;
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    for period in ["0750am-0805am", "0805am-0820am"] {
+        let file = real.join(format!(
+            "ngsim_us101_chenshimao/us101_{period}_subset_metric.csv"
+        ));
+        let out = d.join(period);
+        ok(grtp(&[
+            "ingest",
+            "--format",
+            "csv",
+            "--columns",
+            "id=Vehicle_ID,frame=Frame_ID,x=local_x(m),y=local_y(m)",
+            "--units",
+            "m",
+            "--rate",
+            "10",
+            "--name",
+            period,
+            "--out",
+            out.to_str().unwrap(),
+            "-q",
+            file.to_str().unwrap(),
+        ]));
+    }
+    let config = d.join("chain.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "strategies = [\"JT\", \"FT\", \"ER\", \"EWC\"]\n\n\
+             [[task]]\nname = \"us101-0750\"\nstore = \"0750am-0805am\"\n\n\
+             [[task]]\nname = \"us101-0805\"\nstore = \"0805am-0820am\"\n{TINY}"
+        ),
+    )
+    .unwrap();
+    let run = d.join("run");
+    ok(grtp(&[
+        "-q",
+        "lifelong",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        run.to_str().unwrap(),
+        "--device",
+        "cpu",
+    ]));
+    let r = results(&run);
+    let untrained = r["untrained"][1]["rmse_m"][4].as_f64().unwrap();
+    for s in r["strategies"].as_array().unwrap() {
+        let e: Vec<Vec<f64>> = serde_json::from_value(s["error_matrix_m"].clone()).unwrap();
+        // After learning the second period, its error is below the untrained model's
+        // (metres, real test scenes).
+        assert!(
+            e[1][1] < untrained,
+            "{}: {e:?} vs untrained {untrained}",
+            s["name"]
+        );
+        assert!(e.iter().flatten().all(|v| v.is_finite() && *v > 0.0));
+    }
+    let ckld: Vec<Vec<f64>> = serde_json::from_value(r["ckld"]["matrix"].clone()).unwrap();
+    assert!(ckld[0][1].is_finite() && ckld[1][0].is_finite());
+}
