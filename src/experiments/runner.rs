@@ -142,8 +142,8 @@ pub fn run(
     for &strategy in &config.strategies {
         let root = out.join("strategies").join(strategy.dir_name());
         let mut stages = Vec::new();
-        for index in 0..tasks.len() {
-            bar.set_message(format!("{} on {}", strategy.name(), names[index]));
+        for (index, name) in names.iter().enumerate() {
+            bar.set_message(format!("{} on {name}", strategy.name()));
             let stage = Stage {
                 tasks: &tasks,
                 index,

@@ -278,7 +278,7 @@ pub(super) fn run(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
 
     // The new task's scenes enter the buffer.
     let mut next = reservoir.clone();
-    let mut rng = ChaCha8Rng::seed_from_u64(stage.options().seed ^ 0xB0FF_E4);
+    let mut rng = ChaCha8Rng::seed_from_u64(stage.options().seed ^ 0x00B0_FFE4);
     next.insert_task(
         stage.index,
         &train,
