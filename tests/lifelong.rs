@@ -328,3 +328,55 @@ fn a_chain_of_two_real_us101_periods_learns_and_reports() {
     let ckld: Vec<Vec<f64>> = serde_json::from_value(r["ckld"]["matrix"].clone()).unwrap();
     assert!(ckld[0][1].is_finite() && ckld[1][0].is_finite());
 }
+
+#[test]
+fn the_demo_simulates_and_ingests_its_five_tasks_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("demo");
+    let out_s = out.to_str().unwrap();
+    ok(grtp(&[
+        "-q",
+        "demo",
+        "--out",
+        out_s,
+        "--minutes",
+        "1",
+        "--tasks-only",
+    ]));
+    let summary: Value =
+        serde_json::from_slice(&std::fs::read(out.join("demo.json")).unwrap()).unwrap();
+    let tasks = summary["tasks"].as_array().unwrap();
+    let names: Vec<&str> = tasks.iter().map(|t| t["task"].as_str().unwrap()).collect();
+    assert_eq!(
+        names,
+        [
+            "us-dense",
+            "us-congested",
+            "autobahn",
+            "urban-merge",
+            "us-dense-later"
+        ]
+    );
+    for t in tasks {
+        assert!(t["train"].as_u64().unwrap() > 0, "{t}");
+    }
+    // The fifth task is the first site in another period: same preset, other seed.
+    assert_eq!(tasks[4]["preset"], "us-dense");
+    assert_ne!(tasks[4]["seed"], tasks[0]["seed"]);
+    // A second run with the same settings keeps the tasks.
+    let manifest = out.join("tasks/autobahn/manifest.json");
+    let before = std::fs::metadata(&manifest).unwrap().modified().unwrap();
+    ok(grtp(&[
+        "-q",
+        "demo",
+        "--out",
+        out_s,
+        "--minutes",
+        "1",
+        "--tasks-only",
+    ]));
+    assert_eq!(
+        std::fs::metadata(&manifest).unwrap().modified().unwrap(),
+        before
+    );
+}
