@@ -5,7 +5,6 @@ use crate::data::{self, Recording};
 use crate::scenes::{extract, SceneParams, SceneSet};
 use crate::store::{self, Counts, Manifest, SourceFile, Summary};
 use anyhow::{bail, Context, Result};
-use indicatif::{ProgressBar, ProgressStyle};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 
@@ -79,17 +78,11 @@ pub fn ingest(
             inputs.push(f);
         }
     }
-    let bar = if quiet {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(inputs.len() as u64).with_style(
-            ProgressStyle::with_template(
-                "{spinner} ingest [{bar:30}] {pos}/{len} files  {elapsed}  {msg}",
-            )
-            .expect("valid template")
-            .progress_chars("=> "),
-        )
-    };
+    let bar = crate::progress::bar(
+        inputs.len() as u64,
+        "{spinner} ingest [{bar:30}] {pos}/{len} files  {elapsed}  {msg}",
+        quiet,
+    );
     bar.enable_steady_tick(std::time::Duration::from_millis(200));
     let mut all = SceneSet::default();
     let mut sources = Vec::new();

@@ -16,6 +16,7 @@ pub mod ingest;
 pub mod metrics;
 pub mod numeric;
 pub mod predictor;
+pub mod progress;
 pub mod report;
 pub mod scenes;
 pub mod sim;

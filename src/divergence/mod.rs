@@ -13,7 +13,7 @@ use crate::scenes::Split;
 use crate::store::Task;
 use anyhow::{ensure, Context, Result};
 use condition::ConditionParams;
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use mdn::{FitEpoch, FitOptions, Mdn, MdnConfig};
 use rand::seq::index::sample;
 use rand::SeedableRng;
@@ -379,16 +379,7 @@ pub fn divergence(
             q.future
         );
     }
-    let style = |t: &str| {
-        ProgressStyle::with_template(t)
-            .expect("valid template")
-            .progress_chars("=> ")
-    };
-    let bar = if quiet {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(1).with_style(style("MDN {prefix} [{bar:30}] epoch {pos}/{len} {msg}"))
-    };
+    let bar = crate::progress::bar(1, "MDN {prefix} [{bar:30}] epoch {pos}/{len} {msg}", quiet);
     let (mut models, mut entries) = (Vec::new(), Vec::new());
     let mut fit_seconds = 0.0;
     let mut conditions = Vec::new();
@@ -418,12 +409,11 @@ pub fn divergence(
     }
     bar.finish_and_clear();
     let started = Instant::now();
-    let bar = if quiet {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(tasks.len() as u64)
-            .with_style(style("CKLD rows [{bar:30}] {pos}/{len} ({eta})"))
-    };
+    let bar = crate::progress::bar(
+        tasks.len() as u64,
+        "CKLD rows [{bar:30}] {pos}/{len} ({eta})",
+        quiet,
+    );
     let (matrix, standard_error) = ckld_matrix(
         &models,
         &conditions,

@@ -16,7 +16,6 @@ use crate::scenes::Split;
 use crate::store::{self, Task};
 use crate::strategies::{self, run_stage, Stage, StageOutcome, Strategy};
 use anyhow::{bail, Context, Result};
-use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -127,17 +126,11 @@ pub fn run(
     };
 
     let total = (config.strategies.len() * tasks.len()) as u64;
-    let bar = if quiet {
-        ProgressBar::hidden()
-    } else {
-        ProgressBar::new(total).with_style(
-            ProgressStyle::with_template(
-                "lifelong [{bar:30}] {pos}/{len} stages {msg} ({elapsed})",
-            )
-            .expect("valid template")
-            .progress_chars("=> "),
-        )
-    };
+    let bar = crate::progress::bar(
+        total,
+        "lifelong [{bar:30}] {pos}/{len} stages {msg} ({elapsed})",
+        quiet,
+    );
     let mut results = Vec::new();
     for &strategy in &config.strategies {
         let root = out.join("strategies").join(strategy.dir_name());

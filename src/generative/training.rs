@@ -13,7 +13,6 @@ use crate::predictor::Adam;
 use crate::scenes::Split;
 use crate::store::Task;
 use anyhow::{bail, ensure, Result};
-use indicatif::{ProgressBar, ProgressStyle};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -213,17 +212,11 @@ pub fn train_gan(
     while log.len() < opts.epochs {
         let epoch = log.len() + 1;
         let started = std::time::Instant::now();
-        let bar = if quiet {
-            ProgressBar::hidden()
-        } else {
-            ProgressBar::new(batches as u64).with_style(
-                ProgressStyle::with_template(
-                    "GAN epoch {prefix} [{bar:30}] {pos}/{len} {msg} ({eta})",
-                )
-                .expect("valid template")
-                .progress_chars("=> "),
-            )
-        };
+        let bar = crate::progress::bar(
+            batches as u64,
+            "GAN epoch {prefix} [{bar:30}] {pos}/{len} {msg} ({eta})",
+            quiet,
+        );
         bar.set_prefix(format!("{epoch}/{}", opts.epochs));
         // Batch order, noise and replay choices depend only on (seed, epoch).
         let epoch_seed = opts.seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);

@@ -11,7 +11,6 @@ use crate::metrics::ErrorReport;
 use crate::scenes::Split;
 use crate::store::Task;
 use anyhow::{bail, ensure, Result};
-use indicatif::{ProgressBar, ProgressStyle};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
@@ -185,15 +184,11 @@ pub fn train_with(
         // Derived from the log, so a resumed run continues with the same rate.
         let stalls = log.iter().filter(|l| !l.best).count() as i32;
         adam.set_learning_rate(opts.learning_rate * opts.lr_decay.powi(stalls));
-        let bar = if quiet {
-            ProgressBar::hidden()
-        } else {
-            ProgressBar::new(batches as u64).with_style(
-                ProgressStyle::with_template("epoch {prefix} [{bar:30}] {pos}/{len} {msg} ({eta})")
-                    .expect("valid template")
-                    .progress_chars("=> "),
-            )
-        };
+        let bar = crate::progress::bar(
+            batches as u64,
+            "epoch {prefix} [{bar:30}] {pos}/{len} {msg} ({eta})",
+            quiet,
+        );
         bar.set_prefix(format!("{epoch}/{}", opts.epochs));
         // The batch order depends only on (seed, epoch): a resumed run sees the same.
         let epoch_seed = opts.seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);

@@ -16,7 +16,6 @@ mod writers;
 mod tests;
 
 use anyhow::{anyhow, ensure, Context, Result};
-use indicatif::{ProgressBar, ProgressStyle};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
@@ -113,16 +112,12 @@ pub fn simulate(
         .map(|d| traffic::Traffic::new(&p, ChaCha8Rng::seed_from_u64(splitmix(effective_seed ^ d))))
         .collect();
     let total_s = (warmup + frames) as f64 * p.dt;
-    let bar = if show_progress {
-        let bar = ProgressBar::new(total_s.ceil() as u64);
-        bar.set_style(ProgressStyle::with_template(
-            "simulating {msg} [{bar:40}] {pos}/{len} s ({eta})",
-        )?);
-        bar.set_message(preset.to_string());
-        bar
-    } else {
-        ProgressBar::hidden()
-    };
+    let bar = crate::progress::bar(
+        total_s.ceil() as u64,
+        "simulating {msg} [{bar:40}] {pos}/{len} s ({eta})",
+        !show_progress,
+    );
+    bar.set_message(preset.to_string());
     let mut recorder = record::Recorder::new(roads.len());
     for step in 0..warmup + frames {
         for (dir, road) in roads.iter_mut().enumerate() {
