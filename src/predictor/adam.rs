@@ -21,11 +21,8 @@ pub struct Adam {
 impl Adam {
     /// Adam over every trainable variable of `vs`.
     pub fn new(vs: &VarStore, lr: f64) -> Adam {
-        let mut vars: Vec<(String, Tensor)> = vs.variables().into_iter().collect();
-        vars.sort_by(|a, b| a.0.cmp(&b.0));
-        let slots = vars
+        let slots = super::trainable(vs)
             .into_iter()
-            .filter(|(_, v)| v.requires_grad())
             .map(|(n, v)| {
                 let (m, s) = (v.zeros_like(), v.zeros_like());
                 (n, v, m, s)

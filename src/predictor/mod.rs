@@ -14,6 +14,18 @@ pub use adam::Adam;
 use anyhow::{bail, Result};
 use tch::Device;
 
+/// Trainable variables of `vs`, sorted by name (the order optimiser state and
+/// per-variable statistics are kept in).
+pub fn trainable(vs: &tch::nn::VarStore) -> Vec<(String, tch::Tensor)> {
+    let mut vars: Vec<(String, tch::Tensor)> = vs
+        .variables()
+        .into_iter()
+        .filter(|(_, v)| v.requires_grad())
+        .collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    vars
+}
+
 /// Compute device choice of the command line.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum DeviceChoice {

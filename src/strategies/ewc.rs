@@ -2,12 +2,12 @@
 //! Fisher information of its training scenes is added to the running sum, and the
 //! weights are anchored at their values after that task.
 
-use super::{load_weights, trainable, Stage, StageOutcome};
+use super::{load_weights, Stage, StageOutcome};
 use crate::predictor::checkpoint::load_model;
 use crate::predictor::data::{Batch, Samples};
 use crate::predictor::model::TaskModel;
 use crate::predictor::training::{scene_losses, Regime};
-use crate::predictor::Precision;
+use crate::predictor::{trainable, Precision};
 use crate::scenes::Split;
 use anyhow::{Context, Result};
 use rand::seq::SliceRandom;
@@ -84,7 +84,7 @@ impl Regime for EwcRegime {
             return plain;
         };
         let mut penalty = Tensor::zeros([], (Kind::Float, vs.device()));
-        for (name, v) in super::trainable(vs) {
+        for (name, v) in trainable(vs) {
             if let (Some(f), Some(a)) = (state.fisher.get(&name), state.anchor.get(&name)) {
                 penalty += (f * (&v - a).square()).sum(Kind::Float);
             }

@@ -200,8 +200,9 @@ pub(super) fn run(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
     })
 }
 
-/// Bytes of a generator of `grtp`'s widths plus a condition bank of `first`.
-pub(super) fn memory_bytes(grtp: &GrtpSettings, first: &Task) -> Result<u64> {
+/// The memory budget matching the GRTP generator: the bytes of a generator of
+/// `grtp`'s widths plus a condition bank of `first`.
+pub fn generator_memory_bytes(grtp: &GrtpSettings, first: &Task) -> Result<u64> {
     let vs = VarStore::new(tch::Device::Cpu);
     let _generator = Generator::new(&(vs.root() / "generator"), grtp.gan.generator);
     let scenes = GanScenes::from_task(first, Split::Train)?;

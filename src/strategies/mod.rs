@@ -12,7 +12,7 @@ mod ewc;
 mod generative_replay;
 mod rehearsal;
 
-pub use generative_replay::GrtpSettings;
+pub use generative_replay::{generator_memory_bytes, GrtpSettings};
 
 use crate::predictor::data::Samples;
 use crate::predictor::training::{train_with, Plain, Regime, TrainOptions};
@@ -92,19 +92,6 @@ impl Strategy {
             Strategy::DerPp => "DER++",
             Strategy::Mir => "MIR",
         }
-    }
-
-    /// The strategy called `name` (as in [`Strategy::name`], case-insensitive).
-    pub fn parse(name: &str) -> Result<Strategy> {
-        Strategy::ALL
-            .into_iter()
-            .find(|s| s.name().eq_ignore_ascii_case(name.trim()))
-            .with_context(|| {
-                format!(
-                    "unknown strategy '{name}' (strategies: {})",
-                    Strategy::ALL.map(|s| s.name()).join(", ")
-                )
-            })
     }
 
     /// Directory name of the strategy inside a run.
@@ -292,21 +279,4 @@ pub fn run_stage(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
             generative_replay::run(strategy, stage)
         }
     }
-}
-
-/// The memory budget matching the GRTP generator: its weights plus a condition bank
-/// of `bank_scenes` scenes of `first`.
-pub fn generator_memory_bytes(grtp: &GrtpSettings, first: &Task) -> Result<u64> {
-    generative_replay::memory_bytes(grtp, first)
-}
-
-/// Trainable variables of `vs`, sorted by name.
-fn trainable(vs: &VarStore) -> Vec<(String, tch::Tensor)> {
-    let mut vars: Vec<(String, tch::Tensor)> = vs
-        .variables()
-        .into_iter()
-        .filter(|(_, v)| v.requires_grad())
-        .collect();
-    vars.sort_by(|a, b| a.0.cmp(&b.0));
-    vars
 }

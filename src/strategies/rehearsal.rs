@@ -4,13 +4,13 @@
 //! stored when the scene entered the buffer) and MIR (Aljundi et al. 2019: replay the
 //! buffer scenes whose loss a virtual update on the new batch would increase most).
 
-use super::{load_weights, trainable, Stage, StageOutcome, Strategy};
+use super::{load_weights, Stage, StageOutcome, Strategy};
 use crate::predictor::checkpoint::load_model;
 use crate::predictor::data::{Batch, Samples};
 use crate::predictor::inference::predict_samples;
 use crate::predictor::model::TaskModel;
 use crate::predictor::training::{scene_losses, Regime};
-use crate::predictor::Precision;
+use crate::predictor::{trainable, Precision};
 use crate::scenes::Split;
 use crate::store::Task;
 use anyhow::{Context, Result};
