@@ -321,6 +321,15 @@ impl ChainConfig {
 }
 
 impl TaskSpec {
+    /// The task store of this task in the run `run`: `store`, or `run/tasks/<name>`
+    /// for raw files.
+    pub fn dir(&self, run: &Path) -> PathBuf {
+        match &self.store {
+            Some(s) => s.clone(),
+            None => run.join("tasks").join(&self.name),
+        }
+    }
+
     /// Reader and scene settings of a raw-file task.
     pub fn reader(&self) -> Result<(ReaderOptions, SceneParams)> {
         let name = self.format.as_deref().unwrap_or_default();

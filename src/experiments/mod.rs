@@ -34,11 +34,7 @@ pub fn write_report(results: &LifelongResults, out: &Path, device: Device) -> Re
     std::fs::create_dir_all(&examples)
         .with_context(|| format!("cannot create {}", examples.display()))?;
     let first = &results.config.tasks[0];
-    let first_dir = match &first.store {
-        Some(s) => s.clone(),
-        None => out.join("tasks").join(&first.name),
-    };
-    let task = store::read_task(&first_dir)?;
+    let task = store::read_task(&first.dir(out))?;
     let mut written = vec![json, chain];
     for st in &results.strategies {
         let Some(last) = st.stages.last() else {

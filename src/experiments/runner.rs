@@ -18,7 +18,7 @@ use crate::strategies::{self, run_stage, Stage, StageOutcome, Strategy};
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use tch::{nn::VarStore, Device};
 
 const RESULT_FILE: &str = "result.json";
@@ -287,20 +287,14 @@ fn load_tasks(config: &ChainConfig, out: &Path, quiet: bool) -> Result<Vec<Task>
         .tasks
         .iter()
         .map(|spec| {
-            let dir: PathBuf = match &spec.store {
-                Some(s) => s.clone(),
-                None => {
-                    let dir = out.join("tasks").join(&spec.name);
-                    if !dir.join(store::MANIFEST_FILE).exists() {
-                        let (reader, params) = spec.reader()?;
-                        let (mut manifest, scenes) =
-                            crate::ingest::ingest(&spec.files, &reader, &params, &spec.name, quiet)
-                                .with_context(|| format!("task '{}'", spec.name))?;
-                        store::write_task(&dir, &mut manifest, &scenes, true)?;
-                    }
-                    dir
-                }
-            };
+            let dir = spec.dir(out);
+            if spec.store.is_none() && !dir.join(store::MANIFEST_FILE).exists() {
+                let (reader, params) = spec.reader()?;
+                let (mut manifest, scenes) =
+                    crate::ingest::ingest(&spec.files, &reader, &params, &spec.name, quiet)
+                        .with_context(|| format!("task '{}'", spec.name))?;
+                store::write_task(&dir, &mut manifest, &scenes, true)?;
+            }
             let mut task =
                 store::read_task(&dir).with_context(|| format!("task '{}'", spec.name))?;
             // Reports use the chain's names.

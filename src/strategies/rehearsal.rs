@@ -71,13 +71,7 @@ impl Reservoir {
                 }
             }
         }
-        let bytes = |items: &[(usize, i64)]| -> u64 {
-            items
-                .iter()
-                .map(|&(t, s)| scene_bytes(&train[t], s, with_outputs))
-                .sum()
-        };
-        let mut total = bytes(&self.items);
+        let mut total = self.bytes(train, with_outputs);
         while total > budget && !self.items.is_empty() {
             let (t, s) = self
                 .items
