@@ -22,3 +22,4 @@ pub mod scenes;
 pub mod sim;
 pub mod store;
 pub mod strategies;
+pub mod tensor_file;

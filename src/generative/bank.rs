@@ -150,15 +150,8 @@ impl ConditionBank {
 
     /// Reads a bank written by [`ConditionBank::save`].
     pub fn load(path: &Path) -> Result<ConditionBank> {
-        let tensors = Tensor::read_safetensors(path)
-            .with_context(|| format!("{}: not a readable condition bank", path.display()))?;
-        let get = |name: &str| {
-            tensors
-                .iter()
-                .find(|(n, _)| n == name)
-                .map(|(_, t)| t.shallow_clone())
-                .with_context(|| format!("{}: condition bank lacks '{name}'", path.display()))
-        };
+        let file = crate::tensor_file::TensorFile::read(path, "condition bank")?;
+        let get = |name: &str| file.get(name);
         let offsets = Vec::<i64>::try_from(get("offsets")?)?;
         let task = Vec::<i64>::try_from(get("task")?)?;
         let (conditions, scale) = (get("conditions")?, get("scale")?);

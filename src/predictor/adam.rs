@@ -119,15 +119,8 @@ impl Adam {
 
     /// Restores the moments and the step count written by [`Adam::save`].
     pub fn load(&mut self, path: &Path) -> Result<()> {
-        let tensors = Tensor::read_safetensors(path)
-            .with_context(|| format!("{}: not a readable optimiser state", path.display()))?;
-        let get = |name: &str| {
-            tensors
-                .iter()
-                .find(|(n, _)| n == name)
-                .map(|(_, t)| t.shallow_clone())
-                .with_context(|| format!("{}: optimiser state lacks '{name}'", path.display()))
-        };
+        let file = crate::tensor_file::TensorFile::read(path, "optimiser state")?;
+        let get = |name: &str| file.get(name);
         self.steps = get("steps")?.int64_value(&[0]);
         for (n, _, m, s) in &mut self.slots {
             let (lm, ls) = (get(&format!("m.{n}"))?, get(&format!("v.{n}"))?);

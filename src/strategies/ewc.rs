@@ -28,10 +28,9 @@ struct Consolidation {
 
 impl Consolidation {
     fn load(path: &Path, device: Device) -> Result<Consolidation> {
-        let named = Tensor::read_safetensors(path)
-            .with_context(|| format!("cannot read the EWC state {}", path.display()))?;
+        let named = crate::tensor_file::TensorFile::read(path, "EWC state")?;
         let (mut fisher, mut anchor) = (HashMap::new(), HashMap::new());
-        for (name, t) in named {
+        for (name, t) in named.into_tensors() {
             let t = t.to_device(device);
             if let Some(n) = name.strip_prefix("fisher/") {
                 fisher.insert(n.to_string(), t);

@@ -13,6 +13,7 @@ use crate::predictor::training::{scene_losses, Regime};
 use crate::predictor::{trainable, Precision};
 use crate::scenes::Split;
 use crate::store::Task;
+use crate::tensor_file::TensorFile;
 use anyhow::{Context, Result};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -224,13 +225,8 @@ fn read_reservoir(dir: &Path) -> Result<Reservoir> {
 
 fn read_outputs(dir: &Path, device: Device) -> Result<Tensor> {
     let path = dir.join(OUTPUTS_FILE);
-    let named = Tensor::read_safetensors(&path)
-        .with_context(|| format!("cannot read {}", path.display()))?;
-    named
-        .into_iter()
-        .find(|(n, _)| n == "outputs")
-        .map(|(_, t)| t.to_device(device))
-        .with_context(|| format!("{}: no 'outputs' tensor", path.display()))
+    let file = TensorFile::read(&path, "DER++ output store")?;
+    Ok(file.get("outputs")?.to_device(device))
 }
 
 fn train_samples(tasks: &[Task], upto: usize) -> Result<Vec<Samples>> {
