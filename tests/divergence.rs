@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::grtp;
+use common::{grtp, ok};
 use grtp::divergence::ckld_matrix;
 use grtp::divergence::mdn::{self, FitOptions, Mdn, MdnConfig};
 use indicatif::ProgressBar;
@@ -128,16 +128,6 @@ fn fitted_ckld_matches_the_closed_form_of_a_known_conditional_model() {
     }
     // KL is asymmetric here (σ_b > σ_a), and the estimates keep the order.
     assert!(truth_ba > truth_ab && matrix[1][0] > matrix[0][1]);
-}
-
-fn ok(out: std::process::Output) -> String {
-    let text = String::from_utf8_lossy(&out.stdout).to_string();
-    assert!(
-        out.status.success(),
-        "grtp failed: {}\n{text}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    text
 }
 
 fn ingest(dir: &Path, file: &Path, format: &str, name: &str, window: &[&str]) {

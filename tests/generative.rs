@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::grtp;
+use common::{grtp, weights};
 use grtp::generative::sample::{sample_task, SampleConditions};
 use grtp::generative::store::load_generator;
 use grtp::generative::training::{train_gan, ConditionSource, GanOptions, Replay, ReplayMix};
@@ -16,7 +16,7 @@ use std::sync::Mutex;
 
 /// libtorch's random generator is global: tests that seed it run one at a time.
 static TORCH_RNG: Mutex<()> = Mutex::new(());
-use tch::{Device, Tensor};
+use tch::Device;
 
 fn task(dir: &Path, preset: &str, name: &str) -> Task {
     let sim = grtp::sim::simulate(preset, 2.0, 4, &dir.join(name), false).unwrap();
@@ -53,17 +53,6 @@ fn small(epochs: usize) -> GanOptions {
     }
 }
 
-fn weights(dir: &Path) -> Vec<(String, Vec<f32>)> {
-    let mut t: Vec<(String, Vec<f32>)> =
-        Tensor::read_safetensors(dir.join("generator.safetensors"))
-            .unwrap()
-            .into_iter()
-            .map(|(n, t)| (n, Vec::<f32>::try_from(t.flatten(0, -1)).unwrap()))
-            .collect();
-    t.sort_by(|a, b| a.0.cmp(&b.0));
-    t
-}
-
 #[test]
 fn a_resumed_run_ends_with_the_same_generator() {
     let _rng = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
@@ -82,7 +71,10 @@ fn a_resumed_run_ends_with_the_same_generator() {
     train_gan(&t, None, &covers, &b, &small(1), Device::Cpu, true).unwrap();
     let resumed = train_gan(&t, None, &covers, &b, &small(2), Device::Cpu, true).unwrap();
     assert_eq!(resumed.epochs, 2);
-    assert_eq!(weights(&a), weights(&b));
+    assert_eq!(
+        weights(&a.join("generator.safetensors")),
+        weights(&b.join("generator.safetensors"))
+    );
     // Another task's run refuses to continue in the same directory.
     let other = task(dir.path(), "autobahn", "auto");
     let err = train_gan(

@@ -4,19 +4,9 @@
 
 mod common;
 
-use common::grtp;
+use common::{grtp, ok};
 use serde_json::Value;
 use std::path::Path;
-
-fn ok(out: std::process::Output) -> String {
-    let text = String::from_utf8_lossy(&out.stdout).to_string();
-    assert!(
-        out.status.success(),
-        "grtp failed: {}\n{text}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    text
-}
 
 /// Simulates `preset` for `minutes` and ingests it into `dir/tasks/name`.
 fn simulated_task(dir: &Path, preset: &str, minutes: &str, name: &str) {

@@ -3,6 +3,8 @@
 
 mod common;
 
+use common::weights;
+
 use grtp::ingest::{ingest, Format, ReaderOptions};
 use grtp::predictor::checkpoint;
 use grtp::predictor::model::{ModelConfig, Pooling, TaskModel};
@@ -38,16 +40,6 @@ fn options(epochs: usize) -> TrainOptions {
         seed: 5,
         max_train_scenes: 0,
     }
-}
-
-fn weights(dir: &Path, file: &str) -> Vec<(String, Vec<f32>)> {
-    let mut t: Vec<(String, Vec<f32>)> = Tensor::read_safetensors(dir.join(file))
-        .unwrap()
-        .into_iter()
-        .map(|(n, t)| (n, Vec::<f32>::try_from(t.flatten(0, -1)).unwrap()))
-        .collect();
-    t.sort_by(|a, b| a.0.cmp(&b.0));
-    t
 }
 
 #[test]
@@ -126,8 +118,8 @@ fn training_is_deterministic_and_resumes_exactly() {
     train(std::slice::from_ref(&t), &b, &options(1), Device::Cpu, true).unwrap();
     train(std::slice::from_ref(&t), &b, &options(2), Device::Cpu, true).unwrap();
     assert_eq!(
-        weights(&a, "last.safetensors"),
-        weights(&b, "last.safetensors")
+        weights(&a.join("last.safetensors")),
+        weights(&b.join("last.safetensors"))
     );
     let (la, lb) = (
         checkpoint::read_card(&a).unwrap().log,

@@ -34,3 +34,25 @@ pub fn grtp(args: &[&str]) -> Output {
         .output()
         .expect("grtp binary runs")
 }
+
+/// The stdout of a `grtp` run that must succeed (its stderr in the failure message).
+pub fn ok(out: Output) -> String {
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    assert!(
+        out.status.success(),
+        "grtp failed: {}\n{text}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    text
+}
+
+/// Every tensor of the safetensors file `path` as (name, flat values), sorted by name.
+pub fn weights(path: &std::path::Path) -> Vec<(String, Vec<f32>)> {
+    let mut t: Vec<(String, Vec<f32>)> = tch::Tensor::read_safetensors(path)
+        .unwrap()
+        .into_iter()
+        .map(|(n, t)| (n, Vec::<f32>::try_from(t.flatten(0, -1)).unwrap()))
+        .collect();
+    t.sort_by(|a, b| a.0.cmp(&b.0));
+    t
+}
