@@ -255,8 +255,9 @@ pub fn write_task(
     })
 }
 
-/// Reads a task directory, checking the tensor hash and every shape.
-pub fn read_task(dir: &Path) -> Result<Task> {
+/// Reads only the manifest of a task directory (counts and statistics, without
+/// loading or checking the scene tensors).
+pub fn read_manifest(dir: &Path) -> Result<Manifest> {
     let mpath = dir.join(MANIFEST_FILE);
     if !dir.is_dir() {
         bail!(
@@ -273,6 +274,12 @@ pub fn read_task(dir: &Path) -> Result<Task> {
         mpath.display(),
         manifest.store_version
     );
+    Ok(manifest)
+}
+
+/// Reads a task directory, checking the tensor hash and every shape.
+pub fn read_task(dir: &Path) -> Result<Task> {
+    let manifest = read_manifest(dir)?;
     let tpath = dir.join(TENSORS_FILE);
     let bytes =
         std::fs::read(&tpath).with_context(|| format!("cannot read {}", tpath.display()))?;
@@ -377,7 +384,7 @@ pub fn read_task(dir: &Path) -> Result<Task> {
     ensure!(
         (c.train + c.val + c.test) as usize == n,
         "{}: manifest counts {} scenes, tensors hold {n}",
-        mpath.display(),
+        dir.join(MANIFEST_FILE).display(),
         c.train + c.val + c.test
     );
     Ok(Task { manifest, scenes })

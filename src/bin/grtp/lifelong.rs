@@ -132,7 +132,7 @@ fn demo_tasks(
             let (mut manifest, scenes) = ingest(&sim.files[..1], &reader, &params, name, quiet)?;
             store::write_task(&dir, &mut manifest, &scenes, true)?;
         }
-        let m = store::read_task(&dir)?.manifest;
+        let m = store::read_manifest(&dir)?;
         let (c, s) = (m.counts, &m.summary);
         table.push_str(&format!(
             "| {name} | {preset} | {} | {} | {} | {} | {:.2} | {:.1} | {:.1} % |\n",
