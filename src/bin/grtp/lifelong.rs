@@ -223,7 +223,7 @@ fn demo_config(tasks: Vec<TaskSpec>, seed: u64, full: bool) -> ChainConfig {
                 batch_size: 256,
                 learning_rate: 2e-4,
                 critic_steps: 1,
-                max_scenes: 768,
+                max_scenes: 512,
                 bank_scenes: 1024,
                 ..GanSection::default()
             },
