@@ -2,6 +2,7 @@
 //! setting of the run. Paths are relative to the config file.
 
 use crate::divergence::DivergenceOptions;
+use crate::generative::generator::{GeneratorConfig, GeneratorOutput};
 use crate::generative::training::{ConditionSource, GanOptions, ReplayMix};
 use crate::ingest::{Format, ReaderOptions};
 use crate::predictor::model::ModelConfig;
@@ -132,6 +133,8 @@ pub struct GanSection {
     pub mix: ReplayMix,
     /// Conditions of replayed scenes in merges: current or bank.
     pub conditions: ConditionSource,
+    /// Generator output: displacements or positions (the reference).
+    pub output: GeneratorOutput,
 }
 
 impl Default for GanSection {
@@ -146,6 +149,7 @@ impl Default for GanSection {
             bank_scenes: g.bank_scenes,
             mix: ReplayMix::Paper,
             conditions: ConditionSource::Current,
+            output: g.generator.output,
         }
     }
 }
@@ -287,6 +291,10 @@ impl ChainConfig {
         let g = &self.gan;
         GrtpSettings {
             gan: GanOptions {
+                generator: GeneratorConfig {
+                    output: g.output,
+                    ..GeneratorConfig::default()
+                },
                 epochs: g.epochs,
                 batch_size: g.batch_size,
                 learning_rate: g.learning_rate,

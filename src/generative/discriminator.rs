@@ -38,7 +38,7 @@ fn lrelu(x: &Tensor) -> Tensor {
 
 /// Per-scene maximum of `values` `[N, C]` over the rows listed in `index` `[B, K]`,
 /// where the index `N` stands for padding (filled with `pad`) → `[B, C]`.
-fn per_scene_max(values: &Tensor, index: &Tensor, pad: f64) -> Tensor {
+pub(crate) fn per_scene_max(values: &Tensor, index: &Tensor, pad: f64) -> Tensor {
     let c = values.size()[1];
     let padded = Tensor::cat(
         &[

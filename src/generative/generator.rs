@@ -1,7 +1,8 @@
 //! The R2GAN generator: GP sample paths → MLP → bidirectional layer-normalised GRU
 //! whose initial states come from each vehicle's position condition → per-vehicle
 //! code → mean pairwise interaction with the scene's other vehicles → tanh output of a
-//! normalised 41 × 2 window for every vehicle.
+//! normalised 41 × 2 window for every vehicle, either as positions (the reference) or
+//! as a start point and per-step displacements summed along the window.
 
 use super::gp::GaussianProcess;
 use super::scenes::GanBatchLayout;
@@ -22,7 +23,34 @@ pub struct GeneratorConfig {
     pub hidden: i64,
     /// Per-vehicle code width (16).
     pub code: i64,
+    /// What the tanh output means (generators saved before this option were
+    /// `positions`).
+    #[serde(default = "GeneratorOutput::reference")]
+    pub output: GeneratorOutput,
 }
+
+/// How the generator's tanh output becomes a window.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum GeneratorOutput {
+    /// Every point's position (the reference): smooth motion must be learned point by
+    /// point.
+    Positions,
+    /// The first point, then per-step displacements of at most
+    /// [`MAX_STEP`] normalised units, summed: windows are continuous by construction
+    /// and constant speed is a constant output.
+    Displacements,
+}
+
+impl GeneratorOutput {
+    fn reference() -> GeneratorOutput {
+        GeneratorOutput::Positions
+    }
+}
+
+/// Largest per-step displacement of [`GeneratorOutput::Displacements`] (normalised
+/// units; 40 steps can cross the whole [−1, 1] scene).
+pub const MAX_STEP: f64 = 0.05;
 
 impl Default for GeneratorConfig {
     fn default() -> Self {
@@ -32,6 +60,7 @@ impl Default for GeneratorConfig {
             embedding: 64,
             hidden: 128,
             code: 16,
+            output: GeneratorOutput::Displacements,
         }
     }
 }
@@ -188,8 +217,9 @@ impl Generator {
         self.config
     }
 
-    /// Normalised windows `[R, window, 2]` in [−1, 1] for the rows' position
-    /// conditions `[R, 2]`, grouped into scenes by `layout`. Noise comes from
+    /// Normalised windows `[R, window, 2]` for the rows' position conditions `[R, 2]`,
+    /// grouped into scenes by `layout` (in [−1, 1] for `positions`; a start in
+    /// [−1, 1] plus at most 40 · [`MAX_STEP`] for `displacements`). Noise comes from
     /// libtorch's generator.
     pub fn forward(&self, conditions: &Tensor, layout: &GanBatchLayout) -> Tensor {
         let rows = conditions.size()[0];
@@ -225,7 +255,16 @@ impl Generator {
             .1
             .forward(&self.output.0.forward(&Tensor::cat(&[q, interaction], 2)))
             .tanh(); // [T, R, 2]
-        out.permute([1, 0, 2]).to_kind(Kind::Float)
+        let windows = match self.config.output {
+            GeneratorOutput::Positions => out,
+            GeneratorOutput::Displacements => {
+                let t = out.size()[0];
+                let start = out.narrow(0, 0, 1);
+                let path = (out.narrow(0, 1, t - 1) * MAX_STEP).cumsum(0, Kind::Float);
+                Tensor::cat(&[start.shallow_clone(), start + path], 0)
+            }
+        };
+        windows.permute([1, 0, 2]).to_kind(Kind::Float)
     }
 }
 
@@ -236,9 +275,19 @@ mod tests {
 
     #[test]
     fn shapes_range_and_scene_independence() {
+        for output in [GeneratorOutput::Positions, GeneratorOutput::Displacements] {
+            check_output(output);
+        }
+    }
+
+    fn check_output(output: GeneratorOutput) {
         tch::manual_seed(0);
         let vs = nn::VarStore::new(Device::Cpu);
-        let g = Generator::new(&vs.root(), GeneratorConfig::default());
+        let config = GeneratorConfig {
+            output,
+            ..GeneratorConfig::default()
+        };
+        let g = Generator::new(&vs.root(), config);
         let cond =
             Tensor::from_slice(&[0f32, 0.0, -1.0, 0.5, 0.0, 0.0, 0.0, 0.0, 1.0, -1.0]).view([5, 2]);
         let layout = GanBatchLayout::new(&[0, 2, 3, 5], Device::Cpu);
@@ -246,7 +295,18 @@ mod tests {
         tch::manual_seed(1);
         let out = g.forward(&cond, &layout);
         assert_eq!(out.size(), vec![5, 41, 2]);
-        assert!(out.abs().max().double_value(&[]) <= 1.0);
+        let largest = out.abs().max().double_value(&[]);
+        let step = (out.narrow(1, 1, 40) - out.narrow(1, 0, 40))
+            .abs()
+            .max()
+            .double_value(&[]);
+        match output {
+            GeneratorOutput::Positions => assert!(largest <= 1.0),
+            GeneratorOutput::Displacements => {
+                assert!(largest <= 1.0 + 40.0 * MAX_STEP + 1e-6);
+                assert!(step <= MAX_STEP + 1e-6, "a step of {step}");
+            }
+        }
         // A row's output depends on its own scene only: with the same noise, changing
         // scene 2's conditions leaves scenes 0 and 1 as they were.
         let moved = cond.copy();

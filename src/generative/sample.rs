@@ -1,13 +1,14 @@
 //! Sampling a generator into a task store, so that every predictor command works on
 //! generated scenes.
 
-use super::scenes::{GanBatchLayout, GanScenes};
+use super::discriminator::per_scene_max;
+use super::scenes::{GanBatchLayout, GanScenes, MIN_EXTENT_M};
 use super::store::LoadedGenerator;
 use crate::scenes::{SceneSet, Split};
 use crate::store::{self, Counts, Manifest, Summary, Task};
 use anyhow::{ensure, Result};
 use rand::{Rng, SeedableRng};
-use tch::Device;
+use tch::{Device, Tensor};
 
 /// Where the scene configurations of the samples come from.
 pub enum SampleConditions<'a> {
@@ -17,9 +18,31 @@ pub enum SampleConditions<'a> {
     Task(&'a Task),
 }
 
+/// Generated windows `[R, window, 2]` in metres: re-centred on each scene's target's
+/// first point and scaled per axis so that the scene spans its configuration's extent
+/// `[B, 2]` (m), as a real scene spans its own. The discriminator sees scenes only up
+/// to per-axis scale, so the generator's own scale carries no information. An axis
+/// along which a scene barely moves is not blown up: its span is taken as at least
+/// [`MIN_EXTENT_M`] / extent normalised units.
+pub fn in_metres(windows: &Tensor, layout: &GanBatchLayout, extent: &Tensor) -> Tensor {
+    let origin = windows
+        .index_select(0, &layout.targets)
+        .select(1, 0)
+        .index_select(0, &layout.owner)
+        .unsqueeze(1);
+    let rel = windows - origin;
+    let reach = per_scene_max(
+        &rel.abs().amax([1i64].as_slice(), false),
+        &layout.scene_rows,
+        0.0,
+    );
+    let metres_per_unit = extent / reach.maximum(&(MIN_EXTENT_M as f64 / extent));
+    rel * metres_per_unit.index_select(0, &layout.owner).unsqueeze(1)
+}
+
 /// Draws `n` generated scenes (configurations chosen at random, seeded) and returns
-/// them as a task named `name`: positions in metres (each scene scaled by the extent
-/// of the configuration it was drawn for), split 7:1:2 at random.
+/// them as a task named `name`: positions in metres (each scene spanning the extent
+/// of the configuration it was drawn for, see [`in_metres`]), split 7:1:2 at random.
 pub fn sample_task(
     gen: &LoadedGenerator,
     conditions: SampleConditions,
@@ -61,10 +84,7 @@ pub fn sample_task(
         };
         let layout = GanBatchLayout::new(&offsets, device);
         let windows = tch::no_grad(|| gen.generator.forward(&cond.to_device(device), &layout));
-        let metres = windows.to_device(Device::Cpu)
-            * scale
-                .index_select(0, &layout.owner.to_device(Device::Cpu))
-                .unsqueeze(1);
+        let metres = in_metres(&windows, &layout, &scale.to_device(device)).to_device(Device::Cpu);
         let xy = Vec::<f32>::try_from(metres.flatten(0, -1))?;
         let c = Vec::<f32>::try_from(cond.flatten(0, -1))?;
         for s in 0..count {
@@ -134,4 +154,33 @@ pub fn sample_task(
         tensors_blake3: String::new(),
     };
     Ok((manifest, scenes))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn generated_scenes_span_their_configuration_extent() {
+        // Two scenes: rows 0–1 and row 2, two points each, at arbitrary scale.
+        let windows = Tensor::from_slice(&[
+            0.2f32, 0.1, 0.4, 0.1, // scene 0, target: moves 0.2 along x
+            -0.2, 0.1, 0.6, 0.1, // scene 0, neighbour: reaches 0.4 from the origin
+            0.5, 0.3, 0.5, 0.3001, // scene 1: barely moves along y, not at all along x
+        ])
+        .view([3, 2, 2]);
+        let layout = GanBatchLayout::new(&[0, 2, 3], Device::Cpu);
+        let extent = Tensor::from_slice(&[40f32, 4.0, 10.0, 2.0]).view([2, 2]);
+        let m = in_metres(&windows, &layout, &extent);
+        let v = Vec::<f32>::try_from(m.flatten(0, -1)).unwrap();
+        let close = |a: f32, b: f32| (a - b).abs() < 1e-3;
+        // Scene 0: re-centred on the target's first point; x spans 40 m (0.4 → 40).
+        assert!(close(v[0], 0.0) && close(v[1], 0.0));
+        assert!(close(v[2], 20.0), "{}", v[2]);
+        assert!(close(v[4], -40.0) && close(v[6], 40.0));
+        // y does not move in scene 0 at all: it stays 0 instead of being blown up.
+        assert!(v[..8].iter().skip(1).step_by(2).all(|&y| close(y, 0.0)));
+        // Scene 1: a 1e-4 drift along y stays well under the floor (0.5 m of 2 m).
+        assert!(v[11].abs() < 0.01 && v[11] > 0.0, "{}", v[11]);
+    }
 }

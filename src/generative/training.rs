@@ -234,9 +234,16 @@ pub fn train_gan(
             }
             let real = real_side(&scenes, ids, replay, &mut rng, device);
             let layout = GanBatchLayout::new(&real.offsets, device);
-            let fake = tch::no_grad(|| generator.forward(&real.conditions, &layout));
+            // One draw serves the discriminator step and, on generator iterations, the
+            // generator step that follows it (scored by the updated discriminator).
+            let g_step = i % opts.critic_steps == 0;
+            let fake = if g_step {
+                generator.forward(&real.conditions, &layout)
+            } else {
+                tch::no_grad(|| generator.forward(&real.conditions, &layout))
+            };
             let real_logits = discriminator.forward(&real.windows, &layout);
-            let fake_logits = discriminator.forward(&fake, &layout);
+            let fake_logits = discriminator.forward(&fake.detach(), &layout);
             let d_loss = (bce(&real_logits, true) + bce(&fake_logits, false)) * 0.5;
             let d_value = d_loss.double_value(&[]);
             if !d_value.is_finite() {
@@ -255,8 +262,7 @@ pub fn train_gan(
             pr_sum += real_logits.sigmoid().mean(Kind::Float).double_value(&[]);
             pf_sum += fake_logits.sigmoid().mean(Kind::Float).double_value(&[]);
             seen += 2 * (real.offsets.len() - 1);
-            if i % opts.critic_steps == 0 {
-                let fake = generator.forward(&real.conditions, &layout);
+            if g_step {
                 let g_loss = bce(&discriminator.forward(&fake, &layout), true);
                 let g_value = g_loss.double_value(&[]);
                 if !g_value.is_finite() {

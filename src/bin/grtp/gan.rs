@@ -6,6 +6,7 @@ use clap::{Args, Subcommand};
 use grtp::divergence::mdn::FitOptions;
 use grtp::divergence::{self, DivergenceOptions};
 use grtp::generative::discriminator::DiscriminatorConfig;
+use grtp::generative::generator::{GeneratorConfig, GeneratorOutput};
 use grtp::generative::quality;
 use grtp::generative::sample::{sample_task, SampleConditions};
 use grtp::generative::store::{load_generator, LoadedGenerator};
@@ -85,6 +86,10 @@ pub struct GanTrainArgs {
     /// Discriminator neighbour pooling.
     #[arg(long, value_enum, default_value = "max")]
     pooling: Pooling,
+    /// What the generator outputs: displacements (a start point and per-step
+    /// displacements, continuous windows) or positions (every point, the reference).
+    #[arg(long, value_enum, default_value = "displacements")]
+    generator_output: GeneratorOutput,
     /// Seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -116,6 +121,10 @@ pub struct GanEvalArgs {
     /// Predictor early-stopping patience.
     #[arg(long, default_value_t = 3)]
     patience: usize,
+    /// Training scenes per predictor (seeded random subset of each task; 0: all), so
+    /// that both predictors can learn from equally many scenes.
+    #[arg(long, default_value_t = 0)]
+    max_train_scenes: usize,
     /// MDN epochs of the CKLD fit.
     #[arg(long, default_value_t = 100)]
     mdn_epochs: usize,
@@ -160,6 +169,10 @@ pub struct GanSampleArgs {
 
 fn options(a: &GanTrainArgs) -> GanOptions {
     GanOptions {
+        generator: GeneratorConfig {
+            output: a.generator_output,
+            ..GeneratorConfig::default()
+        },
         discriminator: DiscriminatorConfig {
             pooling: a.pooling,
             ..DiscriminatorConfig::default()
@@ -171,7 +184,6 @@ fn options(a: &GanTrainArgs) -> GanOptions {
         max_scenes: a.max_scenes,
         bank_scenes: a.bank_scenes,
         seed: a.seed,
-        ..GanOptions::default()
     }
 }
 
@@ -323,7 +335,7 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         clip_norm: 10.0,
         patience: a.patience,
         seed: a.seed,
-        max_train_scenes: 0,
+        max_train_scenes: a.max_train_scenes,
     };
     let mut rmse_5s = Vec::new();
     for (label, task) in [("generated", &generated), ("real", &real)] {
