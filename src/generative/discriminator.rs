@@ -91,6 +91,16 @@ impl Discriminator {
     /// Real/fake logits `[B]` of the scenes `windows` `[R, window, 2]` laid out by
     /// `layout` (the sigmoid of a logit is the probability that the scene is real).
     pub fn forward(&self, windows: &Tensor, layout: &GanBatchLayout) -> Tensor {
+        self.scores_and_features(windows, layout).0
+    }
+
+    /// The logits `[B]` and the 256-wide joint features `[B, 256]` they are scored
+    /// from (for feature matching).
+    pub fn scores_and_features(
+        &self,
+        windows: &Tensor,
+        layout: &GanBatchLayout,
+    ) -> (Tensor, Tensor) {
         let (hl, fl) = (self.config.history, self.config.future);
         let b = layout.targets.size()[0];
         // Re-centre on the target's current point and re-scale by the history extent.
@@ -141,7 +151,7 @@ impl Discriminator {
         };
         let pooled = dynamics(&pooled);
         let joint = lrelu(&self.joint.forward(&Tensor::cat(&[h, pooled, f], 1)));
-        self.score.forward(&joint).squeeze_dim(1)
+        (self.score.forward(&joint).squeeze_dim(1), joint)
     }
 }
 

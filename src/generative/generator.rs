@@ -156,15 +156,18 @@ impl BiGruLn {
         let gates_x =
             layer_norm(&(both.bmm(&self.w_gates) + &self.b_gates), 2 * h).view([2, t, r, 2 * h]);
         let cand_x = layer_norm(&(both.bmm(&self.w_cand) + &self.b_cand), h).view([2, t, r, h]);
+        // Per-step views by `unbind`, whose backward stacks the step gradients once;
+        // `select` per step would allocate a full-size zero gradient every step.
+        let (gates_x, cand_x) = (gates_x.unbind(1), cand_x.unbind(1));
         let mut state = h0.shallow_clone();
         let mut outputs = Vec::with_capacity(t as usize);
-        for k in 0..t {
-            let gates = (gates_x.select(1, k)
+        for k in 0..t as usize {
+            let gates = (&gates_x[k]
                 + layer_norm(&(state.bmm(&self.u_gates) + &self.c_gates), 2 * h))
             .sigmoid();
             let update = gates.narrow(2, 0, h);
             let reset = gates.narrow(2, h, h);
-            let cand = (cand_x.select(1, k)
+            let cand = (&cand_x[k]
                 + reset * layer_norm(&(state.bmm(&self.u_cand) + &self.c_cand), h))
             .tanh();
             state = &state + update * (cand - &state);

@@ -61,6 +61,11 @@ pub struct GanOptions {
     pub bank_scenes: usize,
     /// Seed of initialisation, noise and batch order.
     pub seed: u64,
+    /// Weight of feature matching in the generator loss: the squared distance between
+    /// the batch means of the discriminator's joint features on real and generated
+    /// scenes (0: the reference's adversarial loss alone).
+    #[serde(default)]
+    pub feature_matching: f64,
 }
 
 impl Default for GanOptions {
@@ -75,6 +80,7 @@ impl Default for GanOptions {
             max_scenes: 0,
             bank_scenes: 2048,
             seed: 1,
+            feature_matching: 0.0,
         }
     }
 }
@@ -112,7 +118,7 @@ pub struct GanEpoch {
     pub epoch: usize,
     /// Mean discriminator loss.
     pub d_loss: f64,
-    /// Mean generator loss.
+    /// Mean generator loss (adversarial plus any feature matching).
     pub g_loss: f64,
     /// Mean discriminator probability of real scenes.
     pub p_real: f64,
@@ -127,7 +133,8 @@ pub struct GanEpoch {
     pub scenes_per_s: f64,
 }
 
-fn bce(logits: &Tensor, real: bool) -> Tensor {
+/// Mean binary cross-entropy of `logits` against all-real or all-fake labels.
+pub fn bce(logits: &Tensor, real: bool) -> Tensor {
     let target = if real {
         logits.ones_like()
     } else {
@@ -165,6 +172,11 @@ pub fn train_gan(
     ensure!(
         opts.epochs >= 1 && opts.batch_size >= 2 && opts.critic_steps >= 1,
         "GAN epochs, critic steps must be ≥ 1 and the batch ≥ 2 scenes"
+    );
+    ensure!(
+        opts.feature_matching.is_finite() && opts.feature_matching >= 0.0,
+        "the feature-matching weight must be a finite number ≥ 0, not {}",
+        opts.feature_matching
     );
     ensure!(
         opts.generator.window == task.manifest.scene_params.window() as i64,
@@ -263,7 +275,16 @@ pub fn train_gan(
             pf_sum += fake_logits.sigmoid().mean(Kind::Float).double_value(&[]);
             seen += 2 * (real.offsets.len() - 1);
             if g_step {
-                let g_loss = bce(&discriminator.forward(&fake, &layout), true);
+                let (logits, features) = discriminator.scores_and_features(&fake, &layout);
+                let mut g_loss = bce(&logits, true);
+                if opts.feature_matching > 0.0 {
+                    let real_features = tch::no_grad(|| {
+                        discriminator.scores_and_features(&real.windows, &layout).1
+                    });
+                    let gap = features.mean_dim(0, false, Kind::Float)
+                        - real_features.mean_dim(0, false, Kind::Float);
+                    g_loss = g_loss + gap.square().sum(Kind::Float) * opts.feature_matching;
+                }
                 let g_value = g_loss.double_value(&[]);
                 if !g_value.is_finite() {
                     bar.finish_and_clear();

@@ -90,6 +90,10 @@ pub struct GanTrainArgs {
     /// displacements, continuous windows) or positions (every point, the reference).
     #[arg(long, value_enum, default_value = "displacements")]
     generator_output: GeneratorOutput,
+    /// Weight of feature matching in the generator loss (0: adversarial loss alone,
+    /// the reference).
+    #[arg(long, default_value_t = 0.0)]
+    feature_matching: f64,
     /// Seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -184,6 +188,7 @@ fn options(a: &GanTrainArgs) -> GanOptions {
         max_scenes: a.max_scenes,
         bank_scenes: a.bank_scenes,
         seed: a.seed,
+        feature_matching: a.feature_matching,
     }
 }
 
