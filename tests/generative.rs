@@ -75,6 +75,27 @@ fn a_resumed_run_ends_with_the_same_generator() {
         weights(&a.join("generator.safetensors")),
         weights(&b.join("generator.safetensors"))
     );
+    // Feature matching enters the generator's updates, and resumes exactly too.
+    let matching = GanOptions {
+        feature_matching: 0.5,
+        ..small(2)
+    };
+    let (c, e) = (dir.path().join("c"), dir.path().join("e"));
+    train_gan(&t, None, &covers, &c, &matching, Device::Cpu, true).unwrap();
+    assert_ne!(
+        weights(&a.join("generator.safetensors")),
+        weights(&c.join("generator.safetensors"))
+    );
+    let first = GanOptions {
+        epochs: 1,
+        ..matching
+    };
+    train_gan(&t, None, &covers, &e, &first, Device::Cpu, true).unwrap();
+    train_gan(&t, None, &covers, &e, &matching, Device::Cpu, true).unwrap();
+    assert_eq!(
+        weights(&c.join("generator.safetensors")),
+        weights(&e.join("generator.safetensors"))
+    );
     // Another task's run refuses to continue in the same directory.
     let other = task(dir.path(), "autobahn", "auto");
     let err = train_gan(
@@ -120,11 +141,10 @@ fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
     let out = d.join("gen-task");
     store::write_task(&out, &mut m, &s, false).unwrap();
     let generated = store::read_task(&out).unwrap();
-    let (m2, _) = sample_task(&old, SampleConditions::Bank, 300, "gen", 3, Device::Cpu).unwrap();
-    assert_eq!(
-        m2.summary, generated.manifest.summary,
-        "same seed, same samples"
-    );
+    let (m2, s2) = sample_task(&old, SampleConditions::Bank, 300, "gen", 3, Device::Cpu).unwrap();
+    // Compared before any JSON round trip (which may change a float's last bit).
+    assert_eq!(m2.summary, m.summary, "same seed, same samples");
+    assert_eq!(s2.track_xy, s.track_xy, "same seed, same samples");
     let samples =
         grtp::predictor::data::Samples::from_tasks(&[&generated], grtp::scenes::Split::Train)
             .unwrap();
@@ -245,6 +265,18 @@ fn bad_gan_settings_are_refused_with_exit_2() {
                 "2",
             ],
             "diverged",
+        ),
+        (
+            vec![
+                "gan",
+                "train",
+                "--task",
+                &task_arg,
+                "--out",
+                &out,
+                "--feature-matching=-1",
+            ],
+            "feature-matching weight",
         ),
         (
             vec![

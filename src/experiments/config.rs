@@ -135,6 +135,8 @@ pub struct GanSection {
     pub conditions: ConditionSource,
     /// Generator output: displacements or positions (the reference).
     pub output: GeneratorOutput,
+    /// Weight of feature matching in the generator loss (0 = none, the reference).
+    pub feature_matching: f64,
 }
 
 impl Default for GanSection {
@@ -150,6 +152,7 @@ impl Default for GanSection {
             mix: ReplayMix::Paper,
             conditions: ConditionSource::Current,
             output: g.generator.output,
+            feature_matching: g.feature_matching,
         }
     }
 }
@@ -256,8 +259,13 @@ impl ChainConfig {
         );
         let g = &self.gan;
         ensure!(
-            g.epochs >= 1 && g.batch_size >= 2 && g.critic_steps >= 1 && g.learning_rate > 0.0,
-            "[gan] epochs and critic_steps must be ≥ 1, batch_size ≥ 2, learning_rate > 0"
+            g.epochs >= 1
+                && g.batch_size >= 2
+                && g.critic_steps >= 1
+                && g.learning_rate > 0.0
+                && g.feature_matching >= 0.0,
+            "[gan] epochs and critic_steps must be ≥ 1, batch_size ≥ 2, learning_rate > 0, \
+             feature_matching ≥ 0"
         );
         let b = &self.baselines;
         ensure!(
@@ -302,6 +310,7 @@ impl ChainConfig {
                 max_scenes: g.max_scenes,
                 bank_scenes: g.bank_scenes,
                 seed: self.seed,
+                feature_matching: g.feature_matching,
                 ..GanOptions::default()
             },
             mix: g.mix,

@@ -219,11 +219,11 @@ fn demo_config(tasks: Vec<TaskSpec>, seed: u64, full: bool) -> ChainConfig {
                 ..PredictorSection::default()
             },
             GanSection {
-                epochs: 2,
-                batch_size: 256,
+                epochs: 4,
+                batch_size: 128,
                 learning_rate: 2e-4,
                 critic_steps: 1,
-                max_scenes: 512,
+                max_scenes: 1024,
                 bank_scenes: 1024,
                 ..GanSection::default()
             },
