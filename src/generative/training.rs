@@ -276,15 +276,17 @@ pub fn train_gan(
             seen += 2 * (real.offsets.len() - 1);
             if g_step {
                 let (logits, features) = discriminator.scores_and_features(&fake, &layout);
-                let mut g_loss = bce(&logits, true);
-                if opts.feature_matching > 0.0 {
+                let adversarial = bce(&logits, true);
+                let g_loss = if opts.feature_matching > 0.0 {
                     let real_features = tch::no_grad(|| {
                         discriminator.scores_and_features(&real.windows, &layout).1
                     });
                     let gap = features.mean_dim(0, false, Kind::Float)
                         - real_features.mean_dim(0, false, Kind::Float);
-                    g_loss = g_loss + gap.square().sum(Kind::Float) * opts.feature_matching;
-                }
+                    adversarial + gap.square().sum(Kind::Float) * opts.feature_matching
+                } else {
+                    adversarial
+                };
                 let g_value = g_loss.double_value(&[]);
                 if !g_value.is_finite() {
                     bar.finish_and_clear();
