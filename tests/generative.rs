@@ -75,9 +75,11 @@ fn a_resumed_run_ends_with_the_same_generator() {
         weights(&a.join("generator.safetensors")),
         weights(&b.join("generator.safetensors"))
     );
-    // Feature matching enters the generator's updates, and resumes exactly too.
+    // Feature matching enters the generator's updates; with it and a weight average a
+    // run resumes exactly too.
     let matching = GanOptions {
         feature_matching: 0.5,
+        ema_decay: 0.9,
         ..small(2)
     };
     let (c, e) = (dir.path().join("c"), dir.path().join("e"));
@@ -95,6 +97,16 @@ fn a_resumed_run_ends_with_the_same_generator() {
     assert_eq!(
         weights(&c.join("generator.safetensors")),
         weights(&e.join("generator.safetensors"))
+    );
+    // With a weight average, the published generator is the average, not the trained
+    // weights of the checkpoint.
+    assert_ne!(
+        weights(&c.join("generator.safetensors")),
+        weights(&c.join("checkpoint").join("generator.safetensors"))
+    );
+    assert_eq!(
+        weights(&c.join("generator.safetensors")),
+        weights(&c.join("checkpoint").join("generator-average.safetensors"))
     );
     // Another task's run refuses to continue in the same directory.
     let other = task(dir.path(), "autobahn", "auto");
@@ -277,6 +289,19 @@ fn bad_gan_settings_are_refused_with_exit_2() {
                 "--feature-matching=-1",
             ],
             "feature-matching weight",
+        ),
+        (
+            vec![
+                "gan",
+                "train",
+                "--task",
+                &task_arg,
+                "--out",
+                &out,
+                "--ema-decay",
+                "1",
+            ],
+            "weight-average decay",
         ),
         (
             vec![

@@ -137,6 +137,8 @@ pub struct GanSection {
     pub output: GeneratorOutput,
     /// Weight of feature matching in the generator loss (0 = none, the reference).
     pub feature_matching: f64,
+    /// Decay of the generator's weight average (0 = none, the reference).
+    pub ema_decay: f64,
 }
 
 impl Default for GanSection {
@@ -153,6 +155,7 @@ impl Default for GanSection {
             conditions: ConditionSource::Current,
             output: g.generator.output,
             feature_matching: g.feature_matching,
+            ema_decay: g.ema_decay,
         }
     }
 }
@@ -263,9 +266,10 @@ impl ChainConfig {
                 && g.batch_size >= 2
                 && g.critic_steps >= 1
                 && g.learning_rate > 0.0
-                && g.feature_matching >= 0.0,
+                && g.feature_matching >= 0.0
+                && (0.0..1.0).contains(&g.ema_decay),
             "[gan] epochs and critic_steps must be ≥ 1, batch_size ≥ 2, learning_rate > 0, \
-             feature_matching ≥ 0"
+             feature_matching ≥ 0, ema_decay in [0, 1)"
         );
         let b = &self.baselines;
         ensure!(
@@ -311,6 +315,7 @@ impl ChainConfig {
                 bank_scenes: g.bank_scenes,
                 seed: self.seed,
                 feature_matching: g.feature_matching,
+                ema_decay: g.ema_decay,
                 ..GanOptions::default()
             },
             mix: g.mix,

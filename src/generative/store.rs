@@ -1,7 +1,7 @@
 //! Generator directories: `generator.safetensors` + `generator.json` (card) +
-//! `bank.safetensors` (condition bank) for use, and `checkpoint/` (generator,
-//! discriminator, both Adam states and the run state of the last epoch, replaced as one
-//! directory) for resuming.
+//! `bank.safetensors` (condition bank) for use, and `checkpoint/` (generator, its
+//! weight average when kept, discriminator, both Adam states and the run state of the
+//! last epoch, replaced as one directory) for resuming.
 
 use super::bank::ConditionBank;
 use super::generator::Generator;
@@ -20,6 +20,7 @@ const BANK_FILE: &str = "bank.safetensors";
 const CHECKPOINT_DIR: &str = "checkpoint";
 const STATE_FILE: &str = "state.json";
 const DISCRIMINATOR_FILE: &str = "discriminator.safetensors";
+const AVERAGE_FILE: &str = "generator-average.safetensors";
 const G_ADAM_FILE: &str = "generator-adam.safetensors";
 const D_ADAM_FILE: &str = "discriminator-adam.safetensors";
 
@@ -70,27 +71,37 @@ pub fn weight_bytes(vs: &VarStore) -> u64 {
         .sum()
 }
 
+/// What a GAN run checkpoints.
+pub struct Networks<'a> {
+    /// The trained generator.
+    pub generator: &'a VarStore,
+    /// The moving average of its weights, when kept (then the published generator).
+    pub average: Option<&'a VarStore>,
+    /// The discriminator.
+    pub discriminator: &'a VarStore,
+    /// The generator's optimiser.
+    pub generator_adam: &'a Adam,
+    /// The discriminator's optimiser.
+    pub discriminator_adam: &'a Adam,
+}
+
 /// Writes the checkpoint of the last epoch and the generator files.
-pub fn save(
-    out: &Path,
-    g_vs: &VarStore,
-    d_vs: &VarStore,
-    g_adam: &Adam,
-    d_adam: &Adam,
-    bank: &ConditionBank,
-    state: &RunState,
-) -> Result<()> {
+pub fn save(out: &Path, n: &Networks, bank: &ConditionBank, state: &RunState) -> Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let state_json = serde_json::to_vec_pretty(state)?;
     crate::atomic::write_dir(&out.join(CHECKPOINT_DIR), true, |tmp| {
-        g_vs.save(tmp.join(GENERATOR_FILE))?;
-        d_vs.save(tmp.join(DISCRIMINATOR_FILE))?;
-        g_adam.save(&tmp.join(G_ADAM_FILE))?;
-        d_adam.save(&tmp.join(D_ADAM_FILE))?;
+        n.generator.save(tmp.join(GENERATOR_FILE))?;
+        if let Some(average) = n.average {
+            average.save(tmp.join(AVERAGE_FILE))?;
+        }
+        n.discriminator.save(tmp.join(DISCRIMINATOR_FILE))?;
+        n.generator_adam.save(&tmp.join(G_ADAM_FILE))?;
+        n.discriminator_adam.save(&tmp.join(D_ADAM_FILE))?;
         std::fs::write(tmp.join(STATE_FILE), &state_json)?;
         Ok(())
     })?;
-    crate::atomic::write_via(&out.join(GENERATOR_FILE), |tmp| Ok(g_vs.save(tmp)?))?;
+    let published = n.average.unwrap_or(n.generator);
+    crate::atomic::write_via(&out.join(GENERATOR_FILE), |tmp| Ok(published.save(tmp)?))?;
     crate::atomic::write_via(&out.join(BANK_FILE), |tmp| bank.save(tmp))?;
     let card = GeneratorCard {
         created_by: format!("grtp {}", env!("CARGO_PKG_VERSION")),
@@ -101,7 +112,7 @@ pub fn save(
         epochs: state.log.len(),
         log: state.log.clone(),
         bank_scenes: bank.len(),
-        memory_bytes: weight_bytes(g_vs) + bank.bytes(),
+        memory_bytes: weight_bytes(published) + bank.bytes(),
     };
     crate::atomic::write_file(&out.join(CARD_FILE), &serde_json::to_vec_pretty(&card)?)
 }
@@ -139,17 +150,27 @@ pub fn resume_state(
     Ok(Some(state))
 }
 
-/// Loads the last checkpoint of `out` into the networks and optimisers.
+/// Loads the last checkpoint of `out` into the networks, optimisers and, when kept,
+/// the generator's weight average.
 pub fn load_last(
     out: &Path,
     g_vs: &mut VarStore,
     d_vs: &mut VarStore,
     g_adam: &mut Adam,
     d_adam: &mut Adam,
+    average: Option<&mut VarStore>,
 ) -> Result<()> {
     let dir = out.join(CHECKPOINT_DIR);
     g_vs.load(dir.join(GENERATOR_FILE))
         .with_context(|| format!("{}: cannot load the generator checkpoint", dir.display()))?;
+    if let Some(average) = average {
+        average.load(dir.join(AVERAGE_FILE)).with_context(|| {
+            format!(
+                "{}: cannot load the generator's weight average",
+                dir.display()
+            )
+        })?;
+    }
     d_vs.load(dir.join(DISCRIMINATOR_FILE)).with_context(|| {
         format!(
             "{}: cannot load the discriminator checkpoint",

@@ -66,6 +66,12 @@ pub struct GanOptions {
     /// scenes (0: the reference's adversarial loss alone).
     #[serde(default)]
     pub feature_matching: f64,
+    /// Decay of an exponential moving average of the generator's weights, updated
+    /// after every generator step (warmed up as `min(decay, (1 + t) / (10 + t))` after
+    /// t steps); the generator files then hold the average. 0: no average, the files
+    /// hold the trained weights (the reference).
+    #[serde(default)]
+    pub ema_decay: f64,
 }
 
 impl Default for GanOptions {
@@ -81,6 +87,7 @@ impl Default for GanOptions {
             bank_scenes: 2048,
             seed: 1,
             feature_matching: 0.0,
+            ema_decay: 0.0,
         }
     }
 }
@@ -127,10 +134,46 @@ pub struct GanEpoch {
     /// Standard deviation of generated windows over the epoch's last batch
     /// (normalised units; near 0 means collapse).
     pub fake_spread: f64,
+    /// Generator steps in the epoch.
+    #[serde(default)]
+    pub generator_steps: usize,
     /// Seconds.
     pub seconds: f64,
     /// Scenes per second (real + generated, discriminator view).
     pub scenes_per_s: f64,
+}
+
+/// An exponential moving average of the generator's weights, in a `VarStore` of the
+/// same layout (so it saves and loads as a generator).
+struct WeightAverage {
+    vs: VarStore,
+    decay: f64,
+}
+
+impl WeightAverage {
+    /// Starts at the current weights of `g_vs`.
+    fn new(g_vs: &VarStore, opts: &GanOptions) -> WeightAverage {
+        let mut vs = VarStore::new(g_vs.device());
+        let _ = Generator::new(&(vs.root() / "generator"), opts.generator);
+        vs.copy(g_vs).expect("same generator layout");
+        WeightAverage {
+            vs,
+            decay: opts.ema_decay,
+        }
+    }
+
+    /// Moves the average toward `g_vs` after generator step `t` (0-based).
+    fn update(&mut self, g_vs: &VarStore, t: usize) {
+        let decay = self.decay.min((1.0 + t as f64) / (10.0 + t as f64));
+        let raw = g_vs.variables();
+        tch::no_grad(|| {
+            for (name, mut avg) in self.vs.variables() {
+                let w = &raw[&name];
+                let _ = avg.g_mul_scalar_(decay);
+                let _ = avg.g_add_(&(w * (1.0 - decay)));
+            }
+        });
+    }
 }
 
 /// Mean binary cross-entropy of `logits` against all-real or all-fake labels.
@@ -174,6 +217,11 @@ pub fn train_gan(
         "GAN epochs, critic steps must be ≥ 1 and the batch ≥ 2 scenes"
     );
     ensure!(
+        (0.0..1.0).contains(&opts.ema_decay),
+        "the generator weight-average decay must be in [0, 1), not {}",
+        opts.ema_decay
+    );
+    ensure!(
         opts.feature_matching.is_finite() && opts.feature_matching >= 0.0,
         "the feature-matching weight must be a finite number ≥ 0, not {}",
         opts.feature_matching
@@ -207,8 +255,16 @@ pub fn train_gan(
         ),
     };
     let mut log: Vec<GanEpoch> = Vec::new();
+    let mut average = (opts.ema_decay > 0.0).then(|| WeightAverage::new(&g_vs, opts));
     if let Some(state) = genstore::resume_state(out, opts, covers, evolution)? {
-        genstore::load_last(out, &mut g_vs, &mut d_vs, &mut g_adam, &mut d_adam)?;
+        genstore::load_last(
+            out,
+            &mut g_vs,
+            &mut d_vs,
+            &mut g_adam,
+            &mut d_adam,
+            average.as_mut().map(|a| &mut a.vs),
+        )?;
         log = state.log;
         if !quiet {
             eprintln!("resuming {} after epoch {}", out.display(), log.len());
@@ -300,6 +356,10 @@ pub fn train_gan(
                 d_adam.zero_grad();
                 g_loss.backward();
                 g_adam.step();
+                if let Some(a) = average.as_mut() {
+                    let done: usize = log.iter().map(|e| e.generator_steps).sum();
+                    a.update(&g_vs, done + g_count);
+                }
                 g_sum += g_value;
                 g_count += 1;
                 spread = fake.detach().std(true).double_value(&[]);
@@ -320,6 +380,7 @@ pub fn train_gan(
             p_real: pr_sum / d_count as f64,
             p_fake: pf_sum / d_count as f64,
             fake_spread: spread,
+            generator_steps: g_count,
             seconds,
             scenes_per_s: seen as f64 / seconds,
         };
@@ -354,7 +415,14 @@ pub fn train_gan(
             scene_params: task.manifest.scene_params.clone(),
             log: log.clone(),
         };
-        genstore::save(out, &g_vs, &d_vs, &g_adam, &d_adam, &bank, &state)?;
+        let networks = genstore::Networks {
+            generator: &g_vs,
+            average: average.as_ref().map(|a| &a.vs),
+            discriminator: &d_vs,
+            generator_adam: &g_adam,
+            discriminator_adam: &d_adam,
+        };
+        genstore::save(out, &networks, &bank, &state)?;
     }
     genstore::read_card(out)
 }

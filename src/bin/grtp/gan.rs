@@ -94,6 +94,10 @@ pub struct GanTrainArgs {
     /// the reference).
     #[arg(long, default_value_t = 0.0)]
     feature_matching: f64,
+    /// Decay of the moving average of the generator's weights that the generator
+    /// files hold (0: no average, the trained weights, as the reference).
+    #[arg(long, default_value_t = 0.0)]
+    ema_decay: f64,
     /// Seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -189,6 +193,7 @@ fn options(a: &GanTrainArgs) -> GanOptions {
         bank_scenes: a.bank_scenes,
         seed: a.seed,
         feature_matching: a.feature_matching,
+        ema_decay: a.ema_decay,
     }
 }
 
