@@ -68,8 +68,8 @@ pub struct GanOptions {
     pub feature_matching: f64,
     /// Decay of an exponential moving average of the generator's weights, updated
     /// after every generator step (warmed up as `min(decay, (1 + t) / (10 + t))` after
-    /// t steps); the generator files then hold the average. 0: no average, the files
-    /// hold the trained weights (the reference).
+    /// t steps); the generator files then hold the average (default 0.995). 0: no
+    /// average, the files hold the trained weights (the reference).
     #[serde(default)]
     pub ema_decay: f64,
 }
@@ -87,7 +87,7 @@ impl Default for GanOptions {
             bank_scenes: 2048,
             seed: 1,
             feature_matching: 0.0,
-            ema_decay: 0.0,
+            ema_decay: 0.995,
         }
     }
 }

@@ -96,7 +96,7 @@ pub struct GanTrainArgs {
     feature_matching: f64,
     /// Decay of the moving average of the generator's weights that the generator
     /// files hold (0: no average, the trained weights, as the reference).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.995)]
     ema_decay: f64,
     /// Seed.
     #[arg(long, default_value_t = 1)]
