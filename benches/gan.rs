@@ -8,23 +8,17 @@
 //! Run: `scripts/with-torch.sh cargo bench --bench gan` (`GRTP_BENCH_THREADS` sets the
 //! threads, default 2; `GRTP_BENCH_BATCH` the scenes per batch, default 128).
 
+mod common;
+
+use common::{env_or, us_dense_task};
 use grtp::generative::discriminator::{Discriminator, DiscriminatorConfig};
 use grtp::generative::generator::{Generator, GeneratorConfig, GeneratorOutput};
 use grtp::generative::scenes::GanScenes;
 use grtp::generative::training::bce;
-use grtp::ingest::{ingest, Format, ReaderOptions};
 use grtp::predictor::Adam;
-use grtp::scenes::{SceneParams, Split};
-use grtp::store::Task;
+use grtp::scenes::Split;
 use std::time::Instant;
 use tch::{nn::VarStore, Device, Kind};
-
-fn env_or(name: &str, default: usize) -> usize {
-    std::env::var(name)
-        .ok()
-        .and_then(|t| t.parse().ok())
-        .unwrap_or(default)
-}
 
 /// Median milliseconds of `f` over 12 timed calls (after 2 warm-up calls).
 fn median_ms(mut f: impl FnMut()) -> f64 {
@@ -46,14 +40,7 @@ fn main() -> anyhow::Result<()> {
     let batch = env_or("GRTP_BENCH_BATCH", 128) as i64;
     tch::set_num_threads(threads as i32);
     let dir = tempfile::tempdir()?;
-    let sim = grtp::sim::simulate("us-dense", 3.0, 1, dir.path(), false)?;
-    let reader = ReaderOptions {
-        format: Format::Ngsim,
-        location: None,
-        csv: None,
-    };
-    let (manifest, scenes) = ingest(&sim.files, &reader, &SceneParams::default(), "bench", true)?;
-    let task = Task { manifest, scenes };
+    let task = us_dense_task(3.0, dir.path())?;
     let gan = GanScenes::from_task(&task, Split::Train)?;
     let ids: Vec<i64> = (0..batch).map(|i| i % gan.len() as i64).collect();
     let b = gan.batch(&ids, Device::Cpu);

@@ -8,12 +8,13 @@
 //! Run: `scripts/with-torch.sh cargo bench --bench predictor` (`GRTP_BENCH_THREADS`
 //! sets the threads, default 2; `GRTP_BENCH_ROUNDS` the rounds, default 3).
 
-use grtp::ingest::{ingest, Format, ReaderOptions};
+mod common;
+
+use common::{env_or, us_dense_task};
 use grtp::predictor::data::{Batch, Samples};
 use grtp::predictor::model::{ModelConfig, TaskModel};
 use grtp::predictor::Adam;
-use grtp::scenes::{SceneParams, Split};
-use grtp::store::Task;
+use grtp::scenes::Split;
 use rand::{Rng, SeedableRng};
 use std::process::Command;
 use std::time::Instant;
@@ -21,13 +22,6 @@ use tch::{nn::VarStore, Device, Kind};
 
 const BATCH: usize = 128;
 const CHUNK: usize = 4096;
-
-fn env_or(name: &str, default: usize) -> usize {
-    std::env::var(name)
-        .ok()
-        .and_then(|t| t.parse().ok())
-        .unwrap_or(default)
-}
 
 fn median(mut v: Vec<f64>) -> f64 {
     grtp::numeric::quantile(&mut v, 0.5).unwrap_or(f64::NAN)
@@ -89,14 +83,7 @@ fn main() -> anyhow::Result<()> {
     );
     tch::set_num_threads(threads as i32);
     let dir = tempfile::tempdir()?;
-    let sim = grtp::sim::simulate("us-dense", 3.0, 1, dir.path(), false)?;
-    let reader = ReaderOptions {
-        format: Format::Ngsim,
-        location: None,
-        csv: None,
-    };
-    let (manifest, scenes) = ingest(&sim.files, &reader, &SceneParams::default(), "bench", true)?;
-    let task = Task { manifest, scenes };
+    let task = us_dense_task(3.0, dir.path())?;
     let train = Samples::from_tasks(&[&task], Split::Train)?;
     let per_scene = train.nbr_offsets.last().copied().unwrap_or(0) as f64 / train.len() as f64;
     println!("task: {} training scenes, {per_scene:.2} neighbours per scene, {threads} threads, {rounds} rounds", train.len());

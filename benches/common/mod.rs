@@ -1,0 +1,26 @@
+//! Helpers shared by the benchmarks.
+
+use grtp::ingest::{ingest, Format, ReaderOptions};
+use grtp::scenes::SceneParams;
+use grtp::store::Task;
+
+/// The integer in environment variable `name`, or `default`.
+pub fn env_or(name: &str, default: usize) -> usize {
+    std::env::var(name)
+        .ok()
+        .and_then(|t| t.parse().ok())
+        .unwrap_or(default)
+}
+
+/// A task of `minutes` of simulated us-dense traffic, ingested through the NGSIM
+/// reader (the simulated files live in `dir`).
+pub fn us_dense_task(minutes: f64, dir: &std::path::Path) -> anyhow::Result<Task> {
+    let sim = grtp::sim::simulate("us-dense", minutes, 1, dir, false)?;
+    let reader = ReaderOptions {
+        format: Format::Ngsim,
+        location: None,
+        csv: None,
+    };
+    let (manifest, scenes) = ingest(&sim.files, &reader, &SceneParams::default(), "bench", true)?;
+    Ok(Task { manifest, scenes })
+}
