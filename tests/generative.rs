@@ -245,28 +245,15 @@ fn bad_gan_settings_are_refused_with_exit_2() {
     store::write_task(&task_dir, &mut m, &s, false).unwrap();
     let task_arg = task_dir.display().to_string();
     let out = d.join("gen").display().to_string();
+    let train = |extra: &[&'static str]| {
+        let mut args = vec!["gan", "train", "--task", &task_arg, "--out", &out];
+        args.extend_from_slice(extra);
+        args
+    };
     for (args, message) in [
+        (train(&["--evolution", "ltm"]), "need --merge-with"),
         (
-            vec![
-                "gan",
-                "train",
-                "--task",
-                &task_arg,
-                "--out",
-                &out,
-                "--evolution",
-                "ltm",
-            ],
-            "need --merge-with",
-        ),
-        (
-            vec![
-                "gan",
-                "train",
-                "--task",
-                &task_arg,
-                "--out",
-                &out,
+            train(&[
                 "--lr",
                 "inf",
                 "--max-scenes",
@@ -275,34 +262,11 @@ fn bad_gan_settings_are_refused_with_exit_2() {
                 "32",
                 "--epochs",
                 "2",
-            ],
+            ]),
             "diverged",
         ),
-        (
-            vec![
-                "gan",
-                "train",
-                "--task",
-                &task_arg,
-                "--out",
-                &out,
-                "--feature-matching=-1",
-            ],
-            "feature-matching weight",
-        ),
-        (
-            vec![
-                "gan",
-                "train",
-                "--task",
-                &task_arg,
-                "--out",
-                &out,
-                "--ema-decay",
-                "1",
-            ],
-            "weight-average decay",
-        ),
+        (train(&["--feature-matching=-1"]), "feature-matching weight"),
+        (train(&["--ema-decay", "1"]), "weight-average decay"),
         (
             vec![
                 "gan",
