@@ -104,12 +104,7 @@ impl Discriminator {
         let (hl, fl) = (self.config.history, self.config.future);
         let b = layout.targets.size()[0];
         // Re-centre on the target's current point and re-scale by the history extent.
-        let origin = windows
-            .index_select(0, &layout.targets)
-            .select(1, hl - 1)
-            .index_select(0, &layout.owner)
-            .unsqueeze(1);
-        let rel = windows - origin;
+        let rel = windows - layout.target_point(windows, hl - 1);
         let extent = rel.narrow(1, 0, hl).abs().amax([1i64].as_slice(), false); // [R, 2]
         let scale = per_scene_max(&extent, &layout.scene_rows, 0.0).clamp_min(MIN_EXTENT);
         let norm = rel / scale.index_select(0, &layout.owner).unsqueeze(1);

@@ -25,12 +25,7 @@ pub enum SampleConditions<'a> {
 /// along which a scene barely moves is not blown up: its span is taken as at least
 /// [`MIN_EXTENT_M`] / extent normalised units.
 pub fn in_metres(windows: &Tensor, layout: &GanBatchLayout, extent: &Tensor) -> Tensor {
-    let origin = windows
-        .index_select(0, &layout.targets)
-        .select(1, 0)
-        .index_select(0, &layout.owner)
-        .unsqueeze(1);
-    let rel = windows - origin;
+    let rel = windows - layout.target_point(windows, 0);
     let reach = per_scene_max(
         &rel.abs().amax([1i64].as_slice(), false),
         &layout.scene_rows,

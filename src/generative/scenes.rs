@@ -113,6 +113,16 @@ impl GanBatchLayout {
                 .to_device(device),
         }
     }
+
+    /// Point `j` of each row's scene target, `[R, 1, 2]`, from windows `[R, window, 2]`
+    /// (the origin to re-centre every row of a scene on).
+    pub fn target_point(&self, windows: &Tensor, j: i64) -> Tensor {
+        windows
+            .index_select(0, &self.targets)
+            .select(1, j)
+            .index_select(0, &self.owner)
+            .unsqueeze(1)
+    }
 }
 
 /// A batch of scenes on a device.
