@@ -260,17 +260,11 @@ impl ChainConfig {
             p.epochs >= 1 && p.batch_size >= 1 && p.learning_rate > 0.0,
             "[predictor] epochs, batch_size and learning_rate must be positive"
         );
-        let g = &self.gan;
         ensure!(
-            g.epochs >= 1
-                && g.batch_size >= 2
-                && g.critic_steps >= 1
-                && g.learning_rate > 0.0
-                && g.feature_matching >= 0.0
-                && (0.0..1.0).contains(&g.ema_decay),
-            "[gan] epochs and critic_steps must be ≥ 1, batch_size ≥ 2, learning_rate > 0, \
-             feature_matching ≥ 0, ema_decay in [0, 1)"
+            self.gan.learning_rate > 0.0,
+            "[gan] learning_rate must be > 0"
         );
+        self.grtp().gan.check().context("[gan]")?;
         let b = &self.baselines;
         ensure!(
             b.ewc_lambda >= 0.0

@@ -92,6 +92,28 @@ impl Default for GanOptions {
     }
 }
 
+impl GanOptions {
+    /// Refuses settings no run can use (the learning rate is left to the divergence
+    /// guard).
+    pub fn check(&self) -> Result<()> {
+        ensure!(
+            self.epochs >= 1 && self.batch_size >= 2 && self.critic_steps >= 1,
+            "GAN epochs, critic steps must be ≥ 1 and the batch ≥ 2 scenes"
+        );
+        ensure!(
+            (0.0..1.0).contains(&self.ema_decay),
+            "the generator weight-average decay must be in [0, 1), not {}",
+            self.ema_decay
+        );
+        ensure!(
+            self.feature_matching.is_finite() && self.feature_matching >= 0.0,
+            "the feature-matching weight must be a finite number ≥ 0, not {}",
+            self.feature_matching
+        );
+        Ok(())
+    }
+}
+
 /// The memory a merge replays from.
 pub struct Replay<'a> {
     /// The long-term generator of the tasks before this one.
@@ -212,20 +234,7 @@ pub fn train_gan(
     device: Device,
     quiet: bool,
 ) -> Result<GeneratorCard> {
-    ensure!(
-        opts.epochs >= 1 && opts.batch_size >= 2 && opts.critic_steps >= 1,
-        "GAN epochs, critic steps must be ≥ 1 and the batch ≥ 2 scenes"
-    );
-    ensure!(
-        (0.0..1.0).contains(&opts.ema_decay),
-        "the generator weight-average decay must be in [0, 1), not {}",
-        opts.ema_decay
-    );
-    ensure!(
-        opts.feature_matching.is_finite() && opts.feature_matching >= 0.0,
-        "the feature-matching weight must be a finite number ≥ 0, not {}",
-        opts.feature_matching
-    );
+    opts.check()?;
     ensure!(
         opts.generator.window == task.manifest.scene_params.window() as i64,
         "task {} has {}-point windows, the generator {}",
