@@ -304,6 +304,7 @@ pub fn train_gan(
         order.truncate(used);
         let (mut d_sum, mut g_sum, mut pr_sum, mut pf_sum) = (0.0, 0.0, 0.0, 0.0);
         let (mut d_count, mut g_count, mut seen) = (0usize, 0usize, 0usize);
+        let steps_before: usize = log.iter().map(|e| e.generator_steps).sum();
         let mut spread = f64::NAN;
         for (i, ids) in order.chunks(opts.batch_size).enumerate() {
             if ids.len() < 2 {
@@ -366,8 +367,7 @@ pub fn train_gan(
                 g_loss.backward();
                 g_adam.step();
                 if let Some(a) = average.as_mut() {
-                    let done: usize = log.iter().map(|e| e.generator_steps).sum();
-                    a.update(&g_vs, done + g_count);
+                    a.update(&g_vs, steps_before + g_count);
                 }
                 g_sum += g_value;
                 g_count += 1;
