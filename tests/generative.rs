@@ -292,3 +292,47 @@ fn bad_gan_settings_are_refused_with_exit_2() {
         assert!(!err.contains("panicked"), "{err}");
     }
 }
+
+/// The anchored generator places every vehicle's current point within
+/// `ANCHOR_RESIDUAL` of its grid cell's centre: real scenes of both road kinds (lanes
+/// known and lane changes) must sit there too.
+#[test]
+fn real_scenes_sit_on_their_grid_anchors() {
+    use grtp::generative::generator::ANCHOR_RESIDUAL;
+    use grtp::generative::scenes::GanScenes;
+    use grtp::scenes::Split;
+    let dir = tempfile::tempdir().unwrap();
+    for preset in ["us-dense", "autobahn"] {
+        let t = task(dir.path(), preset, preset);
+        let p = &t.manifest.scene_params;
+        let s = GanScenes::from_task(&t, Split::Train).unwrap();
+        let current = s.windows.select(1, p.history as i64 - 1);
+        let w = Vec::<f32>::try_from(current.flatten(0, -1)).unwrap();
+        let c = Vec::<f32>::try_from(s.conditions.flatten(0, -1)).unwrap();
+        let extent = Vec::<f32>::try_from(s.scale.flatten(0, -1)).unwrap();
+        let unit = [p.lane_width_m, p.reach_m()];
+        let mut largest = [0f64; 2];
+        let mut neighbours = 0;
+        for k in 0..s.len() {
+            let (target, end) = (s.offsets[k] as usize, s.offsets[k + 1] as usize);
+            for r in target + 1..end {
+                for a in 0..2 {
+                    let metres = (w[2 * r + a] - w[2 * target + a]) * extent[2 * k + a];
+                    let off = (metres as f64 / unit[a] - c[2 * r + a] as f64).abs();
+                    largest[a] = largest[a].max(off);
+                }
+                neighbours += 1;
+            }
+        }
+        assert!(neighbours > 100, "{preset}: only {neighbours} neighbours");
+        for a in 0..2 {
+            assert!(
+                largest[a] <= ANCHOR_RESIDUAL[a],
+                "{preset}, axis {a}: a neighbour {} grid units off its cell",
+                largest[a]
+            );
+        }
+        // Half a cell: the rounding to cells.
+        assert!(largest[1] <= 0.5 * p.cell_m / p.reach_m() + 1e-4);
+    }
+}

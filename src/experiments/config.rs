@@ -133,12 +133,15 @@ pub struct GanSection {
     pub mix: ReplayMix,
     /// Conditions of replayed scenes in merges: current or bank.
     pub conditions: ConditionSource,
-    /// Generator output: displacements or positions (the reference).
+    /// Generator output: displacements, anchored or positions (the reference).
     pub output: GeneratorOutput,
     /// Weight of feature matching in the generator loss (0 = none, the reference).
     pub feature_matching: f64,
     /// Decay of the generator's weight average (0 = none, the reference).
     pub ema_decay: f64,
+    /// Fraction of the epochs after which the learning rate decays linearly (1 =
+    /// constant, the reference).
+    pub lr_decay_start: f64,
 }
 
 impl Default for GanSection {
@@ -156,6 +159,7 @@ impl Default for GanSection {
             output: g.generator.output,
             feature_matching: g.feature_matching,
             ema_decay: g.ema_decay,
+            lr_decay_start: g.lr_decay_start,
         }
     }
 }
@@ -310,6 +314,7 @@ impl ChainConfig {
                 seed: self.seed,
                 feature_matching: g.feature_matching,
                 ema_decay: g.ema_decay,
+                lr_decay_start: g.lr_decay_start,
                 ..GanOptions::default()
             },
             mix: g.mix,

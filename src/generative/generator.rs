@@ -1,8 +1,9 @@
 //! The R2GAN generator: GP sample paths → MLP → bidirectional layer-normalised GRU
 //! whose initial states come from each vehicle's position condition → per-vehicle
 //! code → mean pairwise interaction with the scene's other vehicles → tanh output of a
-//! normalised 41 × 2 window for every vehicle, either as positions (the reference) or
-//! as a start point and per-step displacements summed along the window.
+//! 41 × 2 window for every vehicle: positions (the reference), a start point and
+//! per-step displacements summed along the window, or displacements around each
+//! vehicle's grid cell at the current step (anchored, in grid units).
 
 use super::gp::GaussianProcess;
 use super::scenes::GanBatchLayout;
@@ -27,6 +28,10 @@ pub struct GeneratorConfig {
     /// `positions`).
     #[serde(default = "GeneratorOutput::reference")]
     pub output: GeneratorOutput,
+    /// History points (16); `anchored` places every vehicle in its grid cell at the
+    /// last one, the current step.
+    #[serde(default = "GeneratorConfig::reference_history")]
+    pub history: i64,
 }
 
 /// How the generator's tanh output becomes a window.
@@ -40,6 +45,12 @@ pub enum GeneratorOutput {
     /// [`MAX_STEP`] normalised units, summed: windows are continuous by construction
     /// and constant speed is a constant output.
     Displacements,
+    /// Grid units (lateral in lane widths, longitudinal in the grid's half reach):
+    /// per-step displacements of at most [`ANCHORED_MAX_STEP`], placed so that each
+    /// vehicle's current point lies within [`ANCHOR_RESIDUAL`] of the centre of the
+    /// grid cell its condition names. Gaps and lanes then come from the conditions
+    /// instead of being learned, and the scene's scale from the grid.
+    Anchored,
 }
 
 impl GeneratorOutput {
@@ -52,6 +63,16 @@ impl GeneratorOutput {
 /// units; 40 steps can cross the whole [−1, 1] scene).
 pub const MAX_STEP: f64 = 0.05;
 
+/// Largest per-step (lateral, longitudinal) displacement of
+/// [`GeneratorOutput::Anchored`] in grid units: at 5 Hz and the default grid (3.7 m
+/// lanes, 27.4 m half reach) 4.6 m/s sideways and 55 m/s forward.
+pub const ANCHORED_MAX_STEP: [f64; 2] = [0.25, 0.4];
+
+/// Largest (lateral, longitudinal) distance, in grid units, of an anchored vehicle's
+/// current point from its cell centre: a lane (a neighbour changing lanes is up to
+/// one lane off its lane's centre) and 0.1 half reach (half a cell is 1/12).
+pub const ANCHOR_RESIDUAL: [f64; 2] = [1.0, 0.1];
+
 impl Default for GeneratorConfig {
     fn default() -> Self {
         GeneratorConfig {
@@ -61,7 +82,14 @@ impl Default for GeneratorConfig {
             hidden: 128,
             code: 16,
             output: GeneratorOutput::Displacements,
+            history: 16,
         }
+    }
+}
+
+impl GeneratorConfig {
+    fn reference_history() -> i64 {
+        16
     }
 }
 
@@ -220,10 +248,11 @@ impl Generator {
         self.config
     }
 
-    /// Normalised windows `[R, window, 2]` for the rows' position conditions `[R, 2]`,
-    /// grouped into scenes by `layout` (in [−1, 1] for `positions`; a start in
-    /// [−1, 1] plus at most 40 · [`MAX_STEP`] for `displacements`). Noise comes from
-    /// libtorch's generator.
+    /// Windows `[R, window, 2]` for the rows' position conditions `[R, 2]` (lane
+    /// offset, (cell − mid) / mid), grouped into scenes by `layout`: normalised, in
+    /// [−1, 1] for `positions` and a start in [−1, 1] plus at most 40 · [`MAX_STEP`]
+    /// for `displacements`; in grid units for `anchored`. Noise comes from libtorch's
+    /// generator.
     pub fn forward(&self, conditions: &Tensor, layout: &GanBatchLayout) -> Tensor {
         let rows = conditions.size()[0];
         let device = conditions.device();
@@ -266,6 +295,25 @@ impl Generator {
                 let path = (out.narrow(0, 1, t - 1) * MAX_STEP).cumsum(0, Kind::Float);
                 Tensor::cat(&[start.shallow_clone(), start + path], 0)
             }
+            GeneratorOutput::Anchored => {
+                let t = out.size()[0];
+                let bound = |b: [f64; 2]| {
+                    Tensor::from_slice(&b)
+                        .to_kind(Kind::Float)
+                        .to_device(device)
+                };
+                let steps = out.narrow(0, 1, t - 1) * bound(ANCHORED_MAX_STEP);
+                let path = Tensor::cat(
+                    &[
+                        out.narrow(0, 0, 1).zeros_like(),
+                        steps.cumsum(0, Kind::Float),
+                    ],
+                    0,
+                );
+                let current = path.narrow(0, self.config.history - 1, 1);
+                let anchor = conditions.unsqueeze(0) + out.narrow(0, 0, 1) * bound(ANCHOR_RESIDUAL);
+                path - current + anchor
+            }
         };
         windows.permute([1, 0, 2]).to_kind(Kind::Float)
     }
@@ -278,7 +326,11 @@ mod tests {
 
     #[test]
     fn shapes_range_and_scene_independence() {
-        for output in [GeneratorOutput::Positions, GeneratorOutput::Displacements] {
+        for output in [
+            GeneratorOutput::Positions,
+            GeneratorOutput::Displacements,
+            GeneratorOutput::Anchored,
+        ] {
             check_output(output);
         }
     }
@@ -308,6 +360,24 @@ mod tests {
             GeneratorOutput::Displacements => {
                 assert!(largest <= 1.0 + 40.0 * MAX_STEP + 1e-6);
                 assert!(step <= MAX_STEP + 1e-6, "a step of {step}");
+            }
+            GeneratorOutput::Anchored => {
+                let per_axis =
+                    |t: Tensor| Vec::<f64>::try_from(t.amax([0i64, 1].as_slice(), false)).unwrap();
+                let steps = per_axis((out.narrow(1, 1, 40) - out.narrow(1, 0, 40)).abs());
+                let off = per_axis((out.select(1, 15) - &cond).abs().unsqueeze(1));
+                for a in 0..2 {
+                    assert!(
+                        steps[a] <= ANCHORED_MAX_STEP[a] + 1e-6,
+                        "axis {a}: a step of {}",
+                        steps[a]
+                    );
+                    assert!(
+                        off[a] <= ANCHOR_RESIDUAL[a] + 1e-6,
+                        "axis {a}: {} off the anchor",
+                        off[a]
+                    );
+                }
             }
         }
         // A row's output depends on its own scene only: with the same noise, changing

@@ -2,9 +2,10 @@
 //! generated scenes.
 
 use super::discriminator::per_scene_max;
+use super::generator::GeneratorOutput;
 use super::scenes::{GanBatchLayout, GanScenes, MIN_EXTENT_M};
 use super::store::LoadedGenerator;
-use crate::scenes::{SceneSet, Split};
+use crate::scenes::{SceneParams, SceneSet, Split};
 use crate::store::{self, Counts, Manifest, Summary, Task};
 use anyhow::{ensure, Result};
 use rand::{Rng, SeedableRng};
@@ -35,9 +36,19 @@ pub fn in_metres(windows: &Tensor, layout: &GanBatchLayout, extent: &Tensor) -> 
     rel * metres_per_unit.index_select(0, &layout.owner).unsqueeze(1)
 }
 
+/// Anchored windows `[R, window, 2]` (grid units) in metres, re-centred on each
+/// scene's target's first point: lateral × lane width, longitudinal × half reach.
+pub fn grid_in_metres(windows: &Tensor, layout: &GanBatchLayout, p: &SceneParams) -> Tensor {
+    let metres_per_unit = Tensor::from_slice(&[p.lane_width_m as f32, p.reach_m() as f32])
+        .to_device(windows.device());
+    (windows - layout.target_point(windows, 0)) * metres_per_unit
+}
+
 /// Draws `n` generated scenes (configurations chosen at random, seeded) and returns
-/// them as a task named `name`: positions in metres (each scene spanning the extent
-/// of the configuration it was drawn for, see [`in_metres`]), split 7:1:2 at random.
+/// them as a task named `name`: positions in metres (for normalised outputs each
+/// scene spans the extent of the configuration it was drawn for, see [`in_metres`];
+/// anchored outputs are in grid units, see [`grid_in_metres`]), split 7:1:2 at
+/// random.
 pub fn sample_task(
     gen: &LoadedGenerator,
     conditions: SampleConditions,
@@ -79,7 +90,11 @@ pub fn sample_task(
         };
         let layout = GanBatchLayout::new(&offsets, device);
         let windows = tch::no_grad(|| gen.generator.forward(&cond.to_device(device), &layout));
-        let metres = in_metres(&windows, &layout, &scale.to_device(device)).to_device(Device::Cpu);
+        let metres = match gen.generator.config().output {
+            GeneratorOutput::Anchored => grid_in_metres(&windows, &layout, &p),
+            _ => in_metres(&windows, &layout, &scale.to_device(device)),
+        }
+        .to_device(Device::Cpu);
         let xy = Vec::<f32>::try_from(metres.flatten(0, -1))?;
         let c = Vec::<f32>::try_from(cond.flatten(0, -1))?;
         for s in 0..count {

@@ -72,6 +72,10 @@ pub struct GanOptions {
     /// average, the files hold the trained weights (the reference).
     #[serde(default)]
     pub ema_decay: f64,
+    /// Fraction of the epochs after which both learning rates fall linearly, epoch by
+    /// epoch, toward 0 at the end of the last (1: constant, the reference).
+    #[serde(default = "GanOptions::constant_learning_rate")]
+    pub lr_decay_start: f64,
 }
 
 impl Default for GanOptions {
@@ -88,11 +92,28 @@ impl Default for GanOptions {
             seed: 1,
             feature_matching: 0.0,
             ema_decay: 0.995,
+            lr_decay_start: 1.0,
         }
     }
 }
 
 impl GanOptions {
+    fn constant_learning_rate() -> f64 {
+        1.0
+    }
+
+    /// The learning rate of 1-based `epoch`: `learning_rate` until the fraction
+    /// `lr_decay_start` of the epochs has passed, then falling linearly so that it
+    /// would reach 0 at the end of the last epoch.
+    pub fn learning_rate_at(&self, epoch: usize) -> f64 {
+        let done = (epoch - 1) as f64 / self.epochs as f64;
+        if done < self.lr_decay_start {
+            self.learning_rate
+        } else {
+            self.learning_rate * (1.0 - done) / (1.0 - self.lr_decay_start)
+        }
+    }
+
     /// Refuses settings no run can use (the learning rate is left to the divergence
     /// guard).
     pub fn check(&self) -> Result<()> {
@@ -109,6 +130,11 @@ impl GanOptions {
             self.feature_matching.is_finite() && self.feature_matching >= 0.0,
             "the feature-matching weight must be a finite number ≥ 0, not {}",
             self.feature_matching
+        );
+        ensure!(
+            (0.0..=1.0).contains(&self.lr_decay_start),
+            "the learning-rate decay start must be a fraction of the epochs in [0, 1], not {}",
+            self.lr_decay_start
         );
         Ok(())
     }
@@ -235,12 +261,17 @@ pub fn train_gan(
     quiet: bool,
 ) -> Result<GeneratorCard> {
     opts.check()?;
+    let p = &task.manifest.scene_params;
     ensure!(
-        opts.generator.window == task.manifest.scene_params.window() as i64,
-        "task {} has {}-point windows, the generator {}",
+        opts.generator.window == p.window() as i64
+            && opts.generator.history == p.history as i64
+            && opts.discriminator.history == p.history as i64,
+        "task {} has windows of {} history + {} future points, the GAN {} + {}",
         task.manifest.name,
-        task.manifest.scene_params.window(),
-        opts.generator.window
+        p.history,
+        p.future,
+        opts.generator.history,
+        opts.generator.window - opts.generator.history
     );
     let scenes = GanScenes::from_task(task, Split::Train)?;
     let evolution = match replay {
@@ -298,6 +329,9 @@ pub fn train_gan(
         // Batch order, noise and replay choices depend only on (seed, epoch).
         let epoch_seed = opts.seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
         let mut rng = ChaCha8Rng::seed_from_u64(epoch_seed);
+        let lr = opts.learning_rate_at(epoch);
+        g_adam.set_learning_rate(lr);
+        d_adam.set_learning_rate(lr);
         tch::manual_seed(epoch_seed as i64);
         let mut order: Vec<i64> = (0..n as i64).collect();
         order.shuffle(&mut rng);
@@ -495,5 +529,35 @@ fn real_side(
         windows: Tensor::cat(&[old_windows, new_windows], 0),
         conditions: Tensor::cat(&[old_cond, new_cond], 0),
         offsets: concat_offsets(&old_offsets, &new_offsets),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn learning_rate_is_constant_then_falls_linearly() {
+        let opts = GanOptions {
+            epochs: 10,
+            learning_rate: 1e-3,
+            lr_decay_start: 0.6,
+            ..GanOptions::default()
+        };
+        let lr: Vec<f64> = (1..=10).map(|e| opts.learning_rate_at(e)).collect();
+        assert!(lr[..6].iter().all(|&r| r == 1e-3), "{lr:?}");
+        // Epochs 7–10 start 60 %, 70 %, 80 %, 90 % into the run: 4/4, 3/4, 2/4, 1/4.
+        for (k, want) in [1.0, 0.75, 0.5, 0.25].into_iter().enumerate() {
+            assert!((lr[6 + k] - 1e-3 * want).abs() < 1e-12, "{lr:?}");
+        }
+        let constant = GanOptions::default();
+        assert!((1..=30).all(|e| constant.learning_rate_at(e) == constant.learning_rate));
+        for bad in [-0.1, 1.5, f64::NAN] {
+            let o = GanOptions {
+                lr_decay_start: bad,
+                ..GanOptions::default()
+            };
+            assert!(o.check().is_err(), "{bad} accepted");
+        }
     }
 }

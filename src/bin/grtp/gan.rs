@@ -87,7 +87,8 @@ pub struct GanTrainArgs {
     #[arg(long, value_enum, default_value = "max")]
     pooling: Pooling,
     /// What the generator outputs: displacements (a start point and per-step
-    /// displacements, continuous windows) or positions (every point, the reference).
+    /// displacements, continuous windows), anchored (displacements around each
+    /// vehicle's grid cell, in grid units) or positions (every point, the reference).
     #[arg(long, value_enum, default_value = "displacements")]
     generator_output: GeneratorOutput,
     /// Weight of feature matching in the generator loss (0: adversarial loss alone,
@@ -98,6 +99,10 @@ pub struct GanTrainArgs {
     /// files hold (0: no average, the trained weights, as the reference).
     #[arg(long, default_value_t = 0.995)]
     ema_decay: f64,
+    /// Fraction of the epochs after which the learning rate falls linearly toward 0
+    /// at the end (1: constant, the reference).
+    #[arg(long, default_value_t = 1.0)]
+    lr_decay_start: f64,
     /// Seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -194,6 +199,7 @@ fn options(a: &GanTrainArgs) -> GanOptions {
         seed: a.seed,
         feature_matching: a.feature_matching,
         ema_decay: a.ema_decay,
+        lr_decay_start: a.lr_decay_start,
     }
 }
 
