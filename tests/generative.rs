@@ -4,6 +4,7 @@
 mod common;
 
 use common::{grtp, weights};
+use grtp::generative::generator::{GeneratorConfig, GeneratorOutput};
 use grtp::generative::sample::{sample_task, SampleConditions};
 use grtp::generative::store::load_generator;
 use grtp::generative::training::{train_gan, ConditionSource, GanOptions, Replay, ReplayMix};
@@ -168,6 +169,18 @@ fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
     // LDM (real new scenes) and LTM (temporary generator) both cover the two tasks.
     let covers = [TaskRef::of(&first), TaskRef::of(&second)];
     for (name, temporary) in [("ldm", false), ("ltm", true)] {
+        // LTM runs anchored (metric discriminator) on a normalised old generator.
+        let opts = GanOptions {
+            generator: GeneratorConfig {
+                output: if temporary {
+                    GeneratorOutput::Anchored
+                } else {
+                    GeneratorOutput::Displacements
+                },
+                ..GeneratorConfig::default()
+            },
+            ..small(1)
+        };
         let tmp_dir = d.join(format!("tmp-{name}"));
         let temp = temporary.then(|| {
             train_gan(
@@ -175,7 +188,7 @@ fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
                 None,
                 &[TaskRef::of(&second)],
                 &tmp_dir,
-                &small(1),
+                &opts,
                 Device::Cpu,
                 true,
             )
@@ -201,7 +214,7 @@ fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
                 Some(&replay),
                 &covers,
                 &dir,
-                &small(1),
+                &opts,
                 Device::Cpu,
                 true,
             )
@@ -293,38 +306,50 @@ fn bad_gan_settings_are_refused_with_exit_2() {
     }
 }
 
+/// The largest (lateral, longitudinal) distance, in grid units, of a neighbour's
+/// current point from the centre of its grid cell, over the training scenes of `t`.
+fn largest_anchor_offsets(t: &Task) -> [f64; 2] {
+    use grtp::generative::scenes::GanScenes;
+    let p = &t.manifest.scene_params;
+    let s = GanScenes::from_task(t, grtp::scenes::Split::Train).unwrap();
+    let current = s.windows.select(1, p.history as i64 - 1);
+    let w = Vec::<f32>::try_from(current.flatten(0, -1)).unwrap();
+    let c = Vec::<f32>::try_from(s.conditions.flatten(0, -1)).unwrap();
+    let extent = Vec::<f32>::try_from(s.scale.flatten(0, -1)).unwrap();
+    let unit = [p.lane_width_m, p.reach_m()];
+    let mut largest = [0f64; 2];
+    let mut neighbours = 0;
+    for k in 0..s.len() {
+        let (target, end) = (s.offsets[k] as usize, s.offsets[k + 1] as usize);
+        for r in target + 1..end {
+            for a in 0..2 {
+                let metres = (w[2 * r + a] - w[2 * target + a]) * extent[2 * k + a];
+                let off = (metres as f64 / unit[a] - c[2 * r + a] as f64).abs();
+                largest[a] = largest[a].max(off);
+            }
+            neighbours += 1;
+        }
+    }
+    assert!(
+        neighbours > 50,
+        "{}: only {neighbours} neighbours",
+        t.manifest.name
+    );
+    largest
+}
+
 /// The anchored generator places every vehicle's current point within
 /// `ANCHOR_RESIDUAL` of its grid cell's centre: real scenes of both road kinds (lanes
-/// known and lane changes) must sit there too.
+/// known, lane changes) sit there too, and so do sampled anchored scenes in metres.
 #[test]
-fn real_scenes_sit_on_their_grid_anchors() {
+fn real_and_anchored_scenes_sit_on_their_grid_anchors() {
     use grtp::generative::generator::ANCHOR_RESIDUAL;
-    use grtp::generative::scenes::GanScenes;
-    use grtp::scenes::Split;
+    let _rng = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
     for preset in ["us-dense", "autobahn"] {
         let t = task(dir.path(), preset, preset);
         let p = &t.manifest.scene_params;
-        let s = GanScenes::from_task(&t, Split::Train).unwrap();
-        let current = s.windows.select(1, p.history as i64 - 1);
-        let w = Vec::<f32>::try_from(current.flatten(0, -1)).unwrap();
-        let c = Vec::<f32>::try_from(s.conditions.flatten(0, -1)).unwrap();
-        let extent = Vec::<f32>::try_from(s.scale.flatten(0, -1)).unwrap();
-        let unit = [p.lane_width_m, p.reach_m()];
-        let mut largest = [0f64; 2];
-        let mut neighbours = 0;
-        for k in 0..s.len() {
-            let (target, end) = (s.offsets[k] as usize, s.offsets[k + 1] as usize);
-            for r in target + 1..end {
-                for a in 0..2 {
-                    let metres = (w[2 * r + a] - w[2 * target + a]) * extent[2 * k + a];
-                    let off = (metres as f64 / unit[a] - c[2 * r + a] as f64).abs();
-                    largest[a] = largest[a].max(off);
-                }
-                neighbours += 1;
-            }
-        }
-        assert!(neighbours > 100, "{preset}: only {neighbours} neighbours");
+        let largest = largest_anchor_offsets(&t);
         for a in 0..2 {
             assert!(
                 largest[a] <= ANCHOR_RESIDUAL[a],
@@ -334,5 +359,28 @@ fn real_scenes_sit_on_their_grid_anchors() {
         }
         // Half a cell: the rounding to cells.
         assert!(largest[1] <= 0.5 * p.cell_m / p.reach_m() + 1e-4);
+        if preset == "us-dense" {
+            let opts = GanOptions {
+                generator: GeneratorConfig {
+                    output: GeneratorOutput::Anchored,
+                    ..GeneratorConfig::default()
+                },
+                ..small(1)
+            };
+            let g = dir.path().join("anchored");
+            train_gan(&t, None, &[TaskRef::of(&t)], &g, &opts, Device::Cpu, true).unwrap();
+            let gen = load_generator(&g, Device::Cpu).unwrap();
+            let (manifest, scenes) =
+                sample_task(&gen, SampleConditions::Bank, 200, "gen", 1, Device::Cpu).unwrap();
+            let sampled = largest_anchor_offsets(&Task { manifest, scenes });
+            for a in 0..2 {
+                // The stored grid cell is the rounded condition, exactly the anchor.
+                assert!(
+                    sampled[a] <= ANCHOR_RESIDUAL[a] + 1e-3,
+                    "sampled, axis {a}: {} grid units off the cell",
+                    sampled[a]
+                );
+            }
+        }
     }
 }

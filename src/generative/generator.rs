@@ -287,34 +287,40 @@ impl Generator {
             .1
             .forward(&self.output.0.forward(&Tensor::cat(&[q, interaction], 2)))
             .tanh(); // [T, R, 2]
-        let windows = match self.config.output {
-            GeneratorOutput::Positions => out,
-            GeneratorOutput::Displacements => {
-                let t = out.size()[0];
-                let start = out.narrow(0, 0, 1);
-                let path = (out.narrow(0, 1, t - 1) * MAX_STEP).cumsum(0, Kind::Float);
-                Tensor::cat(&[start.shallow_clone(), start + path], 0)
-            }
-            GeneratorOutput::Anchored => {
-                let t = out.size()[0];
-                let bound = |b: [f64; 2]| {
-                    Tensor::from_slice(&b)
-                        .to_kind(Kind::Float)
-                        .to_device(device)
-                };
-                let steps = out.narrow(0, 1, t - 1) * bound(ANCHORED_MAX_STEP);
-                let path = Tensor::cat(
-                    &[
-                        out.narrow(0, 0, 1).zeros_like(),
-                        steps.cumsum(0, Kind::Float),
-                    ],
-                    0,
-                );
-                let current = path.narrow(0, self.config.history - 1, 1);
-                let anchor = conditions.unsqueeze(0) + out.narrow(0, 0, 1) * bound(ANCHOR_RESIDUAL);
-                path - current + anchor
-            }
-        };
+        let windows =
+            match self.config.output {
+                GeneratorOutput::Positions => out,
+                GeneratorOutput::Displacements => {
+                    let t = out.size()[0];
+                    let start = out.narrow(0, 0, 1);
+                    let path = (out.narrow(0, 1, t - 1) * MAX_STEP).cumsum(0, Kind::Float);
+                    Tensor::cat(&[start.shallow_clone(), start + path], 0)
+                }
+                GeneratorOutput::Anchored => {
+                    let t = out.size()[0];
+                    let bound = |b: [f64; 2]| {
+                        Tensor::from_slice(&b)
+                            .to_kind(Kind::Float)
+                            .to_device(device)
+                    };
+                    let steps = out.narrow(0, 1, t - 1) * bound(ANCHORED_MAX_STEP);
+                    let path = Tensor::cat(
+                        &[
+                            out.narrow(0, 0, 1).zeros_like(),
+                            steps.cumsum(0, Kind::Float),
+                        ],
+                        0,
+                    );
+                    let current = path.narrow(0, self.config.history - 1, 1);
+                    // The target sits exactly at its cell (the scene's origin); each
+                    // neighbour within the residual of its own.
+                    let is_neighbour = Tensor::ones([1, rows, 1], (Kind::Float, device))
+                        .index_fill(1, &layout.targets, 0.0);
+                    let residual = out.narrow(0, 0, 1) * bound(ANCHOR_RESIDUAL) * is_neighbour;
+                    let anchor = conditions.unsqueeze(0) + residual;
+                    path - current + anchor
+                }
+            };
         windows.permute([1, 0, 2]).to_kind(Kind::Float)
     }
 }
@@ -366,6 +372,12 @@ mod tests {
                     |t: Tensor| Vec::<f64>::try_from(t.amax([0i64, 1].as_slice(), false)).unwrap();
                 let steps = per_axis((out.narrow(1, 1, 40) - out.narrow(1, 0, 40)).abs());
                 let off = per_axis((out.select(1, 15) - &cond).abs().unsqueeze(1));
+                let targets = out.select(1, 15).index_select(0, &layout.targets);
+                assert_eq!(
+                    targets.abs().max().double_value(&[]),
+                    0.0,
+                    "targets off their cell"
+                );
                 for a in 0..2 {
                     assert!(
                         steps[a] <= ANCHORED_MAX_STEP[a] + 1e-6,
