@@ -11,7 +11,7 @@
 mod common;
 
 use common::{env_or, us_dense_task};
-use grtp::generative::discriminator::{Discriminator, DiscriminatorConfig, SceneUnits};
+use grtp::generative::discriminator::{Discriminator, DiscriminatorConfig};
 use grtp::generative::generator::{Generator, GeneratorConfig, GeneratorOutput};
 use grtp::generative::scenes::GanScenes;
 use grtp::generative::training::bce;
@@ -62,11 +62,7 @@ fn main() -> anyhow::Result<()> {
             },
         );
         let d_vs = VarStore::new(Device::Cpu);
-        let d = Discriminator::new(
-            &d_vs.root(),
-            DiscriminatorConfig::default(),
-            SceneUnits::Normalised,
-        );
+        let d = Discriminator::new(&d_vs.root(), DiscriminatorConfig::default());
         let (mut g_adam, mut d_adam) = (Adam::new(&g_vs, 1e-4), Adam::new(&d_vs, 1e-4));
         let forward = median_ms(|| {
             let _ = tch::no_grad(|| g.forward(&b.conditions, &b.layout));

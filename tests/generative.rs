@@ -169,7 +169,7 @@ fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
     // LDM (real new scenes) and LTM (temporary generator) both cover the two tasks.
     let covers = [TaskRef::of(&first), TaskRef::of(&second)];
     for (name, temporary) in [("ldm", false), ("ltm", true)] {
-        // LTM runs anchored (metric discriminator) on a normalised old generator.
+        // LTM runs anchored on an old generator of normalised output.
         let opts = GanOptions {
             generator: GeneratorConfig {
                 output: if temporary {

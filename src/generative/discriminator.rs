@@ -3,7 +3,6 @@
 //! target's history, its future and the pooled target–neighbour history differences.
 
 use super::scenes::GanBatchLayout;
-use crate::predictor::data::MIN_SCALE_M;
 use crate::predictor::model::Pooling;
 use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module};
@@ -30,25 +29,8 @@ impl Default for DiscriminatorConfig {
     }
 }
 
-/// The units of the windows a discriminator scores, which set the smallest per-axis
-/// history extent it re-scales a scene by.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum SceneUnits {
-    /// Normalised per scene, without a metric scale: a floor of 1e-2 units.
-    Normalised,
-    /// Metres: the predictor's floor of [`MIN_SCALE_M`] m, so that a sideways drift of
-    /// centimetres is not blown up into the shape of a lane change.
-    Metres,
-}
-
-impl SceneUnits {
-    fn min_extent(self) -> f64 {
-        match self {
-            SceneUnits::Normalised => 1e-2,
-            SceneUnits::Metres => MIN_SCALE_M as f64,
-        }
-    }
-}
+/// Smallest per-axis history extent (normalised units) used to re-scale a scene.
+const MIN_EXTENT: f64 = 1e-2;
 
 fn lrelu(x: &Tensor) -> Tensor {
     x.maximum(&(x * 0.1))
@@ -82,12 +64,11 @@ pub struct Discriminator {
     joint: nn::Linear,
     score: nn::Linear,
     config: DiscriminatorConfig,
-    min_extent: f64,
 }
 
 impl Discriminator {
-    /// A new discriminator with parameters under `p`, for windows in `units`.
-    pub fn new(p: &nn::Path, config: DiscriminatorConfig, units: SceneUnits) -> Discriminator {
+    /// A new discriminator with parameters under `p`.
+    pub fn new(p: &nn::Path, config: DiscriminatorConfig) -> Discriminator {
         let c = Default::default();
         let (h, f) = (2 * config.history, 2 * config.future);
         Discriminator {
@@ -104,7 +85,6 @@ impl Discriminator {
             joint: nn::linear(p / "joint", 192, 256, c),
             score: nn::linear(p / "score", 256, 1, c),
             config,
-            min_extent: units.min_extent(),
         }
     }
 
@@ -126,7 +106,7 @@ impl Discriminator {
         // Re-centre on the target's current point and re-scale by the history extent.
         let rel = windows - layout.target_point(windows, hl - 1);
         let extent = rel.narrow(1, 0, hl).abs().amax([1i64].as_slice(), false); // [R, 2]
-        let scale = per_scene_max(&extent, &layout.scene_rows, 0.0).clamp_min(self.min_extent);
+        let scale = per_scene_max(&extent, &layout.scene_rows, 0.0).clamp_min(MIN_EXTENT);
         let norm = rel / scale.index_select(0, &layout.owner).unsqueeze(1);
         let target = norm.index_select(0, &layout.targets);
         let hist = target.narrow(1, 0, hl).flatten(1, -1);
@@ -186,7 +166,6 @@ mod tests {
                     pooling,
                     ..DiscriminatorConfig::default()
                 },
-                SceneUnits::Normalised,
             );
             // Scene 0: target + 2 neighbours; scene 1: a lone target.
             let windows = Tensor::randn([4, 41, 2], (Kind::Float, Device::Cpu));

@@ -44,22 +44,6 @@ pub fn grid_in_metres(windows: &Tensor, layout: &GanBatchLayout, p: &SceneParams
     (windows - layout.target_point(windows, 0)) * metres_per_unit
 }
 
-/// Windows `[R, window, 2]` of a generator with `output` in metres, re-centred on
-/// each scene's target's first point: [`grid_in_metres`] for anchored outputs, else
-/// [`in_metres`] with the configurations' extents `[B, 2]`.
-pub fn generated_in_metres(
-    output: GeneratorOutput,
-    windows: &Tensor,
-    layout: &GanBatchLayout,
-    extent: &Tensor,
-    p: &SceneParams,
-) -> Tensor {
-    match output {
-        GeneratorOutput::Anchored => grid_in_metres(windows, layout, p),
-        _ => in_metres(windows, layout, extent),
-    }
-}
-
 /// Draws `n` generated scenes (configurations chosen at random, seeded) and returns
 /// them as a task named `name`: positions in metres (for normalised outputs each
 /// scene spans the extent of the configuration it was drawn for, see [`in_metres`];
@@ -106,10 +90,11 @@ pub fn sample_task(
         };
         let layout = GanBatchLayout::new(&offsets, device);
         let windows = tch::no_grad(|| gen.generator.forward(&cond.to_device(device), &layout));
-        let output = gen.generator.config().output;
-        let extent = scale.to_device(device);
-        let metres =
-            generated_in_metres(output, &windows, &layout, &extent, &p).to_device(Device::Cpu);
+        let metres = match gen.generator.config().output {
+            GeneratorOutput::Anchored => grid_in_metres(&windows, &layout, &p),
+            _ => in_metres(&windows, &layout, &scale.to_device(device)),
+        }
+        .to_device(Device::Cpu);
         let xy = Vec::<f32>::try_from(metres.flatten(0, -1))?;
         let c = Vec::<f32>::try_from(cond.flatten(0, -1))?;
         for s in 0..count {

@@ -4,14 +4,13 @@
 //! schedule, a checkpoint after every epoch with exact resume, and a divergence guard.
 
 use super::bank::ConditionBank;
-use super::discriminator::{Discriminator, DiscriminatorConfig, SceneUnits};
-use super::generator::{Generator, GeneratorConfig, GeneratorOutput};
-use super::sample::{generated_in_metres, grid_in_metres};
+use super::discriminator::{Discriminator, DiscriminatorConfig};
+use super::generator::{Generator, GeneratorConfig};
 use super::scenes::{GanBatchLayout, GanScenes};
 use super::store::{self as genstore, GeneratorCard, RunState};
 use crate::predictor::checkpoint::TaskRef;
 use crate::predictor::Adam;
-use crate::scenes::{SceneParams, Split};
+use crate::scenes::Split;
 use crate::store::Task;
 use anyhow::{bail, ensure, Result};
 use rand::seq::SliceRandom;
@@ -284,15 +283,7 @@ pub fn train_gan(
     let mut g_vs = VarStore::new(device);
     let generator = Generator::new(&(g_vs.root() / "generator"), opts.generator);
     let mut d_vs = VarStore::new(device);
-    // Anchored generators have a metric scale: the discriminator then sees every side
-    // in metres, with the predictor's floor on the re-scaling.
-    let metres = (opts.generator.output == GeneratorOutput::Anchored).then_some(p);
-    let units = match metres {
-        Some(_) => SceneUnits::Metres,
-        None => SceneUnits::Normalised,
-    };
-    let discriminator =
-        Discriminator::new(&(d_vs.root() / "discriminator"), opts.discriminator, units);
+    let discriminator = Discriminator::new(&(d_vs.root() / "discriminator"), opts.discriminator);
     let mut g_adam = Adam::new(&g_vs, opts.learning_rate);
     let mut d_adam = Adam::new(&d_vs, opts.learning_rate);
     let bank = match replay {
@@ -353,19 +344,16 @@ pub fn train_gan(
             if ids.len() < 2 {
                 continue; // a merge needs an old and a new side
             }
-            let real = real_side(&scenes, ids, replay, metres, &mut rng, device);
+            let real = real_side(&scenes, ids, replay, &mut rng, device);
             let layout = GanBatchLayout::new(&real.offsets, device);
             // One draw serves the discriminator step and, on generator iterations, the
             // generator step that follows it (scored by the updated discriminator).
             let g_step = i % opts.critic_steps == 0;
-            let draw = || {
-                let w = generator.forward(&real.conditions, &layout);
-                match metres {
-                    Some(p) => grid_in_metres(&w, &layout, p),
-                    None => w,
-                }
+            let fake = if g_step {
+                generator.forward(&real.conditions, &layout)
+            } else {
+                tch::no_grad(|| generator.forward(&real.conditions, &layout))
             };
-            let fake = if g_step { draw() } else { tch::no_grad(draw) };
             let real_logits = discriminator.forward(&real.windows, &layout);
             let fake_logits = discriminator.forward(&fake.detach(), &layout);
             let d_loss = (bce(&real_logits, true) + bce(&fake_logits, false)) * 0.5;
@@ -484,39 +472,18 @@ pub fn train_gan(
 
 /// The real side of a batch of current-task scenes `ids`: as they are (one task), or
 /// with a share replaced by old-generator scenes and, for LTM, the rest by the
-/// temporary generator's. Normalised, or in metres when `metres` gives the scene
-/// parameters (generated scenes then span the extents of their configurations, see
-/// [`generated_in_metres`]).
+/// temporary generator's.
 fn real_side(
     scenes: &GanScenes,
     ids: &[i64],
     replay: Option<&Replay>,
-    metres: Option<&SceneParams>,
     rng: &mut ChaCha8Rng,
     device: Device,
 ) -> RealSide {
     let batch = scenes.batch(ids, device);
-    let real_windows = match metres {
-        Some(_) => {
-            &batch.windows
-                * batch
-                    .scale
-                    .index_select(0, &batch.layout.owner)
-                    .unsqueeze(1)
-        }
-        None => batch.windows.shallow_clone(),
-    };
-    let generated = |g: &Generator, cond: &Tensor, offsets: &[i64], extent: Tensor| {
-        let layout = GanBatchLayout::new(offsets, device);
-        let w = tch::no_grad(|| g.forward(cond, &layout));
-        match metres {
-            Some(p) => generated_in_metres(g.config().output, &w, &layout, &extent, p),
-            None => w,
-        }
-    };
     let Some(r) = replay else {
         return RealSide {
-            windows: real_windows,
+            windows: batch.windows,
             conditions: batch.conditions,
             offsets: batch.offsets,
         };
@@ -525,13 +492,12 @@ fn real_side(
     let n_old = n_old.clamp(1, ids.len() - 1);
     // Old-generator scenes: conditions of the first n_old current scenes, or of
     // scenes drawn from the old generator's bank.
-    let (old_cond, old_offsets, old_extent) = match r.conditions {
+    let (old_cond, old_offsets) = match r.conditions {
         ConditionSource::Current => {
             let rows = batch.offsets[n_old];
             (
                 batch.conditions.narrow(0, 0, rows),
                 batch.offsets[..=n_old].to_vec(),
-                batch.scale.narrow(0, 0, n_old as i64),
             )
         }
         ConditionSource::Bank => {
@@ -539,14 +505,11 @@ fn real_side(
                 .map(|_| rng.random_range(0..r.old_bank.len()))
                 .collect();
             let (c, o) = r.old_bank.conditions_of(&picks);
-            (
-                c.to_device(device),
-                o,
-                r.old_bank.scale_of(&picks).to_device(device),
-            )
+            (c.to_device(device), o)
         }
     };
-    let old_windows = generated(r.old, &old_cond, &old_offsets, old_extent);
+    let old_layout = GanBatchLayout::new(&old_offsets, device);
+    let old_windows = tch::no_grad(|| r.old.forward(&old_cond, &old_layout));
     // New-task side: the remaining current scenes, real or from the temporary generator.
     let first_new = batch.offsets[n_old];
     let rows_new = batch.offsets[ids.len()] - first_new;
@@ -557,12 +520,10 @@ fn real_side(
         .collect();
     let new_windows = match r.temporary {
         Some(t) => {
-            let extent = batch
-                .scale
-                .narrow(0, n_old as i64, (ids.len() - n_old) as i64);
-            generated(t, &new_cond, &new_offsets, extent)
+            let layout = GanBatchLayout::new(&new_offsets, device);
+            tch::no_grad(|| t.forward(&new_cond, &layout))
         }
-        None => real_windows.narrow(0, first_new, rows_new),
+        None => batch.windows.narrow(0, first_new, rows_new),
     };
     RealSide {
         windows: Tensor::cat(&[old_windows, new_windows], 0),
