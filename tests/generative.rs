@@ -76,11 +76,12 @@ fn a_resumed_run_ends_with_the_same_generator() {
         weights(&a.join("generator.safetensors")),
         weights(&b.join("generator.safetensors"))
     );
-    // Feature matching enters the generator's updates; with it and a weight average a
-    // run resumes exactly too.
+    // Feature matching enters the generator's updates; with it, a weight average and a
+    // learning rate that decays in the second epoch a run resumes exactly too.
     let matching = GanOptions {
         feature_matching: 0.5,
         ema_decay: 0.9,
+        lr_decay_start: 0.25,
         ..small(2)
     };
     let (c, e) = (dir.path().join("c"), dir.path().join("e"));
@@ -280,6 +281,10 @@ fn bad_gan_settings_are_refused_with_exit_2() {
         ),
         (train(&["--feature-matching=-1"]), "feature-matching weight"),
         (train(&["--ema-decay", "1"]), "weight-average decay"),
+        (
+            train(&["--lr-decay-start", "1.5"]),
+            "learning-rate decay start",
+        ),
         (
             vec![
                 "gan",
