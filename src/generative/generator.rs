@@ -9,7 +9,7 @@ use super::gp::GaussianProcess;
 use super::scenes::GanBatchLayout;
 use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module};
-use tch::{Kind, Tensor};
+use tch::{Device, Kind, Tensor};
 
 /// Generator widths (the reference's defaults).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -287,42 +287,46 @@ impl Generator {
             .1
             .forward(&self.output.0.forward(&Tensor::cat(&[q, interaction], 2)))
             .tanh(); // [T, R, 2]
-        let windows =
-            match self.config.output {
-                GeneratorOutput::Positions => out,
-                GeneratorOutput::Displacements => {
-                    let t = out.size()[0];
-                    let start = out.narrow(0, 0, 1);
-                    let path = (out.narrow(0, 1, t - 1) * MAX_STEP).cumsum(0, Kind::Float);
-                    Tensor::cat(&[start.shallow_clone(), start + path], 0)
-                }
-                GeneratorOutput::Anchored => {
-                    let t = out.size()[0];
-                    let bound = |b: [f64; 2]| {
-                        Tensor::from_slice(&b)
-                            .to_kind(Kind::Float)
-                            .to_device(device)
-                    };
-                    let steps = out.narrow(0, 1, t - 1) * bound(ANCHORED_MAX_STEP);
-                    let path = Tensor::cat(
-                        &[
-                            out.narrow(0, 0, 1).zeros_like(),
-                            steps.cumsum(0, Kind::Float),
-                        ],
-                        0,
-                    );
-                    let current = path.narrow(0, self.config.history - 1, 1);
-                    // The target sits exactly at its cell (the scene's origin); each
-                    // neighbour within the residual of its own.
-                    let is_neighbour = Tensor::ones([1, rows, 1], (Kind::Float, device))
-                        .index_fill(1, &layout.targets, 0.0);
-                    let residual = out.narrow(0, 0, 1) * bound(ANCHOR_RESIDUAL) * is_neighbour;
-                    let anchor = conditions.unsqueeze(0) + residual;
-                    path - current + anchor
-                }
-            };
+        let windows = match self.config.output {
+            GeneratorOutput::Positions => out,
+            GeneratorOutput::Displacements => {
+                out.narrow(0, 0, 1) + summed_steps(&out, &[MAX_STEP, MAX_STEP])
+            }
+            GeneratorOutput::Anchored => self.anchored(&out, conditions, layout),
+        };
         windows.permute([1, 0, 2]).to_kind(Kind::Float)
     }
+
+    /// The anchored window `[T, R, 2]` from the tanh output `out` `[T, R, 2]`: the
+    /// summed steps, shifted so that the current point is the row's cell centre
+    /// (its condition) plus, for neighbours, the first output times
+    /// [`ANCHOR_RESIDUAL`]; the target sits exactly at its cell.
+    fn anchored(&self, out: &Tensor, conditions: &Tensor, layout: &GanBatchLayout) -> Tensor {
+        let (rows, device) = (conditions.size()[0], conditions.device());
+        let path = summed_steps(out, &ANCHORED_MAX_STEP);
+        let current = path.narrow(0, self.config.history - 1, 1);
+        let is_neighbour =
+            Tensor::ones([1, rows, 1], (Kind::Float, device)).index_fill(1, &layout.targets, 0.0);
+        let residual = out.narrow(0, 0, 1) * per_axis(&ANCHOR_RESIDUAL, device) * is_neighbour;
+        path - current + (conditions.unsqueeze(0) + residual)
+    }
+}
+
+/// `[lateral, longitudinal]` as a float tensor on `device`, broadcasting over the
+/// last axis.
+fn per_axis(values: &[f64; 2], device: Device) -> Tensor {
+    Tensor::from_slice(values)
+        .to_kind(Kind::Float)
+        .to_device(device)
+}
+
+/// The path `[T, R, 2]` that starts at 0 and moves by `out[1..]` × `step_bound` (per
+/// axis) at each step.
+fn summed_steps(out: &Tensor, step_bound: &[f64; 2]) -> Tensor {
+    let t = out.size()[0];
+    let bound = per_axis(step_bound, out.device());
+    let steps = (out.narrow(0, 1, t - 1) * bound).cumsum(0, Kind::Float);
+    Tensor::cat(&[out.narrow(0, 0, 1).zeros_like(), steps], 0)
 }
 
 #[cfg(test)]

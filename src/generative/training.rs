@@ -266,12 +266,14 @@ pub fn train_gan(
         opts.generator.window == p.window() as i64
             && opts.generator.history == p.history as i64
             && opts.discriminator.history == p.history as i64,
-        "task {} has windows of {} history + {} future points, the GAN {} + {}",
+        "task {} has windows of {} history + {} future points; the generator has {} + {}, \
+         the discriminator {} history points",
         task.manifest.name,
         p.history,
         p.future,
         opts.generator.history,
-        opts.generator.window - opts.generator.history
+        opts.generator.window - opts.generator.history,
+        opts.discriminator.history
     );
     let scenes = GanScenes::from_task(task, Split::Train)?;
     let evolution = match replay {
