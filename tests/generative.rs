@@ -6,6 +6,7 @@ mod common;
 use common::{grtp, weights};
 use grtp::generative::generator::{GeneratorConfig, GeneratorOutput};
 use grtp::generative::sample::{sample_task, SampleConditions};
+use grtp::generative::selection::SelectionOptions;
 use grtp::generative::store::load_generator;
 use grtp::generative::training::{train_gan, ConditionSource, GanOptions, Replay, ReplayMix};
 use grtp::ingest::{ingest, Format, ReaderOptions};
@@ -126,6 +127,115 @@ fn a_resumed_run_ends_with_the_same_generator() {
         format!("{err:#}").contains("other tasks or settings"),
         "{err:#}"
     );
+}
+
+#[test]
+fn checkpoint_selection_publishes_the_best_scored_epoch_and_resumes_exactly() {
+    let _rng = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let t = task(dir.path(), "us-dense", "dense");
+    let covers = [TaskRef::of(&t)];
+    let selected = GanOptions {
+        selection: SelectionOptions::every(2, 96, 1),
+        ..small(5)
+    };
+    let a = dir.path().join("a");
+    let card = train_gan(&t, None, &covers, &a, &selected, Device::Cpu, true).unwrap();
+    // Scored after epochs 2 and 4 and after the last; the best of them is published.
+    let scored: Vec<usize> = card
+        .log
+        .iter()
+        .filter(|e| e.validation_rmse_m.is_some())
+        .map(|e| e.epoch)
+        .collect();
+    assert_eq!(scored, [2, 4, 5]);
+    let scores: Vec<f64> = card
+        .log
+        .iter()
+        .filter_map(|e| e.validation_rmse_m)
+        .collect();
+    assert!(
+        scores.iter().all(|r| r.is_finite() && *r > 0.0),
+        "{scores:?}"
+    );
+    let best = scores.iter().copied().fold(f64::INFINITY, f64::min);
+    let best_epoch = scored[scores.iter().position(|&r| r == best).unwrap()];
+    assert_eq!(card.selected_epoch, best_epoch, "{scores:?}");
+    assert!(card.log.iter().all(|e| e.validation_seconds >= 0.0));
+    // Scoring leaves training alone: the published generator is the one a run without
+    // selection ends with after the selected epoch, and the last epoch's checkpoint is
+    // that of a run without selection.
+    let plain = |epochs: usize, name: &str| {
+        let d = dir.path().join(name);
+        train_gan(&t, None, &covers, &d, &small(epochs), Device::Cpu, true).unwrap();
+        d
+    };
+    let at_best = plain(best_epoch, "at-best");
+    assert_eq!(
+        weights(&a.join("generator.safetensors")),
+        weights(&at_best.join("generator.safetensors"))
+    );
+    let full = if best_epoch == 5 {
+        at_best
+    } else {
+        plain(5, "full")
+    };
+    assert_eq!(
+        weights(&a.join("checkpoint").join("generator.safetensors")),
+        weights(&full.join("checkpoint").join("generator.safetensors"))
+    );
+    // Stopped after epoch 3 and extended to 5: the same scores, the best published.
+    let b = dir.path().join("b");
+    let three = GanOptions {
+        epochs: 3,
+        ..selected
+    };
+    train_gan(&t, None, &covers, &b, &three, Device::Cpu, true).unwrap();
+    let resumed = train_gan(&t, None, &covers, &b, &selected, Device::Cpu, true).unwrap();
+    let scores_of = |c: &grtp::generative::store::GeneratorCard| -> Vec<Option<f64>> {
+        c.log.iter().map(|e| e.validation_rmse_m).collect()
+    };
+    // The three-epoch run scored its last epoch (3); the extended one keeps that score.
+    let mut expected = scores_of(&card);
+    expected[2] = resumed.log[2].validation_rmse_m;
+    assert!(expected[2].is_some());
+    assert_eq!(scores_of(&resumed), expected);
+    let resumed_best = resumed
+        .log
+        .iter()
+        .filter_map(|e| e.validation_rmse_m.map(|r| (r, e.epoch)))
+        .fold((f64::INFINITY, 0), |m, x| if x.0 < m.0 { x } else { m });
+    assert_eq!(resumed.selected_epoch, resumed_best.1);
+    let want = if resumed_best.1 == 3 {
+        plain(3, "three")
+    } else {
+        a.clone()
+    };
+    assert_eq!(
+        weights(&b.join("generator.safetensors")),
+        weights(&want.join("generator.safetensors"))
+    );
+    // A merge cannot be selected: the earlier tasks' validation scenes are gone.
+    let old = load_generator(&a, Device::Cpu).unwrap();
+    let replay = Replay {
+        old: &old.generator,
+        old_bank: &old.bank,
+        old_tasks: 1,
+        temporary: None,
+        mix: ReplayMix::Paper,
+        conditions: ConditionSource::Current,
+    };
+    let err = train_gan(
+        &t,
+        Some(&replay),
+        &[covers[0].clone(), covers[0].clone()],
+        &dir.path().join("merge"),
+        &selected,
+        Device::Cpu,
+        true,
+    )
+    .unwrap_err();
+    assert!(format!("{err:#}").contains("cannot be selected"), "{err:#}");
 }
 
 #[test]
@@ -284,6 +394,10 @@ fn bad_gan_settings_are_refused_with_exit_2() {
         (
             train(&["--lr-decay-start", "1.5"]),
             "learning-rate decay start",
+        ),
+        (
+            train(&["--select-every", "2", "--select-scenes", "10"]),
+            "checkpoint selection needs",
         ),
         (
             vec![

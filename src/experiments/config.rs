@@ -3,6 +3,7 @@
 
 use crate::divergence::DivergenceOptions;
 use crate::generative::generator::{GeneratorConfig, GeneratorOutput};
+use crate::generative::selection::SelectionOptions;
 use crate::generative::training::{ConditionSource, GanOptions, ReplayMix};
 use crate::ingest::{Format, ReaderOptions};
 use crate::predictor::model::ModelConfig;
@@ -142,6 +143,13 @@ pub struct GanSection {
     /// Fraction of the epochs after which the learning rate decays linearly (1 =
     /// constant, the reference).
     pub lr_decay_start: f64,
+    /// Checkpoint selection of single-task generators by validation TSTR every this
+    /// many epochs (0 = off, the reference).
+    pub select_every: usize,
+    /// Generated training scenes of the selection's scoring predictor.
+    pub select_scenes: usize,
+    /// Epochs of the selection's scoring predictor.
+    pub select_epochs: usize,
 }
 
 impl Default for GanSection {
@@ -160,6 +168,9 @@ impl Default for GanSection {
             feature_matching: g.feature_matching,
             ema_decay: g.ema_decay,
             lr_decay_start: g.lr_decay_start,
+            select_every: 0,
+            select_scenes: SelectionOptions::default().scenes,
+            select_epochs: SelectionOptions::default().epochs,
         }
     }
 }
@@ -315,6 +326,11 @@ impl ChainConfig {
                 feature_matching: g.feature_matching,
                 ema_decay: g.ema_decay,
                 lr_decay_start: g.lr_decay_start,
+                selection: SelectionOptions::every(
+                    g.select_every,
+                    g.select_scenes,
+                    g.select_epochs,
+                ),
                 ..GanOptions::default()
             },
             mix: g.mix,

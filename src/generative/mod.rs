@@ -2,8 +2,8 @@
 //! ([`gp`]), the condition-driven scene generator ([`generator`]), the regression
 //! discriminator ([`discriminator`]), their training and the LDM / LTM evolution steps
 //! ([`training`]), generator directories ([`store`]) with a condition bank ([`bank`]),
-//! sampling generated scenes into a task store ([`sample`]) and quality checks
-//! ([`quality`]).
+//! sampling generated scenes into a task store ([`sample`]), checkpoint selection by
+//! validation TSTR ([`selection`]) and quality checks ([`quality`]).
 
 pub mod bank;
 pub mod discriminator;
@@ -12,5 +12,6 @@ pub mod gp;
 pub mod quality;
 pub mod sample;
 pub mod scenes;
+pub mod selection;
 pub mod store;
 pub mod training;

@@ -1,8 +1,9 @@
 //! Sampling a generator into a task store, so that every predictor command works on
 //! generated scenes.
 
+use super::bank::ConditionBank;
 use super::discriminator::per_scene_max;
-use super::generator::GeneratorOutput;
+use super::generator::{Generator, GeneratorOutput};
 use super::scenes::{GanBatchLayout, GanScenes, MIN_EXTENT_M};
 use super::store::LoadedGenerator;
 use crate::scenes::{SceneParams, SceneSet, Split};
@@ -57,8 +58,33 @@ pub fn sample_task(
     seed: u64,
     device: Device,
 ) -> Result<(Manifest, SceneSet)> {
+    let p = &gen.card.scene_params;
+    let scenes = sample_scenes(&gen.generator, &gen.bank, p, &conditions, n, seed, device)?;
+    let reader = serde_json::json!({
+        "generated_by": gen.card.covers.iter().map(|t| t.name.clone()).collect::<Vec<_>>(),
+        "evolution": gen.card.evolution,
+        "conditions": match conditions {
+            SampleConditions::Bank => "bank".to_string(),
+            SampleConditions::Task(t) => format!("task {}", t.manifest.name),
+        },
+        "seed": seed,
+    });
+    Ok((generated_manifest(name, p, &scenes, reader), scenes))
+}
+
+/// The scenes of [`sample_task`], drawn from a generator network and its condition
+/// bank (used when `conditions` is [`SampleConditions::Bank`]); `p` are the scene
+/// parameters of the task(s) it learned.
+pub fn sample_scenes(
+    generator: &Generator,
+    bank: &ConditionBank,
+    p: &SceneParams,
+    conditions: &SampleConditions,
+    n: usize,
+    seed: u64,
+    device: Device,
+) -> Result<SceneSet> {
     ensure!(n >= 1, "--n must be at least 1");
-    let p = gen.card.scene_params.clone();
     let window = p.window();
     let mid = (p.cells / 2) as f32;
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
@@ -69,7 +95,7 @@ pub fn sample_task(
     };
     let available = match &task_scenes {
         Some(s) => s.len(),
-        None => gen.bank.len(),
+        None => bank.len(),
     };
     ensure!(available > 0, "no scene configurations to sample from");
     let mut out = SceneSet::default();
@@ -84,14 +110,14 @@ pub fn sample_task(
                 (b.conditions, b.offsets, b.scale)
             }
             None => {
-                let (c, o) = gen.bank.conditions_of(&picks);
-                (c, o, gen.bank.scale_of(&picks))
+                let (c, o) = bank.conditions_of(&picks);
+                (c, o, bank.scale_of(&picks))
             }
         };
         let layout = GanBatchLayout::new(&offsets, device);
-        let windows = tch::no_grad(|| gen.generator.forward(&cond.to_device(device), &layout));
-        let metres = match gen.generator.config().output {
-            GeneratorOutput::Anchored => grid_in_metres(&windows, &layout, &p),
+        let windows = tch::no_grad(|| generator.forward(&cond.to_device(device), &layout));
+        let metres = match generator.config().output {
+            GeneratorOutput::Anchored => grid_in_metres(&windows, &layout, p),
             _ => in_metres(&windows, &layout, &scale.to_device(device)),
         }
         .to_device(Device::Cpu);
@@ -136,22 +162,24 @@ pub fn sample_task(
                 .push(u8::from(lateral as f64 > 0.5 * p.lane_width_m));
         }
     }
-    let scenes = out.grouped_by_split();
+    Ok(out.grouped_by_split())
+}
+
+/// The manifest of generated `scenes` (grouped by split) named `name`; `reader`
+/// records how they were made.
+pub fn generated_manifest(
+    name: &str,
+    p: &SceneParams,
+    scenes: &SceneSet,
+    reader: serde_json::Value,
+) -> Manifest {
     let count = |k: u8| scenes.split.iter().filter(|&&s| s == k).count() as u64;
-    let manifest = Manifest {
+    Manifest {
         store_version: store::STORE_VERSION,
         name: name.to_string(),
         created_by: format!("grtp {}", env!("CARGO_PKG_VERSION")),
         sources: Vec::new(),
-        reader: serde_json::json!({
-            "generated_by": gen.card.covers.iter().map(|t| t.name.clone()).collect::<Vec<_>>(),
-            "evolution": gen.card.evolution,
-            "conditions": match conditions {
-                SampleConditions::Bank => "bank".to_string(),
-                SampleConditions::Task(t) => format!("task {}", t.manifest.name),
-            },
-            "seed": seed,
-        }),
+        reader,
         scene_params: p.clone(),
         units: store::standard_units(),
         counts: Counts {
@@ -159,11 +187,10 @@ pub fn sample_task(
             val: count(Split::Val as u8),
             test: count(Split::Test as u8),
         },
-        summary: Summary::of(&scenes, &p),
+        summary: Summary::of(scenes, p),
         tensor_layout: store::tensor_layout(),
         tensors_blake3: String::new(),
-    };
-    Ok((manifest, scenes))
+    }
 }
 
 #[cfg(test)]

@@ -1,7 +1,7 @@
 //! Generator directories: `generator.safetensors` + `generator.json` (card) +
 //! `bank.safetensors` (condition bank) for use, and `checkpoint/` (generator, its
-//! weight average when kept, discriminator, both Adam states and the run state of the
-//! last epoch, replaced as one directory) for resuming.
+//! weight average when kept, discriminator, both Adam states, the selected generator
+//! and the run state of the last epoch, replaced as one directory) for resuming.
 
 use super::bank::ConditionBank;
 use super::generator::Generator;
@@ -23,6 +23,7 @@ const DISCRIMINATOR_FILE: &str = "discriminator.safetensors";
 const AVERAGE_FILE: &str = "generator-average.safetensors";
 const G_ADAM_FILE: &str = "generator-adam.safetensors";
 const D_ADAM_FILE: &str = "discriminator-adam.safetensors";
+const SELECTED_FILE: &str = "generator-selected.safetensors";
 
 /// What a generator is: settings, the tasks it covers, how it was made, its log and
 /// the memory it takes.
@@ -46,6 +47,10 @@ pub struct GeneratorCard {
     pub bank_scenes: usize,
     /// Bytes of weights plus condition bank: the memory this replay needs.
     pub memory_bytes: u64,
+    /// The epoch whose generator the files hold (the last one without checkpoint
+    /// selection).
+    #[serde(default)]
+    pub selected_epoch: usize,
 }
 
 /// Progress of a GAN run, for resuming.
@@ -83,16 +88,37 @@ pub struct Networks<'a> {
     pub generator_adam: &'a Adam,
     /// The discriminator's optimiser.
     pub discriminator_adam: &'a Adam,
+    /// Whether this epoch's generator (its average when kept) replaces the published
+    /// one; otherwise the previously selected generator stays.
+    pub publish: bool,
 }
 
 /// Writes the checkpoint of the last epoch and the generator files.
 pub fn save(out: &Path, n: &Networks, bank: &ConditionBank, state: &RunState) -> Result<()> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let state_json = serde_json::to_vec_pretty(state)?;
-    crate::atomic::write_dir(&out.join(CHECKPOINT_DIR), true, |tmp| {
+    let published = n.average.unwrap_or(n.generator);
+    let checkpoint = out.join(CHECKPOINT_DIR);
+    let kept = checkpoint.join(SELECTED_FILE);
+    // Read before the checkpoint directory is replaced.
+    let kept_bytes = if n.publish {
+        None
+    } else {
+        Some(std::fs::read(&kept).with_context(|| {
+            format!(
+                "{}: the selected generator of an earlier epoch is missing",
+                kept.display()
+            )
+        })?)
+    };
+    crate::atomic::write_dir(&checkpoint, true, |tmp| {
         n.generator.save(tmp.join(GENERATOR_FILE))?;
         if let Some(average) = n.average {
             average.save(tmp.join(AVERAGE_FILE))?;
+        }
+        match &kept_bytes {
+            Some(bytes) => std::fs::write(tmp.join(SELECTED_FILE), bytes)?,
+            None => published.save(tmp.join(SELECTED_FILE))?,
         }
         n.discriminator.save(tmp.join(DISCRIMINATOR_FILE))?;
         n.generator_adam.save(&tmp.join(G_ADAM_FILE))?;
@@ -100,8 +126,11 @@ pub fn save(out: &Path, n: &Networks, bank: &ConditionBank, state: &RunState) ->
         std::fs::write(tmp.join(STATE_FILE), &state_json)?;
         Ok(())
     })?;
-    let published = n.average.unwrap_or(n.generator);
-    crate::atomic::write_via(&out.join(GENERATOR_FILE), |tmp| Ok(published.save(tmp)?))?;
+    crate::atomic::write_via(&out.join(GENERATOR_FILE), |tmp| {
+        std::fs::copy(&kept, tmp)
+            .with_context(|| format!("cannot copy {} to {}", kept.display(), tmp.display()))?;
+        Ok(())
+    })?;
     crate::atomic::write_via(&out.join(BANK_FILE), |tmp| bank.save(tmp))?;
     let card = GeneratorCard {
         created_by: format!("grtp {}", env!("CARGO_PKG_VERSION")),
@@ -113,6 +142,11 @@ pub fn save(out: &Path, n: &Networks, bank: &ConditionBank, state: &RunState) ->
         log: state.log.clone(),
         bank_scenes: bank.len(),
         memory_bytes: weight_bytes(published) + bank.bytes(),
+        selected_epoch: state
+            .log
+            .iter()
+            .rposition(|e| e.selected)
+            .map_or(state.log.len(), |i| i + 1),
     };
     crate::atomic::write_file(&out.join(CARD_FILE), &serde_json::to_vec_pretty(&card)?)
 }

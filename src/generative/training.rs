@@ -7,6 +7,7 @@ use super::bank::ConditionBank;
 use super::discriminator::{Discriminator, DiscriminatorConfig};
 use super::generator::{Generator, GeneratorConfig};
 use super::scenes::{GanBatchLayout, GanScenes};
+use super::selection::{self, SelectionOptions};
 use super::store::{self as genstore, GeneratorCard, RunState};
 use crate::predictor::checkpoint::TaskRef;
 use crate::predictor::Adam;
@@ -76,6 +77,10 @@ pub struct GanOptions {
     /// epoch, toward 0 at the end of the last (1: constant, the reference).
     #[serde(default = "GanOptions::constant_learning_rate")]
     pub lr_decay_start: f64,
+    /// Checkpoint selection by validation TSTR (None: the generator files hold the
+    /// last epoch, the reference). Single-task runs only.
+    #[serde(default)]
+    pub selection: Option<SelectionOptions>,
 }
 
 impl Default for GanOptions {
@@ -93,6 +98,7 @@ impl Default for GanOptions {
             feature_matching: 0.0,
             ema_decay: 0.995,
             lr_decay_start: 1.0,
+            selection: None,
         }
     }
 }
@@ -136,6 +142,9 @@ impl GanOptions {
             "the learning-rate decay start must be a fraction of the epochs in [0, 1], not {}",
             self.lr_decay_start
         );
+        if let Some(s) = &self.selection {
+            s.check()?;
+        }
         Ok(())
     }
 }
@@ -189,12 +198,23 @@ pub struct GanEpoch {
     pub seconds: f64,
     /// Scenes per second (real + generated, discriminator view).
     pub scenes_per_s: f64,
+    /// Validation TSTR RMSE at the last horizon (m) when this epoch was scored.
+    #[serde(default)]
+    pub validation_rmse_m: Option<f64>,
+    /// Seconds the scoring took (0 when not scored).
+    #[serde(default)]
+    pub validation_seconds: f64,
+    /// Whether the generator files hold this epoch's generator (so far: a later epoch
+    /// may replace it).
+    #[serde(default)]
+    pub selected: bool,
 }
 
 /// An exponential moving average of the generator's weights, in a `VarStore` of the
 /// same layout (so it saves and loads as a generator).
 struct WeightAverage {
     vs: VarStore,
+    generator: Generator,
     decay: f64,
 }
 
@@ -202,10 +222,11 @@ impl WeightAverage {
     /// Starts at the current weights of `g_vs`.
     fn new(g_vs: &VarStore, opts: &GanOptions) -> WeightAverage {
         let mut vs = VarStore::new(g_vs.device());
-        let _ = Generator::new(&(vs.root() / "generator"), opts.generator);
+        let generator = Generator::new(&(vs.root() / "generator"), opts.generator);
         vs.copy(g_vs).expect("same generator layout");
         WeightAverage {
             vs,
+            generator,
             decay: opts.ema_decay,
         }
     }
@@ -275,6 +296,15 @@ pub fn train_gan(
         opts.generator.window - opts.generator.history,
         opts.discriminator.history
     );
+    ensure!(
+        replay.is_none() || opts.selection.is_none(),
+        "checkpoint selection scores a generator on the real validation scenes of one \
+         task; a merge covers earlier tasks whose scenes are gone, so it cannot be selected"
+    );
+    let real_val = opts
+        .selection
+        .map(|_| selection::validation_samples(task))
+        .transpose()?;
     let scenes = GanScenes::from_task(task, Split::Train)?;
     let evolution = match replay {
         None => "single",
@@ -418,7 +448,7 @@ pub fn train_gan(
         }
         bar.finish_and_clear();
         let seconds = started.elapsed().as_secs_f64();
-        let e = GanEpoch {
+        let mut e = GanEpoch {
             epoch,
             d_loss: d_sum / d_count as f64,
             g_loss: g_sum / g_count.max(1) as f64,
@@ -428,6 +458,9 @@ pub fn train_gan(
             generator_steps: g_count,
             seconds,
             scenes_per_s: seen as f64 / seconds,
+            validation_rmse_m: None,
+            validation_seconds: 0.0,
+            selected: false,
         };
         if e.p_fake < 1e-3 && e.p_real > 0.999 {
             bail!(
@@ -446,12 +479,32 @@ pub fn train_gan(
                 out.display()
             );
         }
+        if let (Some(sel), Some(val)) = (&opts.selection, &real_val) {
+            if sel.scores(epoch, opts.epochs) {
+                let scoring = std::time::Instant::now();
+                let published = average.as_ref().map_or(&generator, |a| &a.generator);
+                let dir = out.join(SELECTION_DIR);
+                let rmse = selection::validation_tstr(
+                    published, &bank, task, val, sel, opts.seed, &dir, device,
+                )?;
+                e.validation_rmse_m = Some(rmse);
+                e.validation_seconds = scoring.elapsed().as_secs_f64();
+            }
+        }
+        e.selected = selects(&log, &e, opts.selection.is_some());
         if !quiet {
+            let scored = e.validation_rmse_m.map_or(String::new(), |r| {
+                format!(
+                    ", validation TSTR {r:.3} m{}",
+                    if e.selected { ", selected" } else { "" }
+                )
+            });
             eprintln!(
-                "epoch {epoch}: D {:.3} G {:.3} p(real) {:.2} p(fake) {:.2}, {:.0} scenes/s",
+                "epoch {epoch}: D {:.3} G {:.3} p(real) {:.2} p(fake) {:.2}, {:.0} scenes/s{scored}",
                 e.d_loss, e.g_loss, e.p_real, e.p_fake, e.scenes_per_s
             );
         }
+        let publish = e.selected;
         log.push(e);
         let state = RunState {
             options: *opts,
@@ -466,10 +519,29 @@ pub fn train_gan(
             discriminator: &d_vs,
             generator_adam: &g_adam,
             discriminator_adam: &d_adam,
+            publish,
         };
         genstore::save(out, &networks, &bank, &state)?;
     }
     genstore::read_card(out)
+}
+
+/// Scratch directory of the scoring predictor inside a generator directory.
+const SELECTION_DIR: &str = "selection-predictor";
+
+/// Whether epoch `e` (after `log`) becomes the published generator: always without
+/// selection; with it, when it scores better than every earlier scored epoch, or
+/// while no epoch has been scored yet.
+fn selects(log: &[GanEpoch], e: &GanEpoch, selection: bool) -> bool {
+    let best = log
+        .iter()
+        .filter_map(|l| l.validation_rmse_m)
+        .fold(f64::INFINITY, f64::min);
+    match e.validation_rmse_m {
+        _ if !selection => true,
+        Some(r) => r < best || !best.is_finite(),
+        None => !best.is_finite(),
+    }
 }
 
 /// The real side of a batch of current-task scenes `ids`: as they are (one task), or
@@ -537,6 +609,46 @@ fn real_side(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn epoch(validation_rmse_m: Option<f64>) -> GanEpoch {
+        GanEpoch {
+            epoch: 1,
+            d_loss: 0.5,
+            g_loss: 1.0,
+            p_real: 0.5,
+            p_fake: 0.5,
+            fake_spread: 1.0,
+            generator_steps: 1,
+            seconds: 1.0,
+            scenes_per_s: 1.0,
+            validation_rmse_m,
+            validation_seconds: 0.0,
+            selected: false,
+        }
+    }
+
+    #[test]
+    fn selection_publishes_unscored_epochs_until_the_first_score_then_only_the_best() {
+        let log = |scores: &[Option<f64>]| scores.iter().map(|&r| epoch(r)).collect::<Vec<_>>();
+        // Without selection every epoch is published.
+        assert!(selects(&log(&[Some(1.0)]), &epoch(Some(2.0)), false));
+        assert!(selects(&log(&[]), &epoch(None), false));
+        // With it: unscored epochs until the first score, then only improvements.
+        assert!(selects(&log(&[None, None]), &epoch(None), true));
+        assert!(selects(&log(&[None]), &epoch(Some(9.0)), true));
+        assert!(!selects(&log(&[Some(3.0), None]), &epoch(None), true));
+        assert!(!selects(
+            &log(&[Some(3.0), Some(2.0)]),
+            &epoch(Some(2.5)),
+            true
+        ));
+        assert!(!selects(&log(&[Some(2.0)]), &epoch(Some(2.0)), true));
+        assert!(selects(
+            &log(&[Some(3.0), Some(2.0)]),
+            &epoch(Some(1.5)),
+            true
+        ));
+    }
 
     #[test]
     fn learning_rate_is_constant_then_falls_linearly() {

@@ -97,7 +97,11 @@ fn merged(stage: &Stage, evolution: Evolution, k: usize) -> Result<PathBuf> {
         "ltm"
     };
     let dir = stage.gan_root.join(name).join(format!("stage-{}", k + 1));
-    let opts = options(stage.grtp, 100 + k as u64);
+    // A merge cannot be selected: the earlier tasks' validation scenes are gone.
+    let opts = GanOptions {
+        selection: None,
+        ..options(stage.grtp, 100 + k as u64)
+    };
     if !finished(&dir, &opts) {
         let old = load_generator(&merged(stage, evolution, k - 1)?, stage.device)?;
         let temporary = match evolution {

@@ -9,11 +9,12 @@ use grtp::generative::discriminator::DiscriminatorConfig;
 use grtp::generative::generator::{GeneratorConfig, GeneratorOutput};
 use grtp::generative::quality;
 use grtp::generative::sample::{sample_task, SampleConditions};
+use grtp::generative::selection::{scoring_predictor, SelectionOptions};
 use grtp::generative::store::{load_generator, LoadedGenerator};
 use grtp::generative::training::{train_gan, ConditionSource, GanOptions, Replay, ReplayMix};
 use grtp::predictor::checkpoint::TaskRef;
-use grtp::predictor::model::{ModelConfig, Pooling};
-use grtp::predictor::training::{self, TrainOptions};
+use grtp::predictor::model::Pooling;
+use grtp::predictor::training;
 use grtp::predictor::{self, checkpoint, inference, Precision};
 use grtp::store;
 use std::path::PathBuf;
@@ -103,6 +104,18 @@ pub struct GanTrainArgs {
     /// at the end (1: constant, the reference).
     #[arg(long, default_value_t = 1.0)]
     lr_decay_start: f64,
+    /// Checkpoint selection: every this many epochs (and after the last) a fresh
+    /// predictor learns generated scenes and is scored on the task's real validation
+    /// scenes; the generator files keep the best-scoring epoch (0: off, the last
+    /// epoch, as the reference). Single-task runs and the LTM temporary generator only.
+    #[arg(long, default_value_t = 0)]
+    select_every: usize,
+    /// Checkpoint selection: generated training scenes of the scoring predictor.
+    #[arg(long, default_value_t = SelectionOptions::default().scenes)]
+    select_scenes: usize,
+    /// Checkpoint selection: epochs of the scoring predictor.
+    #[arg(long, default_value_t = SelectionOptions::default().epochs)]
+    select_epochs: usize,
     /// Seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -200,6 +213,7 @@ fn options(a: &GanTrainArgs) -> GanOptions {
         feature_matching: a.feature_matching,
         ema_decay: a.ema_decay,
         lr_decay_start: a.lr_decay_start,
+        selection: SelectionOptions::every(a.select_every, a.select_scenes, a.select_epochs),
     }
 }
 
@@ -225,6 +239,13 @@ fn run_train(a: GanTrainArgs, quiet: bool) -> Result<()> {
         .transpose()?;
     if old.is_none() && (a.temporary.is_some() || a.evolution == Evolution::Ltm) {
         bail!("--evolution ltm and --temporary need --merge-with OLD_GENERATOR");
+    }
+    if old.is_some() && opts.selection.is_some() && a.evolution == Evolution::Ldm {
+        bail!(
+            "--select-every needs the real validation scenes of every task a generator \
+             covers, which an LDM merge no longer has; drop it (LTM selects its temporary \
+             generator only)"
+        );
     }
     let temporary: Option<LoadedGenerator> = match (&old, a.evolution) {
         (Some(_), Evolution::Ltm) => Some(match &a.temporary {
@@ -264,18 +285,35 @@ fn run_train(a: GanTrainArgs, quiet: bool) -> Result<()> {
         mix: a.mix,
         conditions: a.replay_conditions,
     });
+    let long_term = GanOptions {
+        selection: if old.is_some() { None } else { opts.selection },
+        ..opts
+    };
     let card = train_gan(
         &task,
         replay.as_ref(),
         &covers,
         &a.out,
-        &opts,
+        &long_term,
         device,
         quiet,
     )?;
     let last = card.log.last();
+    let selected = if long_term.selection.is_some() {
+        let rmse = card
+            .log
+            .get(card.selected_epoch.wrapping_sub(1))
+            .and_then(|e| e.validation_rmse_m);
+        format!(
+            ", selected epoch {} (validation TSTR {:.3} m)",
+            card.selected_epoch,
+            rmse.unwrap_or(f64::NAN)
+        )
+    } else {
+        String::new()
+    };
     println!(
-        "{} ({}): {} epochs, D {:.3} G {:.3}, {:.0} scenes/s, covers {}, {:.1} MB → {}",
+        "{} ({}): {} epochs{selected}, D {:.3} G {:.3}, {:.0} scenes/s, covers {}, {:.1} MB → {}",
         a.out.display(),
         card.evolution,
         card.epochs,
@@ -342,17 +380,7 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
     let generated_dir = a.out.join("generated");
     store::write_task(&generated_dir, &mut manifest, &scenes, true)?;
     let generated = store::read_task(&generated_dir)?;
-    let train_opts = TrainOptions {
-        model: ModelConfig::preset("small")?,
-        epochs: a.epochs,
-        batch_size: 128,
-        learning_rate: 1e-3,
-        lr_decay: 0.5,
-        clip_norm: 10.0,
-        patience: a.patience,
-        seed: a.seed,
-        max_train_scenes: a.max_train_scenes,
-    };
+    let train_opts = scoring_predictor(a.epochs, a.patience, a.max_train_scenes, a.seed);
     let mut rmse_5s = Vec::new();
     for (label, task) in [("generated", &generated), ("real", &real)] {
         let dir = a.out.join(format!("model-trained-on-{label}"));

@@ -1,0 +1,147 @@
+//! Checkpoint selection by validation TSTR: every few epochs a fresh predictor learns
+//! scenes of the generator and is scored on the real validation scenes of the task;
+//! the generator files hold the epoch that scored best. GAN losses say little about
+//! how useful a generator is as a memory, and that usefulness varies widely from
+//! epoch to epoch, so this measures it directly, as `grtp gan eval` does (which
+//! scores on the test split instead).
+
+use super::bank::ConditionBank;
+use super::generator::Generator;
+use super::sample::{generated_manifest, sample_scenes, SampleConditions};
+use crate::predictor::data::Samples;
+use crate::predictor::inference::errors;
+use crate::predictor::model::ModelConfig;
+use crate::predictor::training::{self, TrainOptions};
+use crate::predictor::{checkpoint, Precision};
+use crate::scenes::Split;
+use crate::store::Task;
+use anyhow::{ensure, Context, Result};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+use tch::Device;
+
+/// When and how generator checkpoints are scored.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct SelectionOptions {
+    /// Score after every this many epochs, and after the last.
+    pub every: usize,
+    /// Generated scenes the scoring predictor learns from (its training split).
+    pub scenes: usize,
+    /// Epochs of the scoring predictor (early stopping on generated validation
+    /// scenes, patience 2).
+    pub epochs: usize,
+}
+
+impl Default for SelectionOptions {
+    fn default() -> Self {
+        SelectionOptions {
+            every: 5,
+            scenes: 4096,
+            epochs: 3,
+        }
+    }
+}
+
+impl SelectionOptions {
+    /// Selection scoring every `every` epochs, or None (off) when `every` is 0.
+    pub fn every(every: usize, scenes: usize, epochs: usize) -> Option<SelectionOptions> {
+        (every > 0).then_some(SelectionOptions {
+            every,
+            scenes,
+            epochs,
+        })
+    }
+
+    /// Refuses settings no run can use.
+    pub fn check(&self) -> Result<()> {
+        ensure!(
+            self.every >= 1 && self.scenes >= 64 && self.epochs >= 1,
+            "checkpoint selection needs scoring every ≥ 1 epochs, ≥ 64 scenes and ≥ 1 \
+             predictor epoch (got every {}, {} scenes, {} epochs)",
+            self.every,
+            self.scenes,
+            self.epochs
+        );
+        Ok(())
+    }
+
+    /// Whether 1-based `epoch` of `epochs` is scored.
+    pub fn scores(&self, epoch: usize, epochs: usize) -> bool {
+        epoch.is_multiple_of(self.every) || epoch == epochs
+    }
+}
+
+/// The settings of the predictors that score generators (here and in `grtp gan
+/// eval`): the `small` model, Adam 1e-3 halved after every epoch without progress.
+pub fn scoring_predictor(
+    epochs: usize,
+    patience: usize,
+    max_train_scenes: usize,
+    seed: u64,
+) -> TrainOptions {
+    TrainOptions {
+        model: ModelConfig::preset("small").expect("the small preset exists"),
+        epochs,
+        batch_size: 128,
+        learning_rate: 1e-3,
+        lr_decay: 0.5,
+        clip_norm: 10.0,
+        patience,
+        seed,
+        max_train_scenes,
+    }
+}
+
+/// The real validation scenes of `task`, as the predictor sees them.
+pub fn validation_samples(task: &Task) -> Result<Samples> {
+    let val = Samples::from_tasks(&[task], Split::Val)?;
+    ensure!(
+        !val.is_empty(),
+        "task {} has no validation scenes, which checkpoint selection scores on \
+         (turn it off with --select-every 0)",
+        task.manifest.name
+    );
+    Ok(val)
+}
+
+/// Train-on-generated / test-on-real RMSE (m) at the last horizon: a fresh predictor
+/// learns scenes that `generator` draws for configurations of `task`'s training
+/// scenes and is scored on `real_val`. `dir` is the predictor's scratch directory
+/// (replaced). Same seed, same score.
+#[allow(clippy::too_many_arguments)]
+pub fn validation_tstr(
+    generator: &Generator,
+    bank: &ConditionBank,
+    task: &Task,
+    real_val: &Samples,
+    opts: &SelectionOptions,
+    seed: u64,
+    dir: &Path,
+    device: Device,
+) -> Result<f64> {
+    let p = &task.manifest.scene_params;
+    // The 7:1:2 split of the samples leaves `opts.scenes` for training.
+    let n = (opts.scenes as f64 / 0.7).ceil() as usize;
+    let conditions = SampleConditions::Task(task);
+    let scenes = sample_scenes(generator, bank, p, &conditions, n, seed, device)?;
+    let name = format!("{}-selection", task.manifest.name);
+    let reader = serde_json::json!({ "selection_of": task.manifest.name, "seed": seed });
+    let generated = Task {
+        manifest: generated_manifest(&name, p, &scenes, reader),
+        scenes,
+    };
+    if dir.exists() {
+        std::fs::remove_dir_all(dir).with_context(|| format!("cannot clear {}", dir.display()))?;
+    }
+    let train_opts = scoring_predictor(opts.epochs, 2, 0, seed);
+    training::train(
+        std::slice::from_ref(&generated),
+        dir,
+        &train_opts,
+        device,
+        true,
+    )?;
+    let (_vs, model, _card) = checkpoint::load_model(dir, device, Precision::F32)?;
+    let report = errors(&model, real_val, device, 1024)?.report(p.rate_hz);
+    Ok(report.rmse_m.last().copied().unwrap_or(f64::NAN))
+}
