@@ -161,6 +161,8 @@ fn checkpoint_selection_publishes_the_best_scored_epoch_and_resumes_exactly() {
     let best = scores.iter().copied().fold(f64::INFINITY, f64::min);
     let best_epoch = scored[scores.iter().position(|&r| r == best).unwrap()];
     assert_eq!(card.selected_epoch, best_epoch, "{scores:?}");
+    let real = card.validation_real_rmse_m.unwrap();
+    assert!(real.is_finite() && real > 0.0, "{real}");
     assert!(card.log.iter().all(|e| e.validation_seconds >= 0.0));
     // Scoring leaves training alone: the published generator is the one a run without
     // selection ends with after the selected epoch, and the last epoch's checkpoint is

@@ -11,7 +11,7 @@ use super::sample::{generated_manifest, sample_scenes, SampleConditions};
 use crate::predictor::data::Samples;
 use crate::predictor::inference::errors;
 use crate::predictor::model::ModelConfig;
-use crate::predictor::training::{self, TrainOptions};
+use crate::predictor::training::{self, Plain, TrainOptions};
 use crate::predictor::{checkpoint, Precision};
 use crate::scenes::Split;
 use crate::store::Task;
@@ -130,18 +130,42 @@ pub fn validation_tstr(
         manifest: generated_manifest(&name, p, &scenes, reader),
         scenes,
     };
+    scored_predictor(&generated, 0, real_val, opts, seed, dir, device)
+}
+
+/// What the scoring predictor reaches on real scenes: trained on `opts.scenes` of
+/// `task`'s training scenes (early stopping on its validation split, which it is
+/// then scored on), the yardstick of [`validation_tstr`].
+pub fn real_reference(
+    task: &Task,
+    real_val: &Samples,
+    opts: &SelectionOptions,
+    seed: u64,
+    dir: &Path,
+    device: Device,
+) -> Result<f64> {
+    scored_predictor(task, opts.scenes, real_val, opts, seed, dir, device)
+}
+
+/// Trains the scoring predictor on `train`'s training split (at most `max_train`
+/// scenes; 0: all) into `dir` (replaced) and returns its RMSE at the last horizon
+/// on `real_val`.
+fn scored_predictor(
+    train: &Task,
+    max_train: usize,
+    real_val: &Samples,
+    opts: &SelectionOptions,
+    seed: u64,
+    dir: &Path,
+    device: Device,
+) -> Result<f64> {
     if dir.exists() {
         std::fs::remove_dir_all(dir).with_context(|| format!("cannot clear {}", dir.display()))?;
     }
-    let train_opts = scoring_predictor(opts.epochs, 2, 0, seed);
-    training::train(
-        std::slice::from_ref(&generated),
-        dir,
-        &train_opts,
-        device,
-        true,
-    )?;
+    let train_opts = scoring_predictor(opts.epochs, 2, max_train, seed);
+    training::train_with(&[train], dir, &train_opts, device, true, &mut Plain)?;
     let (_vs, model, _card) = checkpoint::load_model(dir, device, Precision::F32)?;
-    let report = errors(&model, real_val, device, 1024)?.report(p.rate_hz);
+    let rate_hz = train.manifest.scene_params.rate_hz;
+    let report = errors(&model, real_val, device, 1024)?.report(rate_hz);
     Ok(report.rmse_m.last().copied().unwrap_or(f64::NAN))
 }

@@ -51,6 +51,10 @@ pub struct GeneratorCard {
     /// selection).
     #[serde(default)]
     pub selected_epoch: usize,
+    /// Checkpoint selection: the scoring predictor's RMSE at the last horizon when it
+    /// learns real scenes, the yardstick of the epochs' validation TSTR.
+    #[serde(default)]
+    pub validation_real_rmse_m: Option<f64>,
 }
 
 /// Progress of a GAN run, for resuming.
@@ -66,6 +70,9 @@ pub struct RunState {
     pub scene_params: SceneParams,
     /// Finished epochs.
     pub log: Vec<GanEpoch>,
+    /// Checkpoint selection: the scoring predictor's RMSE when it learns real scenes.
+    #[serde(default)]
+    pub validation_real_rmse_m: Option<f64>,
 }
 
 /// Bytes of every variable of `vs`.
@@ -147,6 +154,7 @@ pub fn save(out: &Path, n: &Networks, bank: &ConditionBank, state: &RunState) ->
             .iter()
             .rposition(|e| e.selected)
             .map_or(state.log.len(), |i| i + 1),
+        validation_real_rmse_m: state.validation_real_rmse_m,
     };
     crate::atomic::write_file(&out.join(CARD_FILE), &serde_json::to_vec_pretty(&card)?)
 }

@@ -327,6 +327,7 @@ pub fn train_gan(
         ),
     };
     let mut log: Vec<GanEpoch> = Vec::new();
+    let mut real_reference = None;
     let mut average = (opts.ema_decay > 0.0).then(|| WeightAverage::new(&g_vs, opts));
     if let Some(state) = genstore::resume_state(out, opts, covers, evolution)? {
         genstore::load_last(
@@ -338,9 +339,18 @@ pub fn train_gan(
             average.as_mut().map(|a| &mut a.vs),
         )?;
         log = state.log;
+        real_reference = state.validation_real_rmse_m;
         if !quiet {
             eprintln!("resuming {} after epoch {}", out.display(), log.len());
         }
+    }
+    if let (Some(sel), Some(val), None) = (&opts.selection, &real_val, real_reference) {
+        let dir = out.join(SELECTION_DIR);
+        let rmse = selection::real_reference(task, val, sel, opts.seed, &dir, device)?;
+        if !quiet {
+            eprintln!("checkpoint selection: the scoring predictor reaches {rmse:.3} m trained on real scenes");
+        }
+        real_reference = Some(rmse);
     }
     let n = scenes.len();
     let used = if opts.max_scenes > 0 {
@@ -495,7 +505,8 @@ pub fn train_gan(
         if !quiet {
             let scored = e.validation_rmse_m.map_or(String::new(), |r| {
                 format!(
-                    ", validation TSTR {r:.3} m{}",
+                    ", validation TSTR {r:.3} m (real {:.3} m){}",
+                    real_reference.unwrap_or(f64::NAN),
                     if e.selected { ", selected" } else { "" }
                 )
             });
@@ -512,6 +523,7 @@ pub fn train_gan(
             evolution: evolution.to_string(),
             scene_params: task.manifest.scene_params.clone(),
             log: log.clone(),
+            validation_real_rmse_m: real_reference,
         };
         let networks = genstore::Networks {
             generator: &g_vs,

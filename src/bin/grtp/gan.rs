@@ -305,9 +305,10 @@ fn run_train(a: GanTrainArgs, quiet: bool) -> Result<()> {
             .get(card.selected_epoch.wrapping_sub(1))
             .and_then(|e| e.validation_rmse_m);
         format!(
-            ", selected epoch {} (validation TSTR {:.3} m)",
+            ", selected epoch {} (validation TSTR {:.3} m; trained on real {:.3} m)",
             card.selected_epoch,
-            rmse.unwrap_or(f64::NAN)
+            rmse.unwrap_or(f64::NAN),
+            card.validation_real_rmse_m.unwrap_or(f64::NAN)
         )
     } else {
         String::new()
