@@ -1,7 +1,7 @@
 //! `grtp gan train | sample`: the R2GAN generative memory.
 
 use super::DeviceArgs;
-use anyhow::{bail, Result};
+use anyhow::{bail, ensure, Result};
 use clap::{Args, Subcommand};
 use grtp::divergence::mdn::FitOptions;
 use grtp::divergence::{self, DivergenceOptions};
@@ -157,6 +157,11 @@ pub struct GanEvalArgs {
     /// Scenes per task for the MDN fits (0: all).
     #[arg(long, default_value_t = 20000)]
     max_fit_scenes: usize,
+    /// Independent repeats of the RMSE comparison (repeat r draws its own scenes and
+    /// trains both predictors with seed + r); the report gives their mean and
+    /// standard deviation, since single predictor runs vary by about a metre.
+    #[arg(long, default_value_t = 1)]
+    repeats: usize,
     /// Seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -370,29 +375,54 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
     let real = store::read_task(&a.task)?;
     let n =
         a.n.unwrap_or(((real.manifest.counts.train as f64) / 0.7).ceil() as usize);
-    let (mut manifest, scenes) = sample_task(
-        &gen,
-        SampleConditions::Task(&real),
-        n,
-        &format!("{}-generated", real.manifest.name),
-        a.seed,
-        device,
-    )?;
-    let generated_dir = a.out.join("generated");
-    store::write_task(&generated_dir, &mut manifest, &scenes, true)?;
-    let generated = store::read_task(&generated_dir)?;
-    let train_opts = scoring_predictor(a.epochs, a.patience, a.max_train_scenes, a.seed);
-    let mut rmse_5s = Vec::new();
-    for (label, task) in [("generated", &generated), ("real", &real)] {
-        let dir = a.out.join(format!("model-trained-on-{label}"));
-        if !quiet {
-            eprintln!("training the predictor on {label} scenes");
+    ensure!(a.repeats >= 1, "--repeats must be at least 1");
+    // Repeat r draws its own scenes and trains both predictors with seed + r; CKLD,
+    // the distribution checks and the pictures use the first repeat's scenes.
+    let mut repeats = Vec::new();
+    let mut first_generated = None;
+    for r in 0..a.repeats {
+        let seed = a.seed + r as u64;
+        let dir = if r == 0 {
+            a.out.clone()
+        } else {
+            a.out.join(format!("repeat-{}", r + 1))
+        };
+        let (mut manifest, scenes) = sample_task(
+            &gen,
+            SampleConditions::Task(&real),
+            n,
+            &format!("{}-generated", real.manifest.name),
+            seed,
+            device,
+        )?;
+        let generated_dir = dir.join("generated");
+        store::write_task(&generated_dir, &mut manifest, &scenes, true)?;
+        let generated = store::read_task(&generated_dir)?;
+        let train_opts = scoring_predictor(a.epochs, a.patience, a.max_train_scenes, seed);
+        let mut reports = Vec::new();
+        for (label, task) in [("generated", &generated), ("real", &real)] {
+            let model_dir = dir.join(format!("model-trained-on-{label}"));
+            if !quiet {
+                eprintln!(
+                    "repeat {}/{}: training the predictor on {label} scenes",
+                    r + 1,
+                    a.repeats
+                );
+            }
+            training::train(
+                std::slice::from_ref(task),
+                &model_dir,
+                &train_opts,
+                device,
+                quiet,
+            )?;
+            let (_vs, model, _card) = checkpoint::load_model(&model_dir, device, Precision::F32)?;
+            reports.push(inference::evaluate(&model, &real, device)?);
         }
-        training::train(std::slice::from_ref(task), &dir, &train_opts, device, quiet)?;
-        let (_vs, model, _card) = checkpoint::load_model(&dir, device, Precision::F32)?;
-        let report = inference::evaluate(&model, &real, device)?;
-        rmse_5s.push(report);
+        repeats.push((seed, reports));
+        first_generated.get_or_insert(generated);
     }
+    let generated = first_generated.expect("at least one repeat");
     let ckld_opts = DivergenceOptions {
         fit: FitOptions {
             epochs: a.mdn_epochs,
@@ -412,7 +442,10 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
     let distributions = quality::compare_distributions(&real, &generated);
     quality::draw_examples(&real, &generated, 4, &a.out.join("scenes.png"))?;
     let at5 = |r: &grtp::metrics::ErrorReport| r.rmse_m.last().copied().unwrap_or(f64::NAN);
-    let (tstr, trtr) = (at5(&rmse_5s[0]), at5(&rmse_5s[1]));
+    let per_repeat = |k: usize| -> Vec<f64> { repeats.iter().map(|(_, r)| at5(&r[k])).collect() };
+    let (tstr_all, trtr_all) = (per_repeat(0), per_repeat(1));
+    let (tstr, tstr_sd) = mean_and_sd(&tstr_all);
+    let (trtr, trtr_sd) = mean_and_sd(&trtr_all);
     let report = serde_json::json!({
         "generator": a.gen,
         "generator_covers": gen.card.covers,
@@ -421,8 +454,15 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         "rmse_5s_train_on_generated_m": tstr,
         "rmse_5s_train_on_real_m": trtr,
         "tstr_over_real": tstr / trtr,
-        "train_on_generated": rmse_5s[0],
-        "train_on_real": rmse_5s[1],
+        "rmse_5s_train_on_generated_sd_m": tstr_sd,
+        "rmse_5s_train_on_real_sd_m": trtr_sd,
+        "repeats": repeats.iter().map(|(seed, r)| serde_json::json!({
+            "seed": seed,
+            "rmse_5s_train_on_generated_m": at5(&r[0]),
+            "rmse_5s_train_on_real_m": at5(&r[1]),
+        })).collect::<Vec<_>>(),
+        "train_on_generated": repeats[0].1[0],
+        "train_on_real": repeats[0].1[1],
         "ckld_real_to_generated": ckld.matrix[0][1],
         "ckld_generated_to_real": ckld.matrix[1][0],
         "ckld_standard_error": [ckld.standard_error[0][1], ckld.standard_error[1][0]],
@@ -434,15 +474,24 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         &a.out.join("quality.json"),
         &serde_json::to_vec_pretty(&report)?,
     )?;
+    let spread = |sd: f64| {
+        if a.repeats > 1 {
+            format!(" ± {sd:.3} (sd of {} repeats)", a.repeats)
+        } else {
+            String::new()
+        }
+    };
     let mut md = format!(
         "# Generator quality: {} on {}\n\n| measure | value |\n|---|---:|\n\
-         | RMSE at 5 s, predictor trained on generated (m) | {tstr:.3} |\n\
-         | RMSE at 5 s, predictor trained on real (m) | {trtr:.3} |\n\
+         | RMSE at 5 s, predictor trained on generated (m) | {tstr:.3}{} |\n\
+         | RMSE at 5 s, predictor trained on real (m) | {trtr:.3}{} |\n\
          | ratio | {:.3} |\n| CKLD(real ‖ generated) | {:.2} ± {:.2} |\n\
          | CKLD(generated ‖ real) | {:.2} ± {:.2} |\n\n\
          | quantity | real p5 / p50 / p95 | generated p5 / p50 / p95 | W1 | real IQR |\n|---|---|---|---:|---:|\n",
         a.gen.display(),
         real.manifest.name,
+        spread(tstr_sd),
+        spread(trtr_sd),
         tstr / trtr,
         ckld.matrix[0][1],
         ckld.standard_error[0][1],
@@ -466,4 +515,12 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
     grtp::atomic::write_file(&a.out.join("quality.md"), md.as_bytes())?;
     print!("{md}");
     Ok(())
+}
+
+/// Mean and sample standard deviation (0 for a single value).
+fn mean_and_sd(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0).max(1.0);
+    (mean, var.sqrt())
 }
