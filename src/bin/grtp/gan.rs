@@ -159,7 +159,7 @@ pub struct GanEvalArgs {
     max_fit_scenes: usize,
     /// Independent repeats of the RMSE comparison (repeat r draws its own scenes and
     /// trains both predictors with seed + r); the report gives their mean and
-    /// standard deviation, since single predictor runs vary by about a metre.
+    /// standard deviation: short predictor runs differ by metres from seed to seed.
     #[arg(long, default_value_t = 1)]
     repeats: usize,
     /// Seed.
