@@ -241,6 +241,87 @@ fn checkpoint_selection_publishes_the_best_scored_epoch_and_resumes_exactly() {
 }
 
 #[test]
+fn gan_eval_reports_every_repeat_with_mean_and_spread() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let t = task(d, "us-dense", "dense");
+    let gen = d.join("gen");
+    {
+        let _rng = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+        train_gan(
+            &t,
+            None,
+            &[TaskRef::of(&t)],
+            &gen,
+            &small(1),
+            Device::Cpu,
+            true,
+        )
+        .unwrap();
+    }
+    let task_dir = d.join("task");
+    let (mut m, s) = (t.manifest, t.scenes);
+    store::write_task(&task_dir, &mut m, &s, false).unwrap();
+    let out = d.join("eval");
+    let text = common::ok(grtp(&[
+        "-q",
+        "gan",
+        "eval",
+        "--gen",
+        &gen.display().to_string(),
+        "--task",
+        &task_dir.display().to_string(),
+        "--out",
+        &out.display().to_string(),
+        "--n",
+        "400",
+        "--epochs",
+        "1",
+        "--patience",
+        "1",
+        "--mdn-epochs",
+        "2",
+        "--max-fit-scenes",
+        "200",
+        "--repeats",
+        "2",
+    ]));
+    assert!(text.contains("sd of 2 repeats"), "{text}");
+    let q: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("quality.json")).unwrap()).unwrap();
+    let repeats = q["repeats"].as_array().unwrap();
+    assert_eq!(repeats.len(), 2);
+    let field = |r: &serde_json::Value, k: &str| r[k].as_f64().unwrap();
+    for k in ["rmse_5s_train_on_generated_m", "rmse_5s_train_on_real_m"] {
+        let (a, b) = (field(&repeats[0], k), field(&repeats[1], k));
+        assert!(a.is_finite() && b.is_finite() && a > 0.0 && b > 0.0, "{k}");
+        // The report's value is the mean of the repeats, with their spread.
+        assert!((field(&q, k) - (a + b) / 2.0).abs() < 1e-9, "{k}");
+        let sd = field(&q, &k.replace("_m", "_sd_m"));
+        assert!((sd - (a - b).abs() / 2f64.sqrt()).abs() < 1e-9, "{k}: {sd}");
+    }
+    assert_eq!(repeats[1]["seed"], 2);
+    assert!(out.join("repeat-2").join("generated").is_dir());
+    assert!(out.join("scenes.png").is_file() && out.join("quality.md").is_file());
+    assert!(q["ckld_real_to_generated"].as_f64().unwrap().is_finite());
+    // --repeats 0 is refused.
+    let o = grtp(&[
+        "gan",
+        "eval",
+        "--gen",
+        &gen.display().to_string(),
+        "--task",
+        &task_dir.display().to_string(),
+        "--out",
+        &out.display().to_string(),
+        "--repeats",
+        "0",
+    ]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--repeats must be at least 1"));
+}
+
+#[test]
 fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
     let _rng = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
     let dir = tempfile::tempdir().unwrap();
