@@ -304,6 +304,11 @@ fn gan_eval_reports_every_repeat_with_mean_and_spread() {
     assert!(out.join("repeat-2").join("generated").is_dir());
     assert!(out.join("scenes.png").is_file() && out.join("quality.md").is_file());
     assert!(q["ckld_real_to_generated"].as_f64().unwrap().is_finite());
+    for k in ["sideways_share_real", "sideways_share_generated"] {
+        assert!((0.0..=1.0).contains(&q[k].as_f64().unwrap()), "{k}");
+    }
+    // us-dense has lane changes: some real test targets move sideways by half a lane.
+    assert!(q["sideways_share_real"].as_f64().unwrap() > 0.0);
     // --repeats 0 is refused.
     let o = grtp(&[
         "gan",

@@ -32,6 +32,8 @@ struct Quantities {
     acceleration: Vec<f64>,
     lateral: Vec<f64>,
     gap: Vec<f64>,
+    /// Sideways range of the target over the window (max − min lateral position).
+    sideways: Vec<f64>,
 }
 
 fn quantities(task: &Task, split: Split) -> Quantities {
@@ -45,6 +47,7 @@ fn quantities(task: &Task, split: Split) -> Quantities {
         acceleration: Vec::new(),
         lateral: Vec::new(),
         gap: Vec::new(),
+        sideways: Vec::new(),
     };
     for sc in task.split_range(split) {
         let rows = s.rows(sc);
@@ -60,6 +63,11 @@ fn quantities(task: &Task, split: Split) -> Quantities {
         q.speed.push(speed(now));
         q.acceleration.push((speed(now) - speed(now - 1)) / dt);
         q.lateral.push(at(t, p.window() - 1).0 - at(t, 0).0);
+        let xs = (0..p.window()).map(|j| at(t, j).0);
+        let (lo, hi) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| {
+            (lo.min(x), hi.max(x))
+        });
+        q.sideways.push(hi - lo);
         // Nearest vehicle ahead in the own lane row at the current step.
         let gap = (rows.start + 1..rows.end)
             .filter(|&r| {
@@ -124,6 +132,20 @@ pub fn compare_distributions(real: &Task, generated: &Task) -> Vec<Comparison> {
         ),
         compare("gap to the leader (m)", &mut r.gap, &mut g.gap),
     ]
+}
+
+/// Share of scenes whose target moves sideways by more than half a lane within its
+/// window (the lane-change proxy of generated scenes): real test scenes of `real`,
+/// then training scenes of `generated`. Rare manoeuvres are what a generator most
+/// easily drops.
+pub fn sideways_shares(real: &Task, generated: &Task) -> [f64; 2] {
+    let share = |t: &Task, split: Split| {
+        let half_lane = 0.5 * t.manifest.scene_params.lane_width_m;
+        let q = quantities(t, split);
+        q.sideways.iter().filter(|&&r| r > half_lane).count() as f64
+            / q.sideways.len().max(1) as f64
+    };
+    [share(real, Split::Test), share(generated, Split::Train)]
 }
 
 /// Draws `count` real test scenes (top row) above `count` generated scenes (bottom

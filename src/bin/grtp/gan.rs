@@ -445,6 +445,7 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         quiet,
     )?;
     let distributions = quality::compare_distributions(&real, &generated);
+    let sideways = quality::sideways_shares(&real, &generated);
     quality::draw_examples(&real, &generated, 4, &a.out.join("scenes.png"))?;
     let at5 = |r: &grtp::metrics::ErrorReport| r.rmse_m.last().copied().unwrap_or(f64::NAN);
     let per_repeat = |k: usize| -> Vec<f64> { repeats.iter().map(|(_, r)| at5(&r[k])).collect() };
@@ -472,6 +473,8 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         "ckld_generated_to_real": ckld.matrix[1][0],
         "ckld_standard_error": [ckld.standard_error[0][1], ckld.standard_error[1][0]],
         "distributions": distributions,
+        "sideways_share_real": sideways[0],
+        "sideways_share_generated": sideways[1],
         "generator_memory_bytes": gen.card.memory_bytes,
     });
     std::fs::create_dir_all(&a.out)?;
@@ -491,7 +494,8 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
          | RMSE at 5 s, predictor trained on generated (m) | {tstr:.3}{} |\n\
          | RMSE at 5 s, predictor trained on real (m) | {trtr:.3}{} |\n\
          | ratio | {:.3} |\n| CKLD(real ‖ generated) | {:.2} ± {:.2} |\n\
-         | CKLD(generated ‖ real) | {:.2} ± {:.2} |\n\n\
+         | CKLD(generated ‖ real) | {:.2} ± {:.2} |\n\
+         | targets moving sideways by more than half a lane, real / generated | {:.1} % / {:.1} % |\n\n\
          | quantity | real p5 / p50 / p95 | generated p5 / p50 / p95 | W1 | real IQR |\n|---|---|---|---:|---:|\n",
         a.gen.display(),
         real.manifest.name,
@@ -502,6 +506,8 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         ckld.standard_error[0][1],
         ckld.matrix[1][0],
         ckld.standard_error[1][0],
+        100.0 * sideways[0],
+        100.0 * sideways[1],
     );
     for c in &distributions {
         md += &format!(
