@@ -2,7 +2,6 @@
 //! setting of the run. Paths are relative to the config file.
 
 use crate::divergence::DivergenceOptions;
-use crate::generative::discriminator::DiscriminatorConfig;
 use crate::generative::generator::{GeneratorConfig, GeneratorOutput};
 use crate::generative::selection::SelectionOptions;
 use crate::generative::training::{ConditionSource, GanOptions, ReplayMix};
@@ -151,8 +150,6 @@ pub struct GanSection {
     pub select_scenes: usize,
     /// Epochs of the selection's scoring predictor.
     pub select_epochs: usize,
-    /// The discriminator also sees the batch's feature spread (off = the reference).
-    pub minibatch_std: bool,
 }
 
 impl Default for GanSection {
@@ -174,7 +171,6 @@ impl Default for GanSection {
             select_every: 0,
             select_scenes: SelectionOptions::default().scenes,
             select_epochs: SelectionOptions::default().epochs,
-            minibatch_std: g.discriminator.minibatch_std,
         }
     }
 }
@@ -320,10 +316,6 @@ impl ChainConfig {
                     output: g.output,
                     ..GeneratorConfig::default()
                 },
-                discriminator: DiscriminatorConfig {
-                    minibatch_std: g.minibatch_std,
-                    ..DiscriminatorConfig::default()
-                },
                 epochs: g.epochs,
                 batch_size: g.batch_size,
                 learning_rate: g.learning_rate,
@@ -339,6 +331,7 @@ impl ChainConfig {
                     g.select_scenes,
                     g.select_epochs,
                 ),
+                ..GanOptions::default()
             },
             mix: g.mix,
             conditions: g.conditions,

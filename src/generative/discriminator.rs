@@ -17,11 +17,6 @@ pub struct DiscriminatorConfig {
     pub future: i64,
     /// Neighbour pooling (the reference has both; max in `sgan-nsl`).
     pub pooling: Pooling,
-    /// Append the batch's mean feature standard deviation to every scene's joint
-    /// features (minibatch standard deviation, Karras et al. 2018), so that the
-    /// discriminator sees a batch that lacks variety (off: the reference).
-    #[serde(default)]
-    pub minibatch_std: bool,
 }
 
 impl Default for DiscriminatorConfig {
@@ -30,7 +25,6 @@ impl Default for DiscriminatorConfig {
             history: 16,
             future: 25,
             pooling: Pooling::Max,
-            minibatch_std: false,
         }
     }
 }
@@ -88,7 +82,7 @@ impl Discriminator {
             ),
             nbr: nn::linear(p / "nbr", h, 256, c),
             dyn_embedding: nn::linear(p / "dyn", 256, 64, c),
-            joint: nn::linear(p / "joint", 192 + i64::from(config.minibatch_std), 256, c),
+            joint: nn::linear(p / "joint", 192, 256, c),
             score: nn::linear(p / "score", 256, 1, c),
             config,
         }
@@ -151,14 +145,7 @@ impl Discriminator {
             Tensor::zeros([b, 256], (Kind::Float, windows.device()))
         };
         let pooled = dynamics(&pooled);
-        let mut features = Tensor::cat(&[h, pooled, f], 1);
-        if self.config.minibatch_std {
-            let spread = features
-                .std_dim([0i64].as_slice(), false, false)
-                .mean(Kind::Float);
-            features = Tensor::cat(&[&features, &spread.expand([b, 1], false)], 1);
-        }
-        let joint = lrelu(&self.joint.forward(&features));
+        let joint = lrelu(&self.joint.forward(&Tensor::cat(&[h, pooled, f], 1)));
         (self.score.forward(&joint).squeeze_dim(1), joint)
     }
 }
@@ -171,17 +158,12 @@ mod tests {
     #[test]
     fn scores_ignore_offset_scale_and_neighbour_order() {
         tch::manual_seed(2);
-        for (pooling, minibatch_std) in [
-            (Pooling::Max, false),
-            (Pooling::Mean, false),
-            (Pooling::Max, true),
-        ] {
+        for pooling in [Pooling::Max, Pooling::Mean] {
             let vs = nn::VarStore::new(Device::Cpu);
             let d = Discriminator::new(
                 &vs.root(),
                 DiscriminatorConfig {
                     pooling,
-                    minibatch_std,
                     ..DiscriminatorConfig::default()
                 },
             );
@@ -205,14 +187,6 @@ mod tests {
                 .max()
                 .double_value(&[]);
             assert!(diff < 1e-5, "{pooling:?}: {diff}");
-            if minibatch_std {
-                // A batch of two copies of scene 1 has no spread: it scores otherwise
-                // than scene 1 does next to scene 0.
-                let twins = windows.narrow(0, 3, 1).repeat([2, 1, 1]);
-                let alone = d.forward(&twins, &GanBatchLayout::new(&[0, 1, 2], Device::Cpu));
-                let diff = (alone.get(0) - score.get(1)).abs().double_value(&[]);
-                assert!(diff > 1e-6, "{diff}");
-            }
         }
     }
 }

@@ -87,10 +87,6 @@ pub struct GanTrainArgs {
     /// Discriminator neighbour pooling.
     #[arg(long, value_enum, default_value = "max")]
     pooling: Pooling,
-    /// The discriminator also sees the batch's feature spread (minibatch standard
-    /// deviation), against generators that lack variety (off: the reference).
-    #[arg(long)]
-    minibatch_std: bool,
     /// What the generator outputs: displacements (a start point and per-step
     /// displacements, continuous windows), anchored (displacements around each
     /// vehicle's grid cell, in grid units) or positions (every point, the reference).
@@ -210,7 +206,6 @@ fn options(a: &GanTrainArgs) -> GanOptions {
         },
         discriminator: DiscriminatorConfig {
             pooling: a.pooling,
-            minibatch_std: a.minibatch_std,
             ..DiscriminatorConfig::default()
         },
         epochs: a.epochs,
