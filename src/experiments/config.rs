@@ -2,6 +2,7 @@
 //! setting of the run. Paths are relative to the config file.
 
 use crate::divergence::DivergenceOptions;
+use crate::generative::discriminator::DiscriminatorConfig;
 use crate::generative::generator::{GeneratorConfig, GeneratorOutput};
 use crate::generative::selection::SelectionOptions;
 use crate::generative::training::{ConditionSource, GanOptions, ReplayMix};
@@ -150,6 +151,8 @@ pub struct GanSection {
     pub select_scenes: usize,
     /// Epochs of the selection's scoring predictor.
     pub select_epochs: usize,
+    /// Condition scenes on their target's lane change (off = the reference).
+    pub manoeuvre: bool,
 }
 
 impl Default for GanSection {
@@ -171,6 +174,7 @@ impl Default for GanSection {
             select_every: 0,
             select_scenes: SelectionOptions::default().scenes,
             select_epochs: SelectionOptions::default().epochs,
+            manoeuvre: g.generator.manoeuvre,
         }
     }
 }
@@ -314,7 +318,12 @@ impl ChainConfig {
             gan: GanOptions {
                 generator: GeneratorConfig {
                     output: g.output,
+                    manoeuvre: g.manoeuvre,
                     ..GeneratorConfig::default()
+                },
+                discriminator: DiscriminatorConfig {
+                    manoeuvre: g.manoeuvre,
+                    ..DiscriminatorConfig::default()
                 },
                 epochs: g.epochs,
                 batch_size: g.batch_size,
@@ -331,7 +340,6 @@ impl ChainConfig {
                     g.select_scenes,
                     g.select_epochs,
                 ),
-                ..GanOptions::default()
             },
             mix: g.mix,
             conditions: g.conditions,
