@@ -301,6 +301,13 @@ fn gan_eval_reports_every_repeat_with_mean_and_spread() {
         assert!((sd - (a - b).abs() / 2f64.sqrt()).abs() < 1e-9, "{k}: {sd}");
     }
     assert_eq!(repeats[1]["seed"], 2);
+    let own = field(&q, "rmse_5s_train_and_test_on_generated_m");
+    let mean_own = repeats
+        .iter()
+        .map(|r| field(r, "rmse_5s_train_and_test_on_generated_m"))
+        .sum::<f64>()
+        / 2.0;
+    assert!(own.is_finite() && own > 0.0 && (own - mean_own).abs() < 1e-9);
     assert!(out.join("repeat-2").join("generated").is_dir());
     assert!(out.join("scenes.png").is_file() && out.join("quality.md").is_file());
     assert!(q["ckld_real_to_generated"].as_f64().unwrap().is_finite());

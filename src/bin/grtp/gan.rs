@@ -426,6 +426,10 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
             )?;
             let (_vs, model, _card) = checkpoint::load_model(&model_dir, device, Precision::F32)?;
             reports.push(inference::evaluate(&model, &real, device)?);
+            if label == "generated" {
+                // How predictable the generated scenes are to a model that learned them.
+                reports.push(inference::evaluate(&model, &generated, device)?);
+            }
         }
         repeats.push((seed, reports));
         first_generated.get_or_insert(generated);
@@ -452,8 +456,9 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
     quality::draw_examples(&real, &generated, 4, &a.out.join("scenes.png"))?;
     let at5 = |r: &grtp::metrics::ErrorReport| r.rmse_m.last().copied().unwrap_or(f64::NAN);
     let per_repeat = |k: usize| -> Vec<f64> { repeats.iter().map(|(_, r)| at5(&r[k])).collect() };
-    let (tstr_all, trtr_all) = (per_repeat(0), per_repeat(1));
+    let (tstr_all, trtr_all) = (per_repeat(0), per_repeat(2));
     let (tstr, tstr_sd) = mean_and_sd(&tstr_all);
+    let (gen_on_gen, _) = mean_and_sd(&per_repeat(1));
     let (trtr, trtr_sd) = mean_and_sd(&trtr_all);
     let report = serde_json::json!({
         "generator": a.gen,
@@ -464,14 +469,16 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         "rmse_5s_train_on_real_m": trtr,
         "tstr_over_real": tstr / trtr,
         "rmse_5s_train_on_generated_sd_m": tstr_sd,
+        "rmse_5s_train_and_test_on_generated_m": gen_on_gen,
         "rmse_5s_train_on_real_sd_m": trtr_sd,
         "repeats": repeats.iter().map(|(seed, r)| serde_json::json!({
             "seed": seed,
             "rmse_5s_train_on_generated_m": at5(&r[0]),
-            "rmse_5s_train_on_real_m": at5(&r[1]),
+            "rmse_5s_train_and_test_on_generated_m": at5(&r[1]),
+            "rmse_5s_train_on_real_m": at5(&r[2]),
         })).collect::<Vec<_>>(),
         "train_on_generated": repeats[0].1[0],
-        "train_on_real": repeats[0].1[1],
+        "train_on_real": repeats[0].1[2],
         "ckld_real_to_generated": ckld.matrix[0][1],
         "ckld_generated_to_real": ckld.matrix[1][0],
         "ckld_standard_error": [ckld.standard_error[0][1], ckld.standard_error[1][0]],
@@ -496,7 +503,9 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         "# Generator quality: {} on {}\n\n| measure | value |\n|---|---:|\n\
          | RMSE at 5 s, predictor trained on generated (m) | {tstr:.3}{} |\n\
          | RMSE at 5 s, predictor trained on real (m) | {trtr:.3}{} |\n\
-         | ratio | {:.3} |\n| CKLD(real ‖ generated) | {:.2} ± {:.2} |\n\
+         | ratio | {:.3} |\n\
+         | RMSE at 5 s, trained and tested on generated (m: how predictable generated scenes are) | {gen_on_gen:.3} |\n\
+         | CKLD(real ‖ generated) | {:.2} ± {:.2} |\n\
          | CKLD(generated ‖ real) | {:.2} ± {:.2} |\n\
          | targets moving sideways by more than half a lane, real / generated | {:.1} % / {:.1} % |\n\n\
          | quantity | real p5 / p50 / p95 | generated p5 / p50 / p95 | W1 | real IQR |\n|---|---|---|---:|---:|\n",
