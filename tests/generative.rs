@@ -308,6 +308,7 @@ fn gan_eval_reports_every_repeat_with_mean_and_spread() {
         .sum::<f64>()
         / 2.0;
     assert!(own.is_finite() && own > 0.0 && (own - mean_own).abs() < 1e-9);
+    assert!(field(&q, "rmse_5s_constant_velocity_m") > 0.0);
     assert!(out.join("repeat-2").join("generated").is_dir());
     assert!(out.join("scenes.png").is_file() && out.join("quality.md").is_file());
     assert!(q["ckld_real_to_generated"].as_f64().unwrap().is_finite());

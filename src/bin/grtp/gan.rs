@@ -459,6 +459,11 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
     let (tstr_all, trtr_all) = (per_repeat(0), per_repeat(2));
     let (tstr, tstr_sd) = mean_and_sd(&tstr_all);
     let (gen_on_gen, _) = mean_and_sd(&per_repeat(1));
+    let cv = at5(&grtp::baseline::evaluate(
+        &real,
+        grtp::scenes::Split::Test,
+        &Default::default(),
+    )?);
     let (trtr, trtr_sd) = mean_and_sd(&trtr_all);
     let report = serde_json::json!({
         "generator": a.gen,
@@ -470,6 +475,7 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         "tstr_over_real": tstr / trtr,
         "rmse_5s_train_on_generated_sd_m": tstr_sd,
         "rmse_5s_train_and_test_on_generated_m": gen_on_gen,
+        "rmse_5s_constant_velocity_m": cv,
         "rmse_5s_train_on_real_sd_m": trtr_sd,
         "repeats": repeats.iter().map(|(seed, r)| serde_json::json!({
             "seed": seed,
@@ -504,6 +510,7 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
          | RMSE at 5 s, predictor trained on generated (m) | {tstr:.3}{} |\n\
          | RMSE at 5 s, predictor trained on real (m) | {trtr:.3}{} |\n\
          | ratio | {:.3} |\n\
+         | RMSE at 5 s, constant-velocity baseline (m) | {cv:.3} |\n\
          | RMSE at 5 s, trained and tested on generated (m: how predictable generated scenes are) | {gen_on_gen:.3} |\n\
          | CKLD(real ‖ generated) | {:.2} ± {:.2} |\n\
          | CKLD(generated ‖ real) | {:.2} ± {:.2} |\n\
