@@ -129,6 +129,26 @@ fn a_resumed_run_ends_with_the_same_generator() {
     );
 }
 
+/// The error of an LDM merge of `old` with `t` under `opts`, which must fail.
+fn refused_merge(
+    t: &Task,
+    old: &grtp::generative::store::LoadedGenerator,
+    out: &Path,
+    opts: &GanOptions,
+) -> String {
+    let replay = Replay {
+        old: &old.generator,
+        old_bank: &old.bank,
+        old_tasks: 1,
+        temporary: None,
+        mix: ReplayMix::Paper,
+        conditions: ConditionSource::Current,
+    };
+    let covers = [old.card.covers[0].clone(), TaskRef::of(t)];
+    let err = train_gan(t, Some(&replay), &covers, out, opts, Device::Cpu, true).unwrap_err();
+    format!("{err:#}")
+}
+
 #[test]
 fn checkpoint_selection_publishes_the_best_scored_epoch_and_resumes_exactly() {
     let _rng = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
@@ -219,25 +239,8 @@ fn checkpoint_selection_publishes_the_best_scored_epoch_and_resumes_exactly() {
     );
     // A merge cannot be selected: the earlier tasks' validation scenes are gone.
     let old = load_generator(&a, Device::Cpu).unwrap();
-    let replay = Replay {
-        old: &old.generator,
-        old_bank: &old.bank,
-        old_tasks: 1,
-        temporary: None,
-        mix: ReplayMix::Paper,
-        conditions: ConditionSource::Current,
-    };
-    let err = train_gan(
-        &t,
-        Some(&replay),
-        &[covers[0].clone(), covers[0].clone()],
-        &dir.path().join("merge"),
-        &selected,
-        Device::Cpu,
-        true,
-    )
-    .unwrap_err();
-    assert!(format!("{err:#}").contains("cannot be selected"), "{err:#}");
+    let err = refused_merge(&t, &old, &dir.path().join("merge"), &selected);
+    assert!(err.contains("cannot be selected"), "{err}");
 }
 
 #[test]
@@ -677,26 +680,6 @@ fn manoeuvre_conditions_name_each_targets_lane_change() {
         assert_eq!(s.row_grid[s.rows(sc).start], centre, "scene {sc}");
     }
     // Evolving it without manoeuvres would replay only lane keeping: refused.
-    let replay = Replay {
-        old: &gen.generator,
-        old_bank: &gen.bank,
-        old_tasks: 1,
-        temporary: None,
-        mix: ReplayMix::Paper,
-        conditions: ConditionSource::Current,
-    };
-    let err = train_gan(
-        &t,
-        Some(&replay),
-        &[covers[0].clone(), covers[0].clone()],
-        &dir.path().join("merge"),
-        &small(1),
-        Device::Cpu,
-        true,
-    )
-    .unwrap_err();
-    assert!(
-        format!("{err:#}").contains("evolve it with manoeuvres"),
-        "{err:#}"
-    );
+    let err = refused_merge(&t, &gen, &dir.path().join("merge"), &small(1));
+    assert!(err.contains("evolve it with manoeuvres"), "{err}");
 }
