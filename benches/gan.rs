@@ -41,7 +41,7 @@ fn main() -> anyhow::Result<()> {
     tch::set_num_threads(threads as i32);
     let dir = tempfile::tempdir()?;
     let task = us_dense_task(3.0, dir.path())?;
-    let gan = GanScenes::from_task(&task, Split::Train, false)?;
+    let gan = GanScenes::from_task(&task, Split::Train)?;
     let ids: Vec<i64> = (0..batch).map(|i| i % gan.len() as i64).collect();
     let b = gan.batch(&ids, Device::Cpu);
     println!(
@@ -76,17 +76,17 @@ fn main() -> anyhow::Result<()> {
         });
         let d_both = median_ms(|| {
             d_adam.zero_grad();
-            bce(&d.forward(&b.windows, &b.conditions, &b.layout), true).backward();
+            bce(&d.forward(&b.windows, &b.layout), true).backward();
         });
         let iteration = median_ms(|| {
             let fake = g.forward(&b.conditions, &b.layout);
-            let d_loss = (bce(&d.forward(&b.windows, &b.conditions, &b.layout), true)
-                + bce(&d.forward(&fake.detach(), &b.conditions, &b.layout), false))
+            let d_loss = (bce(&d.forward(&b.windows, &b.layout), true)
+                + bce(&d.forward(&fake.detach(), &b.layout), false))
                 * 0.5;
             d_adam.zero_grad();
             d_loss.backward();
             d_adam.step();
-            let g_loss = bce(&d.forward(&fake, &b.conditions, &b.layout), true);
+            let g_loss = bce(&d.forward(&fake, &b.layout), true);
             g_adam.zero_grad();
             d_adam.zero_grad();
             g_loss.backward();

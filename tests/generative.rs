@@ -529,7 +529,7 @@ fn bad_gan_settings_are_refused_with_exit_2() {
 fn largest_anchor_offsets(t: &Task) -> [f64; 2] {
     use grtp::generative::scenes::GanScenes;
     let p = &t.manifest.scene_params;
-    let s = GanScenes::from_task(t, grtp::scenes::Split::Train, false).unwrap();
+    let s = GanScenes::from_task(t, grtp::scenes::Split::Train).unwrap();
     let current = s.windows.select(1, p.history as i64 - 1);
     let w = Vec::<f32>::try_from(current.flatten(0, -1)).unwrap();
     let c = Vec::<f32>::try_from(s.conditions.flatten(0, -1)).unwrap();
@@ -601,85 +601,4 @@ fn real_and_anchored_scenes_sit_on_their_grid_anchors() {
             }
         }
     }
-}
-
-/// With manoeuvres, each target's condition names the lane change of its real window;
-/// generators and discriminators read them together, samples keep targets in their
-/// central cell, and a manoeuvre generator is not evolved into one without.
-#[test]
-fn manoeuvre_conditions_name_each_targets_lane_change() {
-    use grtp::generative::discriminator::DiscriminatorConfig;
-    use grtp::generative::scenes::{manoeuvre, GanScenes};
-    use grtp::scenes::Split;
-    let _rng = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = tempfile::tempdir().unwrap();
-    let t = task(dir.path(), "autobahn", "auto");
-    let p = t.manifest.scene_params.clone();
-    let plain = GanScenes::from_task(&t, Split::Train, false).unwrap();
-    let named = GanScenes::from_task(&t, Split::Train, true).unwrap();
-    let (c0, c1) = (
-        Vec::<f32>::try_from(plain.conditions.flatten(0, -1)).unwrap(),
-        Vec::<f32>::try_from(named.conditions.flatten(0, -1)).unwrap(),
-    );
-    let mut changes = 0;
-    for (k, sc) in t.split_range(Split::Train).enumerate() {
-        let target = plain.offsets[k] as usize;
-        let (x0, _) = t.scenes.position(sc, t.scenes.rows(sc).start, 0, p.history);
-        let (x1, _) = t
-            .scenes
-            .position(sc, t.scenes.rows(sc).start, p.window() - 1, p.history);
-        let want = manoeuvre(x1 - x0, p.lane_width_m as f32);
-        assert_eq!(c1[2 * target], want, "scene {sc}");
-        assert_eq!(c0[2 * target], 0.0, "a target off its central lane");
-        changes += usize::from(want != 0.0);
-        // Everything else is the plain condition.
-        let end = plain.offsets[k + 1] as usize;
-        assert_eq!(c1[2 * target + 1..2 * end], c0[2 * target + 1..2 * end]);
-    }
-    assert!(changes > 0, "no lane change in {} scenes", plain.len());
-    // Generator and discriminator read manoeuvres together or not at all.
-    let both = GanOptions {
-        generator: GeneratorConfig {
-            output: GeneratorOutput::Anchored,
-            manoeuvre: true,
-            ..GeneratorConfig::default()
-        },
-        discriminator: DiscriminatorConfig {
-            manoeuvre: true,
-            ..DiscriminatorConfig::default()
-        },
-        ..small(1)
-    };
-    let lopsided = GanOptions {
-        discriminator: DiscriminatorConfig::default(),
-        ..both
-    };
-    let covers = [TaskRef::of(&t)];
-    let err = train_gan(
-        &t,
-        None,
-        &covers,
-        &dir.path().join("x"),
-        &lopsided,
-        Device::Cpu,
-        true,
-    )
-    .unwrap_err();
-    assert!(
-        format!("{err:#}").contains("both read manoeuvre"),
-        "{err:#}"
-    );
-    let gen_dir = dir.path().join("gen");
-    train_gan(&t, None, &covers, &gen_dir, &both, Device::Cpu, true).unwrap();
-    let gen = load_generator(&gen_dir, Device::Cpu).unwrap();
-    assert!(gen.card.options.generator.manoeuvre);
-    // Samples keep every target in its central cell, whatever its condition names.
-    let (_, s) = sample_task(&gen, SampleConditions::Task(&t), 300, "g", 1, Device::Cpu).unwrap();
-    let centre = (p.cells + p.cells / 2) as u8;
-    for sc in 0..s.len() {
-        assert_eq!(s.row_grid[s.rows(sc).start], centre, "scene {sc}");
-    }
-    // Evolving it without manoeuvres would replay only lane keeping: refused.
-    let err = refused_merge(&t, &gen, &dir.path().join("merge"), &small(1));
-    assert!(err.contains("evolve it with manoeuvres"), "{err}");
 }

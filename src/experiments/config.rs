@@ -2,7 +2,6 @@
 //! setting of the run. Paths are relative to the config file.
 
 use crate::divergence::DivergenceOptions;
-use crate::generative::discriminator::DiscriminatorConfig;
 use crate::generative::generator::{GeneratorConfig, GeneratorOutput};
 use crate::generative::selection::SelectionOptions;
 use crate::generative::training::{ConditionSource, GanOptions, ReplayMix};
@@ -151,8 +150,6 @@ pub struct GanSection {
     pub select_scenes: usize,
     /// Epochs of the selection's scoring predictor.
     pub select_epochs: usize,
-    /// Condition scenes on their target's lane change (off = the reference).
-    pub manoeuvre: bool,
 }
 
 impl Default for GanSection {
@@ -174,7 +171,6 @@ impl Default for GanSection {
             select_every: 0,
             select_scenes: SelectionOptions::default().scenes,
             select_epochs: SelectionOptions::default().epochs,
-            manoeuvre: g.generator.manoeuvre,
         }
     }
 }
@@ -318,12 +314,7 @@ impl ChainConfig {
             gan: GanOptions {
                 generator: GeneratorConfig {
                     output: g.output,
-                    manoeuvre: g.manoeuvre,
                     ..GeneratorConfig::default()
-                },
-                discriminator: DiscriminatorConfig {
-                    manoeuvre: g.manoeuvre,
-                    ..DiscriminatorConfig::default()
                 },
                 epochs: g.epochs,
                 batch_size: g.batch_size,
@@ -340,6 +331,7 @@ impl ChainConfig {
                     g.select_scenes,
                     g.select_epochs,
                 ),
+                ..GanOptions::default()
             },
             mix: g.mix,
             conditions: g.conditions,

@@ -1,7 +1,6 @@
 //! The regression discriminator: sees a scene as the predictor does (re-centred on the
 //! target's current point, re-scaled by the history's per-axis extent) and scores the
-//! target's history, its future and the pooled target–neighbour history differences,
-//! optionally together with the target's manoeuvre condition.
+//! target's history, its future and the pooled target–neighbour history differences.
 
 use super::scenes::GanBatchLayout;
 use crate::predictor::model::Pooling;
@@ -18,11 +17,6 @@ pub struct DiscriminatorConfig {
     pub future: i64,
     /// Neighbour pooling (the reference has both; max in `sgan-nsl`).
     pub pooling: Pooling,
-    /// Whether it also reads the target's manoeuvre from its condition, so that a
-    /// scene that does not do what its condition names is told apart (off: the
-    /// reference).
-    #[serde(default)]
-    pub manoeuvre: bool,
 }
 
 impl Default for DiscriminatorConfig {
@@ -31,7 +25,6 @@ impl Default for DiscriminatorConfig {
             history: 16,
             future: 25,
             pooling: Pooling::Max,
-            manoeuvre: false,
         }
     }
 }
@@ -89,22 +82,16 @@ impl Discriminator {
             ),
             nbr: nn::linear(p / "nbr", h, 256, c),
             dyn_embedding: nn::linear(p / "dyn", 256, 64, c),
-            joint: nn::linear(p / "joint", 192 + i64::from(config.manoeuvre), 256, c),
+            joint: nn::linear(p / "joint", 192, 256, c),
             score: nn::linear(p / "score", 256, 1, c),
             config,
         }
     }
 
-    /// Real/fake logits `[B]` of the scenes `windows` `[R, window, 2]` with their
-    /// rows' `conditions` `[R, 2]`, laid out by `layout` (the sigmoid of a logit is
-    /// the probability that the scene is real).
-    pub fn forward(
-        &self,
-        windows: &Tensor,
-        conditions: &Tensor,
-        layout: &GanBatchLayout,
-    ) -> Tensor {
-        self.scores_and_features(windows, conditions, layout).0
+    /// Real/fake logits `[B]` of the scenes `windows` `[R, window, 2]` laid out by
+    /// `layout` (the sigmoid of a logit is the probability that the scene is real).
+    pub fn forward(&self, windows: &Tensor, layout: &GanBatchLayout) -> Tensor {
+        self.scores_and_features(windows, layout).0
     }
 
     /// The logits `[B]` and the 256-wide joint features `[B, 256]` they are scored
@@ -112,7 +99,6 @@ impl Discriminator {
     pub fn scores_and_features(
         &self,
         windows: &Tensor,
-        conditions: &Tensor,
         layout: &GanBatchLayout,
     ) -> (Tensor, Tensor) {
         let (hl, fl) = (self.config.history, self.config.future);
@@ -159,11 +145,7 @@ impl Discriminator {
             Tensor::zeros([b, 256], (Kind::Float, windows.device()))
         };
         let pooled = dynamics(&pooled);
-        let mut features = vec![h, pooled, f];
-        if self.config.manoeuvre {
-            features.push(conditions.index_select(0, &layout.targets).narrow(1, 0, 1));
-        }
-        let joint = lrelu(&self.joint.forward(&Tensor::cat(&features, 1)));
+        let joint = lrelu(&self.joint.forward(&Tensor::cat(&[h, pooled, f], 1)));
         (self.score.forward(&joint).squeeze_dim(1), joint)
     }
 }
@@ -176,53 +158,35 @@ mod tests {
     #[test]
     fn scores_ignore_offset_scale_and_neighbour_order() {
         tch::manual_seed(2);
-        for (pooling, manoeuvre) in [
-            (Pooling::Max, false),
-            (Pooling::Mean, false),
-            (Pooling::Max, true),
-        ] {
+        for pooling in [Pooling::Max, Pooling::Mean] {
             let vs = nn::VarStore::new(Device::Cpu);
             let d = Discriminator::new(
                 &vs.root(),
                 DiscriminatorConfig {
                     pooling,
-                    manoeuvre,
                     ..DiscriminatorConfig::default()
                 },
             );
-            let cond =
-                Tensor::from_slice(&[0f32, 0.0, -1.0, 0.5, 1.0, -0.5, 0.0, 0.0]).view([4, 2]);
             // Scene 0: target + 2 neighbours; scene 1: a lone target.
             let windows = Tensor::randn([4, 41, 2], (Kind::Float, Device::Cpu));
             let layout = GanBatchLayout::new(&[0, 3, 4], Device::Cpu);
-            let score = d.forward(&windows, &cond, &layout);
+            let score = d.forward(&windows, &layout);
             assert_eq!(score.size(), vec![2]);
             // Shifted and stretched per axis: the predictor's view is unchanged.
             let moved =
                 &windows * Tensor::from_slice(&[3f32, 0.5]) + Tensor::from_slice(&[7f32, -2.0]);
-            let diff = (d.forward(&moved, &cond, &layout) - &score)
+            let diff = (d.forward(&moved, &layout) - &score)
                 .abs()
                 .max()
                 .double_value(&[]);
             assert!(diff < 1e-4, "{pooling:?}: {diff}");
             // Neighbours swapped.
-            let order = Tensor::from_slice(&[0i64, 2, 1, 3]);
-            let (swapped, swapped_cond) = (
-                windows.index_select(0, &order),
-                cond.index_select(0, &order),
-            );
-            let diff = (d.forward(&swapped, &swapped_cond, &layout) - &score)
+            let swapped = windows.index_select(0, &Tensor::from_slice(&[0i64, 2, 1, 3]));
+            let diff = (d.forward(&swapped, &layout) - &score)
                 .abs()
                 .max()
                 .double_value(&[]);
             assert!(diff < 1e-5, "{pooling:?}: {diff}");
-            // The targets' manoeuvre conditions count only when it reads them.
-            let turning = cond.index_fill(1, &Tensor::from_slice(&[0i64]), 1.0);
-            let diff = (d.forward(&windows, &turning, &layout) - &score)
-                .abs()
-                .max()
-                .double_value(&[]);
-            assert_eq!(diff > 1e-6, manoeuvre, "{diff}");
         }
     }
 }

@@ -32,12 +32,6 @@ pub struct GeneratorConfig {
     /// last one, the current step.
     #[serde(default = "GeneratorConfig::reference_history")]
     pub history: i64,
-    /// Whether the target's condition names its manoeuvre (lane change −1 / 0 / +1,
-    /// see [`super::scenes::GanScenes::from_task`]) instead of its central position,
-    /// so that lane changes are drawn as often as the task has them (off: the
-    /// reference).
-    #[serde(default)]
-    pub manoeuvre: bool,
 }
 
 /// How the generator's tanh output becomes a window.
@@ -89,7 +83,6 @@ impl Default for GeneratorConfig {
             code: 16,
             output: GeneratorOutput::Displacements,
             history: 16,
-            manoeuvre: false,
         }
     }
 }
@@ -307,16 +300,15 @@ impl Generator {
     /// The anchored window `[T, R, 2]` from the tanh output `out` `[T, R, 2]`: the
     /// summed steps, shifted so that the current point is the row's cell centre
     /// (its condition) plus, for neighbours, the first output times
-    /// [`ANCHOR_RESIDUAL`]; the target sits exactly at its cell, the centre (its
-    /// condition may name a manoeuvre instead).
+    /// [`ANCHOR_RESIDUAL`]; the target sits exactly at its cell.
     fn anchored(&self, out: &Tensor, conditions: &Tensor, layout: &GanBatchLayout) -> Tensor {
         let (rows, device) = (conditions.size()[0], conditions.device());
         let path = summed_steps(out, &ANCHORED_MAX_STEP);
         let current = path.narrow(0, self.config.history - 1, 1);
         let is_neighbour =
             Tensor::ones([1, rows, 1], (Kind::Float, device)).index_fill(1, &layout.targets, 0.0);
-        let residual = out.narrow(0, 0, 1) * per_axis(&ANCHOR_RESIDUAL, device);
-        path - current + (conditions.unsqueeze(0) + residual) * is_neighbour
+        let residual = out.narrow(0, 0, 1) * per_axis(&ANCHOR_RESIDUAL, device) * is_neighbour;
+        path - current + (conditions.unsqueeze(0) + residual)
     }
 }
 
@@ -414,15 +406,6 @@ mod tests {
         assert!(same.double_value(&[]) < 1e-6);
         let changed = (again.narrow(0, 3, 2) - out.narrow(0, 3, 2)).abs().max();
         assert!(changed.double_value(&[]) > 1e-4);
-        if output == GeneratorOutput::Anchored {
-            // A target condition that names a lane change leaves the target at its cell.
-            let turning = cond.copy();
-            let _ = turning.narrow(0, 0, 1).narrow(1, 0, 1).fill_(1.0);
-            let _ = turning.narrow(0, 2, 1).narrow(1, 0, 1).fill_(-1.0);
-            let placed = g.forward(&turning, &layout);
-            let targets = placed.select(1, 15).index_select(0, &layout.targets);
-            assert_eq!(targets.abs().max().double_value(&[]), 0.0);
-        }
         // Backward flows into every parameter.
         let loss = out.square().sum(Kind::Float);
         loss.backward();

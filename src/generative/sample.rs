@@ -90,11 +90,7 @@ pub fn sample_scenes(
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
     tch::manual_seed(seed as i64);
     let task_scenes = match conditions {
-        SampleConditions::Task(t) => Some(GanScenes::from_task(
-            t,
-            Split::Train,
-            generator.config().manoeuvre,
-        )?),
+        SampleConditions::Task(t) => Some(GanScenes::from_task(t, Split::Train)?),
         SampleConditions::Bank => None,
     };
     let available = match &task_scenes {
@@ -141,12 +137,6 @@ pub fn sample_scenes(
             let lateral = (0..window).map(target_x).fold(f32::MIN, f32::max)
                 - (0..window).map(target_x).fold(f32::MAX, f32::min);
             for r in rows.clone() {
-                // A target's condition may name its manoeuvre; its cell is the centre.
-                let (lane_offset, cell_offset) = if r == rows.start {
-                    (0.0, 0.0)
-                } else {
-                    (c[2 * r], c[2 * r + 1])
-                };
                 out.track_xy
                     .extend_from_slice(&xy[r * window * 2..(r + 1) * window * 2]);
                 let last = *out.track_offsets.last().unwrap();
@@ -157,8 +147,8 @@ pub fn sample_scenes(
                 out.track_source.push(0);
                 out.track_size.extend([0.0, 0.0]);
                 out.row_track.push((out.track_offsets.len() - 2) as u32);
-                let lane = (lane_offset.round() + 1.0).clamp(0.0, 2.0) as usize;
-                let cell = (cell_offset * mid + mid).round().clamp(0.0, 2.0 * mid) as usize;
+                let lane = (c[2 * r].round() + 1.0).clamp(0.0, 2.0) as usize;
+                let cell = (c[2 * r + 1] * mid + mid).round().clamp(0.0, 2.0 * mid) as usize;
                 out.row_grid.push((lane * p.cells + cell) as u8);
             }
             let last = *out.scene_offsets.last().unwrap();

@@ -1,7 +1,6 @@
 //! Scenes as the GAN sees them: every vehicle's full window relative to the target's
 //! first point, divided by the scene's per-axis extent over all points (values in
-//! [−1, 1]), with each vehicle's position condition and, when asked, the target's
-//! manoeuvre.
+//! [−1, 1]), with each vehicle's position condition.
 
 use crate::scenes::Split;
 use crate::store::Task;
@@ -16,9 +15,7 @@ pub const MIN_EXTENT_M: f32 = 0.5;
 pub struct GanScenes {
     /// Windows `[R, window, 2]` (normalised, see the module doc).
     pub windows: Tensor,
-    /// Position conditions `[R, 2]`: (lane offset, (cell − mid) / mid). The target
-    /// sits at the centre, (0, 0); with manoeuvres its lane offset holds the
-    /// manoeuvre instead (see [`GanScenes::from_task`]).
+    /// Position conditions `[R, 2]`: (lane offset, (cell − mid) / mid).
     pub conditions: Tensor,
     /// Rows of scene `s`: `offsets[s]..offsets[s + 1]`; the first is the target.
     pub offsets: Vec<i64>,
@@ -128,26 +125,6 @@ impl GanBatchLayout {
     }
 }
 
-/// The manoeuvre of a target that moves `lateral_m` sideways over its window: ±1
-/// beyond half a lane, else 0.
-pub fn manoeuvre(lateral_m: f32, lane_width_m: f32) -> f32 {
-    if lateral_m.abs() > 0.5 * lane_width_m {
-        lateral_m.signum()
-    } else {
-        0.0
-    }
-}
-
-/// `conditions` `[R, 2]` with every scene target's condition set to the centre
-/// (0, 0): what a generator without manoeuvres was trained on.
-pub fn without_manoeuvres(conditions: &Tensor, layout: &GanBatchLayout) -> Tensor {
-    let zeros = Tensor::zeros(
-        [layout.targets.size()[0], 2],
-        (conditions.kind(), conditions.device()),
-    );
-    conditions.index_copy(0, &layout.targets, &zeros)
-}
-
 /// A batch of scenes on a device.
 pub struct GanBatch {
     /// `[R, window, 2]`.
@@ -163,11 +140,8 @@ pub struct GanBatch {
 }
 
 impl GanScenes {
-    /// The GAN view of `split` of `task`. With `manoeuvres`, each target's condition
-    /// names the lane change of its window instead of its (always central) lane:
-    /// −1 or +1 when its lateral position falls or rises by more than half a lane
-    /// from the first point to the last, else 0.
-    pub fn from_task(task: &Task, split: Split, manoeuvres: bool) -> Result<GanScenes> {
+    /// The GAN view of `split` of `task`.
+    pub fn from_task(task: &Task, split: Split) -> Result<GanScenes> {
         let p = &task.manifest.scene_params;
         let s = &task.scenes;
         let cells = p.cells;
@@ -176,7 +150,7 @@ impl GanScenes {
         let mut window = Vec::with_capacity(2 * p.window());
         for sc in task.split_range(split) {
             let rows = s.rows(sc);
-            let (start, cond_start) = (windows.len(), conditions.len());
+            let start = windows.len();
             let (x0, y0) = s.position(sc, rows.start, 0, p.history);
             let (mut ex, mut ey) = (0f32, 0f32);
             for r in rows.clone() {
@@ -189,12 +163,6 @@ impl GanScenes {
                     windows.extend([x, y]);
                 }
                 conditions.extend(s.condition(r, cells));
-            }
-            if manoeuvres {
-                // The target's row comes first: its window (in metres, from its first
-                // point) and its condition.
-                let moved = windows[start + 2 * (p.window() - 1)];
-                conditions[cond_start] = manoeuvre(moved, p.lane_width_m as f32);
             }
             let (ex, ey) = (ex.max(MIN_EXTENT_M), ey.max(MIN_EXTENT_M));
             for xy in windows[start..].chunks_mut(2) {

@@ -6,7 +6,7 @@
 use super::bank::ConditionBank;
 use super::discriminator::{Discriminator, DiscriminatorConfig};
 use super::generator::{Generator, GeneratorConfig};
-use super::scenes::{without_manoeuvres, GanBatchLayout, GanScenes};
+use super::scenes::{GanBatchLayout, GanScenes};
 use super::selection::{self, SelectionOptions};
 use super::store::{self as genstore, GeneratorCard, RunState};
 use crate::predictor::checkpoint::TaskRef;
@@ -136,11 +136,6 @@ impl GanOptions {
             self.feature_matching.is_finite() && self.feature_matching >= 0.0,
             "the feature-matching weight must be a finite number ≥ 0, not {}",
             self.feature_matching
-        );
-        ensure!(
-            self.generator.manoeuvre == self.discriminator.manoeuvre,
-            "the generator and the discriminator must both read manoeuvre conditions or \
-             neither"
         );
         ensure!(
             (0.0..=1.0).contains(&self.lr_decay_start),
@@ -306,19 +301,11 @@ pub fn train_gan(
         "checkpoint selection scores a generator on the real validation scenes of one \
          task; a merge covers earlier tasks whose scenes are gone, so it cannot be selected"
     );
-    if let Some(r) = replay {
-        let reads = r.old.config().manoeuvre || r.temporary.is_some_and(|t| t.config().manoeuvre);
-        ensure!(
-            !reads || opts.generator.manoeuvre,
-            "the earlier generator reads manoeuvre conditions: evolve it with manoeuvres too \
-             (--manoeuvre), or its replayed scenes would all keep their lane"
-        );
-    }
     let real_val = opts
         .selection
         .map(|_| selection::validation_samples(task))
         .transpose()?;
-    let scenes = GanScenes::from_task(task, Split::Train, opts.generator.manoeuvre)?;
+    let scenes = GanScenes::from_task(task, Split::Train)?;
     let evolution = match replay {
         None => "single",
         Some(r) if r.temporary.is_some() => "ltm",
@@ -409,8 +396,8 @@ pub fn train_gan(
             } else {
                 tch::no_grad(|| generator.forward(&real.conditions, &layout))
             };
-            let real_logits = discriminator.forward(&real.windows, &real.conditions, &layout);
-            let fake_logits = discriminator.forward(&fake.detach(), &real.conditions, &layout);
+            let real_logits = discriminator.forward(&real.windows, &layout);
+            let fake_logits = discriminator.forward(&fake.detach(), &layout);
             let d_loss = (bce(&real_logits, true) + bce(&fake_logits, false)) * 0.5;
             let d_value = d_loss.double_value(&[]);
             if !d_value.is_finite() {
@@ -430,14 +417,11 @@ pub fn train_gan(
             pf_sum += fake_logits.sigmoid().mean(Kind::Float).double_value(&[]);
             seen += 2 * (real.offsets.len() - 1);
             if g_step {
-                let (logits, features) =
-                    discriminator.scores_and_features(&fake, &real.conditions, &layout);
+                let (logits, features) = discriminator.scores_and_features(&fake, &layout);
                 let adversarial = bce(&logits, true);
                 let g_loss = if opts.feature_matching > 0.0 {
                     let real_features = tch::no_grad(|| {
-                        discriminator
-                            .scores_and_features(&real.windows, &real.conditions, &layout)
-                            .1
+                        discriminator.scores_and_features(&real.windows, &layout).1
                     });
                     let gap = features.mean_dim(0, false, Kind::Float)
                         - real_features.mean_dim(0, false, Kind::Float);
@@ -611,11 +595,6 @@ fn real_side(
         }
     };
     let old_layout = GanBatchLayout::new(&old_offsets, device);
-    let old_cond = if r.old.config().manoeuvre {
-        old_cond
-    } else {
-        without_manoeuvres(&old_cond, &old_layout)
-    };
     let old_windows = tch::no_grad(|| r.old.forward(&old_cond, &old_layout));
     // New-task side: the remaining current scenes, real or from the temporary generator.
     let first_new = batch.offsets[n_old];
@@ -625,17 +604,12 @@ fn real_side(
         .iter()
         .map(|o| o - first_new)
         .collect();
-    let (new_windows, new_cond) = match r.temporary {
+    let new_windows = match r.temporary {
         Some(t) => {
             let layout = GanBatchLayout::new(&new_offsets, device);
-            let cond = if t.config().manoeuvre {
-                new_cond
-            } else {
-                without_manoeuvres(&new_cond, &layout)
-            };
-            (tch::no_grad(|| t.forward(&cond, &layout)), cond)
+            tch::no_grad(|| t.forward(&new_cond, &layout))
         }
-        None => (batch.windows.narrow(0, first_new, rows_new), new_cond),
+        None => batch.windows.narrow(0, first_new, rows_new),
     };
     RealSide {
         windows: Tensor::cat(&[old_windows, new_windows], 0),

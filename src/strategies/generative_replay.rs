@@ -209,7 +209,7 @@ pub(super) fn run(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
 pub fn generator_memory_bytes(grtp: &GrtpSettings, first: &Task) -> Result<u64> {
     let vs = VarStore::new(tch::Device::Cpu);
     let _generator = Generator::new(&(vs.root() / "generator"), grtp.gan.generator);
-    let scenes = GanScenes::from_task(first, Split::Train, grtp.gan.generator.manoeuvre)?;
+    let scenes = GanScenes::from_task(first, Split::Train)?;
     let bank = ConditionBank::of_task(&scenes, 0, grtp.gan.bank_scenes, grtp.gan.seed);
     Ok(weight_bytes(&vs) + bank.bytes())
 }

@@ -87,12 +87,6 @@ pub struct GanTrainArgs {
     /// Discriminator neighbour pooling.
     #[arg(long, value_enum, default_value = "max")]
     pooling: Pooling,
-    /// Condition each scene on its target's lane change (−1 / 0 / +1, from the real
-    /// window): the generator draws lane changes as often as the task has them and
-    /// the discriminator checks that a scene does what its condition names (off: the
-    /// reference).
-    #[arg(long)]
-    manoeuvre: bool,
     /// What the generator outputs: displacements (a start point and per-step
     /// displacements, continuous windows), anchored (displacements around each
     /// vehicle's grid cell, in grid units) or positions (every point, the reference).
@@ -208,12 +202,10 @@ fn options(a: &GanTrainArgs) -> GanOptions {
     GanOptions {
         generator: GeneratorConfig {
             output: a.generator_output,
-            manoeuvre: a.manoeuvre,
             ..GeneratorConfig::default()
         },
         discriminator: DiscriminatorConfig {
             pooling: a.pooling,
-            manoeuvre: a.manoeuvre,
             ..DiscriminatorConfig::default()
         },
         epochs: a.epochs,
