@@ -1,0 +1,209 @@
+//! R2GAN as a memory: checkpoint selection by validation TSTR and the quality report
+//! of `grtp gan eval`.
+
+mod common;
+
+use common::gan::{small, task, TORCH_RNG};
+use common::{grtp, weights};
+use grtp::generative::selection::SelectionOptions;
+use grtp::generative::store::{load_generator, LoadedGenerator};
+use grtp::generative::training::{train_gan, ConditionSource, GanOptions, Replay, ReplayMix};
+use grtp::predictor::checkpoint::TaskRef;
+use grtp::store::{self, Task};
+use std::path::Path;
+use tch::Device;
+
+/// The error of an LDM merge of `old` with `t` under `opts`, which must fail.
+fn refused_merge(t: &Task, old: &LoadedGenerator, out: &Path, opts: &GanOptions) -> String {
+    let replay = Replay {
+        old: &old.generator,
+        old_bank: &old.bank,
+        old_tasks: 1,
+        temporary: None,
+        mix: ReplayMix::Paper,
+        conditions: ConditionSource::Current,
+    };
+    let covers = [old.card.covers[0].clone(), TaskRef::of(t)];
+    let err = train_gan(t, Some(&replay), &covers, out, opts, Device::Cpu, true).unwrap_err();
+    format!("{err:#}")
+}
+
+#[test]
+fn checkpoint_selection_publishes_the_best_scored_epoch_and_resumes_exactly() {
+    let _rng = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = tempfile::tempdir().unwrap();
+    let t = task(dir.path(), "us-dense", "dense");
+    let covers = [TaskRef::of(&t)];
+    let selected = GanOptions {
+        selection: SelectionOptions::every(2, 96, 1),
+        ..small(5)
+    };
+    let a = dir.path().join("a");
+    let card = train_gan(&t, None, &covers, &a, &selected, Device::Cpu, true).unwrap();
+    // Scored after epochs 2 and 4 and after the last; the best of them is published.
+    let scored: Vec<usize> = card
+        .log
+        .iter()
+        .filter(|e| e.validation_rmse_m.is_some())
+        .map(|e| e.epoch)
+        .collect();
+    assert_eq!(scored, [2, 4, 5]);
+    let scores: Vec<f64> = card
+        .log
+        .iter()
+        .filter_map(|e| e.validation_rmse_m)
+        .collect();
+    assert!(
+        scores.iter().all(|r| r.is_finite() && *r > 0.0),
+        "{scores:?}"
+    );
+    let best = scores.iter().copied().fold(f64::INFINITY, f64::min);
+    let best_epoch = scored[scores.iter().position(|&r| r == best).unwrap()];
+    assert_eq!(card.selected_epoch, best_epoch, "{scores:?}");
+    let real = card.validation_real_rmse_m.unwrap();
+    assert!(real.is_finite() && real > 0.0, "{real}");
+    assert!(card.log.iter().all(|e| e.validation_seconds >= 0.0));
+    // Scoring leaves training alone: the published generator is the one a run without
+    // selection ends with after the selected epoch, and the last epoch's checkpoint is
+    // that of a run without selection.
+    let plain = |epochs: usize, name: &str| {
+        let d = dir.path().join(name);
+        train_gan(&t, None, &covers, &d, &small(epochs), Device::Cpu, true).unwrap();
+        d
+    };
+    let at_best = plain(best_epoch, "at-best");
+    assert_eq!(
+        weights(&a.join("generator.safetensors")),
+        weights(&at_best.join("generator.safetensors"))
+    );
+    let full = if best_epoch == 5 {
+        at_best
+    } else {
+        plain(5, "full")
+    };
+    assert_eq!(
+        weights(&a.join("checkpoint").join("generator.safetensors")),
+        weights(&full.join("checkpoint").join("generator.safetensors"))
+    );
+    // Stopped after epoch 3 and extended to 5: the same scores, the best published.
+    let b = dir.path().join("b");
+    let three = GanOptions {
+        epochs: 3,
+        ..selected
+    };
+    train_gan(&t, None, &covers, &b, &three, Device::Cpu, true).unwrap();
+    let resumed = train_gan(&t, None, &covers, &b, &selected, Device::Cpu, true).unwrap();
+    let scores_of = |c: &grtp::generative::store::GeneratorCard| -> Vec<Option<f64>> {
+        c.log.iter().map(|e| e.validation_rmse_m).collect()
+    };
+    // The three-epoch run scored its last epoch (3); the extended one keeps that score.
+    let mut expected = scores_of(&card);
+    expected[2] = resumed.log[2].validation_rmse_m;
+    assert!(expected[2].is_some());
+    assert_eq!(scores_of(&resumed), expected);
+    let resumed_best = resumed
+        .log
+        .iter()
+        .filter_map(|e| e.validation_rmse_m.map(|r| (r, e.epoch)))
+        .fold((f64::INFINITY, 0), |m, x| if x.0 < m.0 { x } else { m });
+    assert_eq!(resumed.selected_epoch, resumed_best.1);
+    let want = if resumed_best.1 == 3 {
+        plain(3, "three")
+    } else {
+        a.clone()
+    };
+    assert_eq!(
+        weights(&b.join("generator.safetensors")),
+        weights(&want.join("generator.safetensors"))
+    );
+    // A merge cannot be selected: the earlier tasks' validation scenes are gone.
+    let old = load_generator(&a, Device::Cpu).unwrap();
+    let err = refused_merge(&t, &old, &dir.path().join("merge"), &selected);
+    assert!(err.contains("cannot be selected"), "{err}");
+}
+
+#[test]
+fn gan_eval_reports_every_repeat_with_mean_and_spread() {
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let t = task(d, "us-dense", "dense");
+    let gen = d.join("gen");
+    {
+        let _rng = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+        train_gan(
+            &t,
+            None,
+            &[TaskRef::of(&t)],
+            &gen,
+            &small(1),
+            Device::Cpu,
+            true,
+        )
+        .unwrap();
+    }
+    let task_dir = d.join("task");
+    let (mut m, s) = (t.manifest, t.scenes);
+    store::write_task(&task_dir, &mut m, &s, false).unwrap();
+    let out = d.join("eval");
+    let (gen_arg, task_arg, out_arg) = (
+        gen.display().to_string(),
+        task_dir.display().to_string(),
+        out.display().to_string(),
+    );
+    let eval = |extra: &[&str]| {
+        let mut args = vec![
+            "-q", "gan", "eval", "--gen", &gen_arg, "--task", &task_arg, "--out", &out_arg,
+        ];
+        args.extend_from_slice(extra);
+        grtp(&args)
+    };
+    let text = common::ok(eval(&[
+        "--n",
+        "400",
+        "--epochs",
+        "1",
+        "--patience",
+        "1",
+        "--mdn-epochs",
+        "2",
+        "--max-fit-scenes",
+        "200",
+        "--repeats",
+        "2",
+    ]));
+    assert!(text.contains("sd of 2 repeats"), "{text}");
+    let q: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("quality.json")).unwrap()).unwrap();
+    let repeats = q["repeats"].as_array().unwrap();
+    assert_eq!(repeats.len(), 2);
+    let field = |r: &serde_json::Value, k: &str| r[k].as_f64().unwrap();
+    for k in ["rmse_5s_train_on_generated_m", "rmse_5s_train_on_real_m"] {
+        let (a, b) = (field(&repeats[0], k), field(&repeats[1], k));
+        assert!(a.is_finite() && b.is_finite() && a > 0.0 && b > 0.0, "{k}");
+        // The report's value is the mean of the repeats, with their spread.
+        assert!((field(&q, k) - (a + b) / 2.0).abs() < 1e-9, "{k}");
+        let sd = field(&q, &k.replace("_m", "_sd_m"));
+        assert!((sd - (a - b).abs() / 2f64.sqrt()).abs() < 1e-9, "{k}: {sd}");
+    }
+    assert_eq!(repeats[1]["seed"], 2);
+    let own = field(&q, "rmse_5s_train_and_test_on_generated_m");
+    let mean_own = repeats
+        .iter()
+        .map(|r| field(r, "rmse_5s_train_and_test_on_generated_m"))
+        .sum::<f64>()
+        / 2.0;
+    assert!(own.is_finite() && own > 0.0 && (own - mean_own).abs() < 1e-9);
+    assert!(field(&q, "rmse_5s_constant_velocity_m") > 0.0);
+    assert!(out.join("repeat-2").join("generated").is_dir());
+    assert!(out.join("scenes.png").is_file() && out.join("quality.md").is_file());
+    assert!(q["ckld_real_to_generated"].as_f64().unwrap().is_finite());
+    for k in ["sideways_share_real", "sideways_share_generated"] {
+        assert!((0.0..=1.0).contains(&q[k].as_f64().unwrap()), "{k}");
+    }
+    // us-dense has lane changes: some real test targets move sideways by half a lane.
+    assert!(q["sideways_share_real"].as_f64().unwrap() > 0.0);
+    // --repeats 0 is refused.
+    let o = eval(&["--repeats", "0"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--repeats must be at least 1"));
+}
