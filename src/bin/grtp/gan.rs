@@ -141,11 +141,12 @@ pub struct GanEvalArgs {
     /// 7:1:2 split).
     #[arg(long)]
     n: Option<usize>,
-    /// Predictor epochs (both predictors).
-    #[arg(long, default_value_t = 10)]
+    /// Predictor epochs (both predictors; enough for train-on-real to settle, which
+    /// 10 were not on autobahn).
+    #[arg(long, default_value_t = 30)]
     epochs: usize,
     /// Predictor early-stopping patience.
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = 5)]
     patience: usize,
     /// Training scenes per predictor (seeded random subset of each task; 0: all), so
     /// that both predictors can learn from equally many scenes.
