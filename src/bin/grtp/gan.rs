@@ -12,6 +12,7 @@ use grtp::generative::sample::{sample_task, SampleConditions};
 use grtp::generative::selection::{scoring_predictor, SelectionOptions};
 use grtp::generative::store::{load_generator, LoadedGenerator};
 use grtp::generative::training::{train_gan, ConditionSource, GanOptions, Replay, ReplayMix};
+use grtp::metrics::ErrorReport;
 use grtp::predictor::checkpoint::TaskRef;
 use grtp::predictor::model::Pooling;
 use grtp::predictor::training;
@@ -307,8 +308,9 @@ fn run_train(a: GanTrainArgs, quiet: bool) -> Result<()> {
     let last = card.log.last();
     let selected = if long_term.selection.is_some() {
         let rmse = card
-            .log
-            .get(card.selected_epoch.wrapping_sub(1))
+            .selected_epoch
+            .checked_sub(1)
+            .and_then(|i| card.log.get(i))
             .and_then(|e| e.validation_rmse_m);
         format!(
             ", selected epoch {} (validation TSTR {:.3} m; trained on real {:.3} m)",
@@ -400,8 +402,7 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         store::write_task(&generated_dir, &mut manifest, &scenes, true)?;
         let generated = store::read_task(&generated_dir)?;
         let train_opts = scoring_predictor(a.epochs, a.patience, a.max_train_scenes, seed);
-        let mut reports = Vec::new();
-        for (label, task) in [("generated", &generated), ("real", &real)] {
+        let trained_on = |label: &str, task: &store::Task| -> Result<_> {
             let model_dir = dir.join(format!("model-trained-on-{label}"));
             if !quiet {
                 eprintln!(
@@ -417,14 +418,17 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
                 device,
                 quiet,
             )?;
-            let (_vs, model, _card) = checkpoint::load_model(&model_dir, device, Precision::F32)?;
-            reports.push(inference::evaluate(&model, &real, device)?);
-            if label == "generated" {
-                // How predictable the generated scenes are to a model that learned them.
-                reports.push(inference::evaluate(&model, &generated, device)?);
-            }
-        }
-        repeats.push((seed, reports));
+            Ok(checkpoint::load_model(&model_dir, device, Precision::F32)?.1)
+        };
+        let on_generated = trained_on("generated", &generated)?;
+        let on_real = trained_on("real", &real)?;
+        repeats.push(Repeat {
+            seed,
+            train_on_generated: inference::evaluate(&on_generated, &real, device)?,
+            // How predictable the generated scenes are to a model that learned them.
+            train_and_test_on_generated: inference::evaluate(&on_generated, &generated, device)?,
+            train_on_real: inference::evaluate(&on_real, &real, device)?,
+        });
         first_generated.get_or_insert(generated);
     }
     let generated = first_generated.expect("at least one repeat");
@@ -447,17 +451,18 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
     let distributions = quality::compare_distributions(&real, &generated);
     let sideways = quality::sideways_shares(&real, &generated);
     quality::draw_examples(&real, &generated, 4, &a.out.join("scenes.png"))?;
-    let at5 = |r: &grtp::metrics::ErrorReport| r.rmse_m.last().copied().unwrap_or(f64::NAN);
-    let per_repeat = |k: usize| -> Vec<f64> { repeats.iter().map(|(_, r)| at5(&r[k])).collect() };
-    let (tstr_all, trtr_all) = (per_repeat(0), per_repeat(2));
-    let (tstr, tstr_sd) = mean_and_sd(&tstr_all);
-    let (gen_on_gen, _) = mean_and_sd(&per_repeat(1));
+    let at5 = |r: &ErrorReport| r.rmse_m.last().copied().unwrap_or(f64::NAN);
+    let per_repeat = |report: fn(&Repeat) -> &ErrorReport| -> Vec<f64> {
+        repeats.iter().map(|r| at5(report(r))).collect()
+    };
+    let (tstr, tstr_sd) = mean_and_sd(&per_repeat(|r| &r.train_on_generated));
+    let (gen_on_gen, _) = mean_and_sd(&per_repeat(|r| &r.train_and_test_on_generated));
+    let (trtr, trtr_sd) = mean_and_sd(&per_repeat(|r| &r.train_on_real));
     let cv = at5(&grtp::baseline::evaluate(
         &real,
         grtp::scenes::Split::Test,
         &Default::default(),
     )?);
-    let (trtr, trtr_sd) = mean_and_sd(&trtr_all);
     let report = serde_json::json!({
         "generator": a.gen,
         "generator_covers": gen.card.covers,
@@ -470,14 +475,14 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         "rmse_5s_train_and_test_on_generated_m": gen_on_gen,
         "rmse_5s_constant_velocity_m": cv,
         "rmse_5s_train_on_real_sd_m": trtr_sd,
-        "repeats": repeats.iter().map(|(seed, r)| serde_json::json!({
-            "seed": seed,
-            "rmse_5s_train_on_generated_m": at5(&r[0]),
-            "rmse_5s_train_and_test_on_generated_m": at5(&r[1]),
-            "rmse_5s_train_on_real_m": at5(&r[2]),
+        "repeats": repeats.iter().map(|r| serde_json::json!({
+            "seed": r.seed,
+            "rmse_5s_train_on_generated_m": at5(&r.train_on_generated),
+            "rmse_5s_train_and_test_on_generated_m": at5(&r.train_and_test_on_generated),
+            "rmse_5s_train_on_real_m": at5(&r.train_on_real),
         })).collect::<Vec<_>>(),
-        "train_on_generated": repeats[0].1[0],
-        "train_on_real": repeats[0].1[2],
+        "train_on_generated": repeats[0].train_on_generated,
+        "train_on_real": repeats[0].train_on_real,
         "ckld_real_to_generated": ckld.matrix[0][1],
         "ckld_generated_to_real": ckld.matrix[1][0],
         "ckld_standard_error": [ckld.standard_error[0][1], ckld.standard_error[1][0]],
@@ -538,6 +543,17 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
     grtp::atomic::write_file(&a.out.join("quality.md"), md.as_bytes())?;
     print!("{md}");
     Ok(())
+}
+
+/// Test-split errors of one `gan eval` repeat.
+struct Repeat {
+    seed: u64,
+    /// The predictor trained on generated scenes.
+    train_on_generated: ErrorReport,
+    /// The same predictor on generated test scenes.
+    train_and_test_on_generated: ErrorReport,
+    /// The predictor trained on real scenes.
+    train_on_real: ErrorReport,
 }
 
 /// Mean and sample standard deviation (0 for a single value).
