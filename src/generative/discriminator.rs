@@ -1,8 +1,10 @@
 //! The regression discriminator: sees a scene as the predictor does (re-centred on the
 //! target's current point, re-scaled by the history's per-axis extent) and scores the
-//! target's history, its future and the pooled target–neighbour history differences.
+//! target's history, its future and the pooled target–neighbour history differences;
+//! a metric discriminator also sees the scale it re-scaled by, in metres.
 
 use super::scenes::GanBatchLayout;
+use crate::predictor::data::MIN_SCALE_M;
 use crate::predictor::model::Pooling;
 use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module};
@@ -17,6 +19,12 @@ pub struct DiscriminatorConfig {
     pub future: i64,
     /// Neighbour pooling (the reference has both; max in `sgan-nsl`).
     pub pooling: Pooling,
+    /// Windows come in metres, and the discriminator also sees the per-axis scale
+    /// (m) it re-scales each scene by, as the predictor is given it: speeds, gaps and
+    /// lateral moves are then judged in metres, not only up to scale (false: the
+    /// reference, which sees shapes alone).
+    #[serde(default)]
+    pub metric: bool,
 }
 
 impl Default for DiscriminatorConfig {
@@ -25,12 +33,16 @@ impl Default for DiscriminatorConfig {
             history: 16,
             future: 25,
             pooling: Pooling::Max,
+            metric: false,
         }
     }
 }
 
 /// Smallest per-axis history extent (normalised units) used to re-scale a scene.
 const MIN_EXTENT: f64 = 1e-2;
+
+/// Width of a metric discriminator's embedding of the log scale.
+const SCALE_WIDTH: i64 = 64;
 
 fn lrelu(x: &Tensor) -> Tensor {
     x.maximum(&(x * 0.1))
@@ -61,6 +73,8 @@ pub struct Discriminator {
     fut: (nn::Linear, nn::Linear),
     nbr: nn::Linear,
     dyn_embedding: nn::Linear,
+    /// Embedding of the log per-axis scale (m), for a metric discriminator.
+    scale: Option<nn::Linear>,
     joint: nn::Linear,
     score: nn::Linear,
     config: DiscriminatorConfig,
@@ -82,14 +96,23 @@ impl Discriminator {
             ),
             nbr: nn::linear(p / "nbr", h, 256, c),
             dyn_embedding: nn::linear(p / "dyn", 256, 64, c),
-            joint: nn::linear(p / "joint", 192, 256, c),
+            scale: config
+                .metric
+                .then(|| nn::linear(p / "scale", 2, SCALE_WIDTH, c)),
+            joint: nn::linear(
+                p / "joint",
+                192 + if config.metric { SCALE_WIDTH } else { 0 },
+                256,
+                c,
+            ),
             score: nn::linear(p / "score", 256, 1, c),
             config,
         }
     }
 
-    /// Real/fake logits `[B]` of the scenes `windows` `[R, window, 2]` laid out by
-    /// `layout` (the sigmoid of a logit is the probability that the scene is real).
+    /// Real/fake logits `[B]` of the scenes `windows` `[R, window, 2]` (in metres for a
+    /// metric discriminator) laid out by `layout` (the sigmoid of a logit is the
+    /// probability that the scene is real).
     pub fn forward(&self, windows: &Tensor, layout: &GanBatchLayout) -> Tensor {
         self.scores_and_features(windows, layout).0
     }
@@ -106,7 +129,13 @@ impl Discriminator {
         // Re-centre on the target's current point and re-scale by the history extent.
         let rel = windows - layout.target_point(windows, hl - 1);
         let extent = rel.narrow(1, 0, hl).abs().amax([1i64].as_slice(), false); // [R, 2]
-        let scale = per_scene_max(&extent, &layout.scene_rows, 0.0).clamp_min(MIN_EXTENT);
+                                                                                // A metric scale is floored as the predictor floors its own.
+        let min_extent = if self.config.metric {
+            f64::from(MIN_SCALE_M)
+        } else {
+            MIN_EXTENT
+        };
+        let scale = per_scene_max(&extent, &layout.scene_rows, 0.0).clamp_min(min_extent);
         let norm = rel / scale.index_select(0, &layout.owner).unsqueeze(1);
         let target = norm.index_select(0, &layout.targets);
         let hist = target.narrow(1, 0, hl).flatten(1, -1);
@@ -145,7 +174,11 @@ impl Discriminator {
             Tensor::zeros([b, 256], (Kind::Float, windows.device()))
         };
         let pooled = dynamics(&pooled);
-        let joint = lrelu(&self.joint.forward(&Tensor::cat(&[h, pooled, f], 1)));
+        let mut parts = vec![h, pooled, f];
+        if let Some(embed) = &self.scale {
+            parts.push(lrelu(&embed.forward(&scale.log())));
+        }
+        let joint = lrelu(&self.joint.forward(&Tensor::cat(&parts, 1)));
         (self.score.forward(&joint).squeeze_dim(1), joint)
     }
 }
@@ -159,34 +192,41 @@ mod tests {
     fn scores_ignore_offset_scale_and_neighbour_order() {
         tch::manual_seed(2);
         for pooling in [Pooling::Max, Pooling::Mean] {
-            let vs = nn::VarStore::new(Device::Cpu);
-            let d = Discriminator::new(
-                &vs.root(),
-                DiscriminatorConfig {
-                    pooling,
-                    ..DiscriminatorConfig::default()
-                },
-            );
-            // Scene 0: target + 2 neighbours; scene 1: a lone target.
-            let windows = Tensor::randn([4, 41, 2], (Kind::Float, Device::Cpu));
-            let layout = GanBatchLayout::new(&[0, 3, 4], Device::Cpu);
-            let score = d.forward(&windows, &layout);
-            assert_eq!(score.size(), vec![2]);
-            // Shifted and stretched per axis: the predictor's view is unchanged.
-            let moved =
-                &windows * Tensor::from_slice(&[3f32, 0.5]) + Tensor::from_slice(&[7f32, -2.0]);
-            let diff = (d.forward(&moved, &layout) - &score)
-                .abs()
-                .max()
-                .double_value(&[]);
-            assert!(diff < 1e-4, "{pooling:?}: {diff}");
-            // Neighbours swapped.
-            let swapped = windows.index_select(0, &Tensor::from_slice(&[0i64, 2, 1, 3]));
-            let diff = (d.forward(&swapped, &layout) - &score)
-                .abs()
-                .max()
-                .double_value(&[]);
-            assert!(diff < 1e-5, "{pooling:?}: {diff}");
+            for metric in [false, true] {
+                let vs = nn::VarStore::new(Device::Cpu);
+                let d = Discriminator::new(
+                    &vs.root(),
+                    DiscriminatorConfig {
+                        pooling,
+                        metric,
+                        ..DiscriminatorConfig::default()
+                    },
+                );
+                // Scene 0: target + 2 neighbours; scene 1: a lone target (metres).
+                let windows = Tensor::randn([4, 41, 2], (Kind::Float, Device::Cpu)) * 20.0;
+                let layout = GanBatchLayout::new(&[0, 3, 4], Device::Cpu);
+                let score = d.forward(&windows, &layout);
+                assert_eq!(score.size(), vec![2]);
+                let change = |w: &Tensor| {
+                    (d.forward(w, &layout) - &score)
+                        .abs()
+                        .max()
+                        .double_value(&[])
+                };
+                // Shifted: the predictor's view is unchanged.
+                let shifted = &windows + Tensor::from_slice(&[7f32, -2.0]);
+                assert!(change(&shifted) < 1e-4, "{pooling:?} {metric}");
+                // Stretched per axis: only a metric discriminator sees it.
+                let stretched = &windows * Tensor::from_slice(&[3f32, 0.5]);
+                if metric {
+                    assert!(change(&stretched) > 1e-3, "{pooling:?}");
+                } else {
+                    assert!(change(&stretched) < 1e-4, "{pooling:?}");
+                }
+                // Neighbours swapped.
+                let swapped = windows.index_select(0, &Tensor::from_slice(&[0i64, 2, 1, 3]));
+                assert!(change(&swapped) < 1e-5, "{pooling:?} {metric}");
+            }
         }
     }
 }

@@ -6,12 +6,13 @@
 use super::bank::ConditionBank;
 use super::discriminator::{Discriminator, DiscriminatorConfig};
 use super::generator::{Generator, GeneratorConfig};
-use super::scenes::{GanBatchLayout, GanScenes};
+use super::sample::generated_in_metres;
+use super::scenes::{normalised_in_metres, GanBatchLayout, GanScenes};
 use super::selection::{self, SelectionOptions};
 use super::store::{self as genstore, GeneratorCard, RunState};
 use crate::predictor::checkpoint::TaskRef;
 use crate::predictor::Adam;
-use crate::scenes::Split;
+use crate::scenes::{SceneParams, Split};
 use crate::store::Task;
 use anyhow::{bail, ensure, Result};
 use rand::seq::SliceRandom;
@@ -255,11 +256,13 @@ pub fn bce(logits: &Tensor, real: bool) -> Tensor {
     logits.binary_cross_entropy_with_logits::<Tensor>(&target, None, None, tch::Reduction::Mean)
 }
 
-/// The "real" side of one batch: windows, conditions and layout.
+/// The "real" side of one batch: windows, conditions, layout and the extents `[B, 2]`
+/// (m) of the configurations, which generated scenes for them are given in metres.
 struct RealSide {
     windows: Tensor,
     conditions: Tensor,
     offsets: Vec<i64>,
+    extent: Tensor,
 }
 
 fn concat_offsets(a: &[i64], b: &[i64]) -> Vec<i64> {
@@ -306,6 +309,7 @@ pub fn train_gan(
         .map(|_| selection::validation_samples(task))
         .transpose()?;
     let scenes = GanScenes::from_task(task, Split::Train)?;
+    let metres = opts.discriminator.metric.then_some(p);
     let evolution = match replay {
         None => "single",
         Some(r) if r.temporary.is_some() => "ltm",
@@ -386,16 +390,25 @@ pub fn train_gan(
             if ids.len() < 2 {
                 continue; // a merge needs an old and a new side
             }
-            let real = real_side(&scenes, ids, replay, &mut rng, device);
+            let real = real_side(&scenes, ids, replay, metres, &mut rng, device);
             let layout = GanBatchLayout::new(&real.offsets, device);
             // One draw serves the discriminator step and, on generator iterations, the
             // generator step that follows it (scored by the updated discriminator).
             let g_step = i % opts.critic_steps == 0;
-            let fake = if g_step {
-                generator.forward(&real.conditions, &layout)
-            } else {
-                tch::no_grad(|| generator.forward(&real.conditions, &layout))
+            let draw = || {
+                let windows = generator.forward(&real.conditions, &layout);
+                match metres {
+                    Some(p) => generated_in_metres(
+                        opts.generator.output,
+                        &windows,
+                        &layout,
+                        &real.extent,
+                        p,
+                    ),
+                    None => windows,
+                }
             };
+            let fake = if g_step { draw() } else { tch::no_grad(draw) };
             let real_logits = discriminator.forward(&real.windows, &layout);
             let fake_logits = discriminator.forward(&fake.detach(), &layout);
             let d_loss = (bce(&real_logits, true) + bce(&fake_logits, false)) * 0.5;
@@ -558,32 +571,48 @@ fn selects(log: &[GanEpoch], e: &GanEpoch, selection: bool) -> bool {
 
 /// The real side of a batch of current-task scenes `ids`: as they are (one task), or
 /// with a share replaced by old-generator scenes and, for LTM, the rest by the
-/// temporary generator's.
+/// temporary generator's. With `metres` (the scene parameters, for a metric
+/// discriminator) every window is in metres, see [`generated_in_metres`].
 fn real_side(
     scenes: &GanScenes,
     ids: &[i64],
     replay: Option<&Replay>,
+    metres: Option<&SceneParams>,
     rng: &mut ChaCha8Rng,
     device: Device,
 ) -> RealSide {
     let batch = scenes.batch(ids, device);
+    let real_windows = |windows: Tensor, scale: &Tensor, layout: &GanBatchLayout| match metres {
+        Some(_) => normalised_in_metres(&windows, layout, scale),
+        None => windows,
+    };
+    let generated = |g: &Generator, cond: &Tensor, layout: &GanBatchLayout, extent: &Tensor| {
+        let windows = tch::no_grad(|| g.forward(cond, layout));
+        match metres {
+            Some(p) => generated_in_metres(g.config().output, &windows, layout, extent, p),
+            None => windows,
+        }
+    };
     let Some(r) = replay else {
         return RealSide {
-            windows: batch.windows,
+            windows: real_windows(batch.windows, &batch.scale, &batch.layout),
             conditions: batch.conditions,
             offsets: batch.offsets,
+            extent: batch.scale,
         };
     };
     let n_old = (ids.len() as f64 * r.old_share()).round() as usize;
     let n_old = n_old.clamp(1, ids.len() - 1);
-    // Old-generator scenes: conditions of the first n_old current scenes, or of
+    let n_new = (ids.len() - n_old) as i64;
+    // Old-generator scenes: configurations of the first n_old current scenes, or of
     // scenes drawn from the old generator's bank.
-    let (old_cond, old_offsets) = match r.conditions {
+    let (old_cond, old_offsets, old_extent) = match r.conditions {
         ConditionSource::Current => {
             let rows = batch.offsets[n_old];
             (
                 batch.conditions.narrow(0, 0, rows),
                 batch.offsets[..=n_old].to_vec(),
+                batch.scale.narrow(0, 0, n_old as i64),
             )
         }
         ConditionSource::Bank => {
@@ -591,30 +620,38 @@ fn real_side(
                 .map(|_| rng.random_range(0..r.old_bank.len()))
                 .collect();
             let (c, o) = r.old_bank.conditions_of(&picks);
-            (c.to_device(device), o)
+            (
+                c.to_device(device),
+                o,
+                r.old_bank.scale_of(&picks).to_device(device),
+            )
         }
     };
     let old_layout = GanBatchLayout::new(&old_offsets, device);
-    let old_windows = tch::no_grad(|| r.old.forward(&old_cond, &old_layout));
+    let old_windows = generated(r.old, &old_cond, &old_layout, &old_extent);
     // New-task side: the remaining current scenes, real or from the temporary generator.
     let first_new = batch.offsets[n_old];
     let rows_new = batch.offsets[ids.len()] - first_new;
     let new_cond = batch.conditions.narrow(0, first_new, rows_new);
+    let new_extent = batch.scale.narrow(0, n_old as i64, n_new);
     let new_offsets: Vec<i64> = batch.offsets[n_old..]
         .iter()
         .map(|o| o - first_new)
         .collect();
+    let new_layout = GanBatchLayout::new(&new_offsets, device);
     let new_windows = match r.temporary {
-        Some(t) => {
-            let layout = GanBatchLayout::new(&new_offsets, device);
-            tch::no_grad(|| t.forward(&new_cond, &layout))
-        }
-        None => batch.windows.narrow(0, first_new, rows_new),
+        Some(t) => generated(t, &new_cond, &new_layout, &new_extent),
+        None => real_windows(
+            batch.windows.narrow(0, first_new, rows_new),
+            &new_extent,
+            &new_layout,
+        ),
     };
     RealSide {
         windows: Tensor::cat(&[old_windows, new_windows], 0),
         conditions: Tensor::cat(&[old_cond, new_cond], 0),
         offsets: concat_offsets(&old_offsets, &new_offsets),
+        extent: Tensor::cat(&[old_extent, new_extent], 0),
     }
 }
 

@@ -88,6 +88,11 @@ pub struct GanTrainArgs {
     /// Discriminator neighbour pooling.
     #[arg(long, value_enum, default_value = "max")]
     pooling: Pooling,
+    /// The discriminator judges scenes in metres: besides each scene's shape it sees
+    /// the per-axis scale the predictor is given, so speeds and gaps are held to the
+    /// real ones (default: shapes alone, the reference).
+    #[arg(long)]
+    metric_discriminator: bool,
     /// What the generator outputs: displacements (a start point and per-step
     /// displacements, continuous windows), anchored (displacements around each
     /// vehicle's grid cell, in grid units) or positions (every point, the reference).
@@ -208,6 +213,7 @@ fn options(a: &GanTrainArgs) -> GanOptions {
         },
         discriminator: DiscriminatorConfig {
             pooling: a.pooling,
+            metric: a.metric_discriminator,
             ..DiscriminatorConfig::default()
         },
         epochs: a.epochs,
