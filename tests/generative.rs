@@ -131,8 +131,9 @@ fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
     // LDM (real new scenes) and LTM (temporary generator) both cover the two tasks.
     let covers = [TaskRef::of(&first), TaskRef::of(&second)];
     for (name, temporary) in [("ldm", false), ("ltm", true)] {
-        // LTM runs anchored, with a metric discriminator, on an old generator of
-        // normalised output: every side of its batches is put into metres.
+        // LTM runs anchored, with a metric discriminator that scores pairs of scenes,
+        // on an old generator of normalised output: every side of its batches is put
+        // into metres.
         let opts = GanOptions {
             generator: GeneratorConfig {
                 output: if temporary {
@@ -144,6 +145,7 @@ fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
             },
             discriminator: DiscriminatorConfig {
                 metric: temporary,
+                pack: if temporary { 2 } else { 1 },
                 ..DiscriminatorConfig::default()
             },
             ..small(1)
@@ -188,6 +190,7 @@ fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
             .unwrap();
             assert_eq!(card.evolution, name);
             assert_eq!(card.options.discriminator.metric, temporary);
+            assert_eq!(card.options.discriminator.pack, 1 + temporary as i64);
             assert_eq!(card.covers.len(), 2);
             let merged = load_generator(&dir, Device::Cpu).unwrap();
             assert_eq!(merged.bank.tasks(), 2);
@@ -256,6 +259,11 @@ fn bad_gan_settings_are_refused_with_exit_2() {
             train(&["--select-every", "2", "--select-scenes", "10"]),
             "checkpoint selection needs",
         ),
+        (
+            train(&["--pack", "300", "--batch-size", "512"]),
+            "discriminator's pack",
+        ),
+        (train(&["--pack", "0"]), "discriminator's pack"),
         (
             vec![
                 "gan",

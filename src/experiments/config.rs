@@ -140,6 +140,8 @@ pub struct GanSection {
     /// The discriminator judges scenes in metres, not only up to scale (false = the
     /// reference).
     pub metric_discriminator: bool,
+    /// Scenes the discriminator scores jointly (1 = each alone, the reference).
+    pub pack: i64,
     /// Weight of feature matching in the generator loss (0 = none, the reference).
     pub feature_matching: f64,
     /// Decay of the generator's weight average (0 = none, the reference).
@@ -170,6 +172,7 @@ impl Default for GanSection {
             conditions: ConditionSource::Current,
             output: g.generator.output,
             metric_discriminator: g.discriminator.metric,
+            pack: g.discriminator.pack,
             feature_matching: g.feature_matching,
             ema_decay: g.ema_decay,
             lr_decay_start: g.lr_decay_start,
@@ -323,6 +326,7 @@ impl ChainConfig {
                 },
                 discriminator: DiscriminatorConfig {
                     metric: g.metric_discriminator,
+                    pack: g.pack,
                     ..DiscriminatorConfig::default()
                 },
                 epochs: g.epochs,

@@ -25,6 +25,18 @@ pub struct DiscriminatorConfig {
     /// reference, which sees shapes alone).
     #[serde(default)]
     pub metric: bool,
+    /// Scenes scored jointly (PacGAN, Lin et al. 2018): consecutive groups of this
+    /// many scenes get one score, so a generator whose scenes are too alike (dropped
+    /// manoeuvres, one speed) is seen in a group even where each scene alone passes
+    /// (1: every scene alone, the reference).
+    #[serde(default = "DiscriminatorConfig::alone")]
+    pub pack: i64,
+}
+
+impl DiscriminatorConfig {
+    fn alone() -> i64 {
+        1
+    }
 }
 
 impl Default for DiscriminatorConfig {
@@ -34,6 +46,7 @@ impl Default for DiscriminatorConfig {
             future: 25,
             pooling: Pooling::Max,
             metric: false,
+            pack: 1,
         }
     }
 }
@@ -101,7 +114,7 @@ impl Discriminator {
                 .then(|| nn::linear(p / "scale", 2, SCALE_WIDTH, c)),
             joint: nn::linear(
                 p / "joint",
-                192 + if config.metric { SCALE_WIDTH } else { 0 },
+                config.pack * (192 + if config.metric { SCALE_WIDTH } else { 0 }),
                 256,
                 c,
             ),
@@ -110,15 +123,16 @@ impl Discriminator {
         }
     }
 
-    /// Real/fake logits `[B]` of the scenes `windows` `[R, window, 2]` (in metres for a
-    /// metric discriminator) laid out by `layout` (the sigmoid of a logit is the
-    /// probability that the scene is real).
+    /// Real/fake logits `[B / pack]` of the scenes `windows` `[R, window, 2]` (in
+    /// metres for a metric discriminator) laid out by `layout`, one per group of
+    /// `pack` consecutive scenes (a last incomplete group is not scored). The sigmoid
+    /// of a logit is the probability that the scenes are real.
     pub fn forward(&self, windows: &Tensor, layout: &GanBatchLayout) -> Tensor {
         self.scores_and_features(windows, layout).0
     }
 
-    /// The logits `[B]` and the 256-wide joint features `[B, 256]` they are scored
-    /// from (for feature matching).
+    /// The logits `[B / pack]` and the 256-wide joint features `[B / pack, 256]` they
+    /// are scored from (for feature matching).
     pub fn scores_and_features(
         &self,
         windows: &Tensor,
@@ -178,7 +192,12 @@ impl Discriminator {
         if let Some(embed) = &self.scale {
             parts.push(lrelu(&embed.forward(&scale.log())));
         }
-        let joint = lrelu(&self.joint.forward(&Tensor::cat(&parts, 1)));
+        let scenes = Tensor::cat(&parts, 1);
+        let (pack, width) = (self.config.pack, scenes.size()[1]);
+        let packed = scenes
+            .narrow(0, 0, b / pack * pack)
+            .reshape([b / pack, pack * width]);
+        let joint = lrelu(&self.joint.forward(&packed));
         (self.score.forward(&joint).squeeze_dim(1), joint)
     }
 }
@@ -228,5 +247,35 @@ mod tests {
                 assert!(change(&swapped) < 1e-5, "{pooling:?} {metric}");
             }
         }
+    }
+
+    #[test]
+    fn a_packed_score_depends_on_its_own_group_of_scenes_only() {
+        tch::manual_seed(4);
+        let vs = nn::VarStore::new(Device::Cpu);
+        let config = DiscriminatorConfig {
+            pack: 2,
+            ..DiscriminatorConfig::default()
+        };
+        let d = Discriminator::new(&vs.root(), config);
+        // Five scenes of 2, 1, 2, 1 and 1 vehicles: groups {0, 1}, {2, 3}; 4 unscored.
+        let layout = GanBatchLayout::new(&[0, 2, 3, 5, 6, 7], Device::Cpu);
+        let windows = Tensor::randn([7, 41, 2], (Kind::Float, Device::Cpu));
+        let score = d.forward(&windows, &layout);
+        assert_eq!(score.size(), vec![2]);
+        // Scene 1 (row 2) changed: only the first group's score moves.
+        let changed = windows.copy();
+        changed
+            .get(2)
+            .copy_(&(windows.get(2) + Tensor::randn([41, 2], (Kind::Float, Device::Cpu))));
+        let moved = (d.forward(&changed, &layout) - &score).abs();
+        assert!(moved.double_value(&[0]) > 1e-4);
+        assert!(moved.double_value(&[1]) < 1e-6);
+        // The unscored fifth scene changes nothing.
+        let last = windows.copy();
+        last.get(6)
+            .copy_(&Tensor::randn([41, 2], (Kind::Float, Device::Cpu)));
+        let moved = (d.forward(&last, &layout) - &score).abs().max();
+        assert!(moved.double_value(&[]) < 1e-6);
     }
 }

@@ -143,6 +143,12 @@ impl GanOptions {
             "the learning-rate decay start must be a fraction of the epochs in [0, 1], not {}",
             self.lr_decay_start
         );
+        let pack = self.discriminator.pack;
+        ensure!(
+            pack >= 1 && self.batch_size as i64 >= 2 * pack,
+            "the discriminator's pack must be ≥ 1 and at most half the batch ({} scenes), not {pack}",
+            self.batch_size
+        );
         if let Some(s) = &self.selection {
             s.check()?;
         }
@@ -387,8 +393,8 @@ pub fn train_gan(
         let steps_before: usize = log.iter().map(|e| e.generator_steps).sum();
         let mut spread = f64::NAN;
         for (i, ids) in order.chunks(opts.batch_size).enumerate() {
-            if ids.len() < 2 {
-                continue; // a merge needs an old and a new side
+            if ids.len() < 2 || (ids.len() as i64) < opts.discriminator.pack {
+                continue; // a merge needs an old and a new side; a pack needs its scenes
             }
             let real = real_side(&scenes, ids, replay, metres, &mut rng, device);
             let layout = GanBatchLayout::new(&real.offsets, device);

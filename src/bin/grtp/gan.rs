@@ -93,6 +93,11 @@ pub struct GanTrainArgs {
     /// real ones (default: shapes alone, the reference).
     #[arg(long)]
     metric_discriminator: bool,
+    /// Scenes the discriminator scores jointly (PacGAN): groups that are too alike
+    /// give a generator away even where each scene alone passes (1: each alone, the
+    /// reference).
+    #[arg(long, default_value_t = 1)]
+    pack: i64,
     /// What the generator outputs: displacements (a start point and per-step
     /// displacements, continuous windows), anchored (displacements around each
     /// vehicle's grid cell, in grid units) or positions (every point, the reference).
@@ -214,6 +219,7 @@ fn options(a: &GanTrainArgs) -> GanOptions {
         discriminator: DiscriminatorConfig {
             pooling: a.pooling,
             metric: a.metric_discriminator,
+            pack: a.pack,
             ..DiscriminatorConfig::default()
         },
         epochs: a.epochs,
