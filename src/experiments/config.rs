@@ -142,6 +142,8 @@ pub struct GanSection {
     pub metric_discriminator: bool,
     /// Scenes the discriminator scores jointly (1 = each alone, the reference).
     pub pack: i64,
+    /// The discriminator also sees the future's departure from constant velocity.
+    pub residual_discriminator: bool,
     /// Weight of feature matching in the generator loss (0 = none, the reference).
     pub feature_matching: f64,
     /// Decay of the generator's weight average (0 = none, the reference).
@@ -173,6 +175,7 @@ impl Default for GanSection {
             output: g.generator.output,
             metric_discriminator: g.discriminator.metric,
             pack: g.discriminator.pack,
+            residual_discriminator: g.discriminator.residual,
             feature_matching: g.feature_matching,
             ema_decay: g.ema_decay,
             lr_decay_start: g.lr_decay_start,
@@ -327,6 +330,7 @@ impl ChainConfig {
                 discriminator: DiscriminatorConfig {
                     metric: g.metric_discriminator,
                     pack: g.pack,
+                    residual: g.residual_discriminator,
                     ..DiscriminatorConfig::default()
                 },
                 epochs: g.epochs,

@@ -31,6 +31,12 @@ pub struct DiscriminatorConfig {
     /// (1: every scene alone, the reference).
     #[serde(default = "DiscriminatorConfig::alone")]
     pub pack: i64,
+    /// The target's future is also encoded relative to the constant-velocity
+    /// continuation of its history: what a predictor must learn beyond constant
+    /// velocity (turns into lane changes, braking) is then an input of its own
+    /// (false: history and future alone, the reference).
+    #[serde(default)]
+    pub residual: bool,
 }
 
 impl DiscriminatorConfig {
@@ -47,6 +53,7 @@ impl Default for DiscriminatorConfig {
             pooling: Pooling::Max,
             metric: false,
             pack: 1,
+            residual: false,
         }
     }
 }
@@ -79,6 +86,18 @@ pub(crate) fn per_scene_max(values: &Tensor, index: &Tensor, pad: f64) -> Tensor
         .amax([1i64].as_slice(), false)
 }
 
+/// How far each point of the futures of `windows` `[B, window, 2]` (after `history`
+/// points) lies from the constant-velocity continuation of the last history step →
+/// `[B, window − history, 2]`.
+fn departure_from_constant_velocity(windows: &Tensor, history: i64) -> Tensor {
+    let future = windows.size()[1] - history;
+    let last = windows.select(1, history - 1).unsqueeze(1);
+    let velocity = &last - windows.select(1, history - 2).unsqueeze(1);
+    let ahead =
+        Tensor::arange_start(1, future + 1, (Kind::Float, windows.device())).view([1, future, 1]);
+    windows.narrow(1, history, future) - last - velocity * ahead
+}
+
 /// The discriminator; parameters live in the `VarStore` it was built on.
 #[derive(Debug)]
 pub struct Discriminator {
@@ -88,6 +107,8 @@ pub struct Discriminator {
     dyn_embedding: nn::Linear,
     /// Embedding of the log per-axis scale (m), for a metric discriminator.
     scale: Option<nn::Linear>,
+    /// Encoder of the future's departure from constant velocity, if enabled.
+    residual: Option<(nn::Linear, nn::Linear)>,
     joint: nn::Linear,
     score: nn::Linear,
     config: DiscriminatorConfig,
@@ -112,9 +133,18 @@ impl Discriminator {
             scale: config
                 .metric
                 .then(|| nn::linear(p / "scale", 2, SCALE_WIDTH, c)),
+            residual: config.residual.then(|| {
+                (
+                    nn::linear(p / "res1", f, 64, c),
+                    nn::linear(p / "res2", 64, 256, c),
+                )
+            }),
             joint: nn::linear(
                 p / "joint",
-                config.pack * (192 + if config.metric { SCALE_WIDTH } else { 0 }),
+                config.pack
+                    * (192
+                        + if config.metric { SCALE_WIDTH } else { 0 }
+                        + if config.residual { 64 } else { 0 }),
                 256,
                 c,
             ),
@@ -189,6 +219,12 @@ impl Discriminator {
         };
         let pooled = dynamics(&pooled);
         let mut parts = vec![h, pooled, f];
+        if let Some((first, second)) = &self.residual {
+            let departure = departure_from_constant_velocity(&target, hl).flatten(1, -1);
+            parts.push(dynamics(&lrelu(
+                &second.forward(&lrelu(&first.forward(&departure))),
+            )));
+        }
         if let Some(embed) = &self.scale {
             parts.push(lrelu(&embed.forward(&scale.log())));
         }
@@ -211,13 +247,14 @@ mod tests {
     fn scores_ignore_offset_scale_and_neighbour_order() {
         tch::manual_seed(2);
         for pooling in [Pooling::Max, Pooling::Mean] {
-            for metric in [false, true] {
+            for (metric, residual) in [(false, false), (true, false), (false, true)] {
                 let vs = nn::VarStore::new(Device::Cpu);
                 let d = Discriminator::new(
                     &vs.root(),
                     DiscriminatorConfig {
                         pooling,
                         metric,
+                        residual,
                         ..DiscriminatorConfig::default()
                     },
                 );
@@ -277,5 +314,24 @@ mod tests {
             .copy_(&Tensor::randn([41, 2], (Kind::Float, Device::Cpu)));
         let moved = (d.forward(&last, &layout) - &score).abs().max();
         assert!(moved.double_value(&[]) < 1e-6);
+    }
+
+    #[test]
+    fn departure_is_zero_at_constant_velocity_and_the_offset_of_a_lane_change() {
+        // 16 + 25 points at 1.5 units per step lengthways; the second target moves
+        // sideways by 0.1 per step from the fifth future point on.
+        let t = Tensor::arange(41, (Kind::Float, Device::Cpu)) * 1.5;
+        let straight = Tensor::stack(&[t.shallow_clone(), t.zeros_like()], 1);
+        let side = (Tensor::arange(41, (Kind::Float, Device::Cpu)) - 19.0).clamp_min(0.0) * 0.1;
+        let turning = Tensor::stack(&[t, side], 1);
+        let d = departure_from_constant_velocity(&Tensor::stack(&[straight, turning], 0), 16);
+        assert_eq!(d.size(), vec![2, 25, 2]);
+        assert!(d.get(0).abs().max().double_value(&[]) < 1e-4);
+        assert!(d.get(1).select(1, 0).abs().max().double_value(&[]) < 1e-4);
+        let lateral = Vec::<f32>::try_from(d.get(1).select(1, 1)).unwrap();
+        for (k, v) in lateral.iter().enumerate() {
+            let want = ((16 + k) as f32 - 19.0).max(0.0) * 0.1;
+            assert!((v - want).abs() < 1e-4, "step {k}: {v} against {want}");
+        }
     }
 }

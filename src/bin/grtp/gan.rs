@@ -98,6 +98,11 @@ pub struct GanTrainArgs {
     /// reference).
     #[arg(long, default_value_t = 1)]
     pack: i64,
+    /// The discriminator also encodes the target's future relative to the
+    /// constant-velocity continuation of its history (default: history and future
+    /// alone, the reference).
+    #[arg(long)]
+    residual_discriminator: bool,
     /// What the generator outputs: displacements (a start point and per-step
     /// displacements, continuous windows), anchored (displacements around each
     /// vehicle's grid cell, in grid units) or positions (every point, the reference).
@@ -220,6 +225,7 @@ fn options(a: &GanTrainArgs) -> GanOptions {
             pooling: a.pooling,
             metric: a.metric_discriminator,
             pack: a.pack,
+            residual: a.residual_discriminator,
             ..DiscriminatorConfig::default()
         },
         epochs: a.epochs,
