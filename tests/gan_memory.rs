@@ -186,13 +186,18 @@ fn gan_eval_reports_every_repeat_with_mean_and_spread() {
         assert!((sd - (a - b).abs() / 2f64.sqrt()).abs() < 1e-9, "{k}: {sd}");
     }
     assert_eq!(repeats[1]["seed"], 2);
-    let own = field(&q, "rmse_5s_train_and_test_on_generated_m");
-    let mean_own = repeats
-        .iter()
-        .map(|r| field(r, "rmse_5s_train_and_test_on_generated_m"))
-        .sum::<f64>()
-        / 2.0;
-    assert!(own.is_finite() && own > 0.0 && (own - mean_own).abs() < 1e-9);
+    // Cross scores (trained on one side, tested on the other): the mean of the repeats.
+    for k in [
+        "rmse_5s_train_and_test_on_generated_m",
+        "rmse_5s_train_on_real_test_on_generated_m",
+    ] {
+        let value = field(&q, k);
+        let mean = repeats.iter().map(|r| field(r, k)).sum::<f64>() / 2.0;
+        assert!(
+            value.is_finite() && value > 0.0 && (value - mean).abs() < 1e-9,
+            "{k}"
+        );
+    }
     assert!(field(&q, "rmse_5s_constant_velocity_m") > 0.0);
     assert!(out.join("repeat-2").join("generated").is_dir());
     assert!(out.join("scenes.png").is_file() && out.join("quality.md").is_file());

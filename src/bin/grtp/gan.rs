@@ -446,6 +446,8 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
             // How predictable the generated scenes are to a model that learned them.
             train_and_test_on_generated: inference::evaluate(&on_generated, &generated, device)?,
             train_on_real: inference::evaluate(&on_real, &real, device)?,
+            // Whether generated futures follow from their histories as real ones do.
+            train_on_real_test_on_generated: inference::evaluate(&on_real, &generated, device)?,
         });
         first_generated.get_or_insert(generated);
     }
@@ -475,6 +477,7 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
     };
     let (tstr, tstr_sd) = mean_and_sd(&per_repeat(|r| &r.train_on_generated));
     let (gen_on_gen, _) = mean_and_sd(&per_repeat(|r| &r.train_and_test_on_generated));
+    let (real_on_gen, _) = mean_and_sd(&per_repeat(|r| &r.train_on_real_test_on_generated));
     let (trtr, trtr_sd) = mean_and_sd(&per_repeat(|r| &r.train_on_real));
     let cv = at5(&grtp::baseline::evaluate(
         &real,
@@ -491,6 +494,7 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         "tstr_over_real": tstr / trtr,
         "rmse_5s_train_on_generated_sd_m": tstr_sd,
         "rmse_5s_train_and_test_on_generated_m": gen_on_gen,
+        "rmse_5s_train_on_real_test_on_generated_m": real_on_gen,
         "rmse_5s_constant_velocity_m": cv,
         "rmse_5s_train_on_real_sd_m": trtr_sd,
         "repeats": repeats.iter().map(|r| serde_json::json!({
@@ -498,6 +502,7 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
             "rmse_5s_train_on_generated_m": at5(&r.train_on_generated),
             "rmse_5s_train_and_test_on_generated_m": at5(&r.train_and_test_on_generated),
             "rmse_5s_train_on_real_m": at5(&r.train_on_real),
+            "rmse_5s_train_on_real_test_on_generated_m": at5(&r.train_on_real_test_on_generated),
         })).collect::<Vec<_>>(),
         "train_on_generated": repeats[0].train_on_generated,
         "train_on_real": repeats[0].train_on_real,
@@ -528,6 +533,7 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
          | ratio | {:.3} |\n\
          | RMSE at 5 s, constant-velocity baseline (m) | {cv:.3} |\n\
          | RMSE at 5 s, trained and tested on generated (m: how predictable generated scenes are) | {gen_on_gen:.3} |\n\
+         | RMSE at 5 s, trained on real, tested on generated (m: whether generated futures follow from their histories as real ones do) | {real_on_gen:.3} |\n\
          | CKLD(real ‖ generated) | {:.2} ± {:.2} |\n\
          | CKLD(generated ‖ real) | {:.2} ± {:.2} |\n\
          | targets moving sideways by more than half a lane, real / generated | {:.1} % / {:.1} % |\n\n\
@@ -572,6 +578,8 @@ struct Repeat {
     train_and_test_on_generated: ErrorReport,
     /// The predictor trained on real scenes.
     train_on_real: ErrorReport,
+    /// The same predictor on generated test scenes.
+    train_on_real_test_on_generated: ErrorReport,
 }
 
 /// Mean and sample standard deviation (0 for a single value).
