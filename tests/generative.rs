@@ -1,19 +1,17 @@
 //! R2GAN: exact resume, sampling into a task store that the predictor reads, LDM and
-//! LTM evolution with the condition bank, the metric discriminator's view in metres,
-//! and refusals of bad settings.
+//! LTM evolution with the condition bank, and refusals of bad settings.
 
 mod common;
 
 use common::gan::{small, task, TORCH_RNG};
 use common::{grtp, weights};
-use grtp::generative::discriminator::DiscriminatorConfig;
 use grtp::generative::generator::{GeneratorConfig, GeneratorOutput};
 use grtp::generative::sample::{sample_task, SampleConditions};
 use grtp::generative::store::load_generator;
 use grtp::generative::training::{train_gan, ConditionSource, GanOptions, Replay, ReplayMix};
 use grtp::predictor::checkpoint::TaskRef;
 use grtp::store::{self, Task};
-use tch::{Device, Tensor};
+use tch::Device;
 
 #[test]
 fn a_resumed_run_ends_with_the_same_generator() {
@@ -131,9 +129,7 @@ fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
     // LDM (real new scenes) and LTM (temporary generator) both cover the two tasks.
     let covers = [TaskRef::of(&first), TaskRef::of(&second)];
     for (name, temporary) in [("ldm", false), ("ltm", true)] {
-        // LTM runs anchored, with a metric discriminator that scores pairs of scenes,
-        // on an old generator of normalised output: every side of its batches is put
-        // into metres.
+        // LTM runs anchored on an old generator of normalised output.
         let opts = GanOptions {
             generator: GeneratorConfig {
                 output: if temporary {
@@ -142,11 +138,6 @@ fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
                     GeneratorOutput::Displacements
                 },
                 ..GeneratorConfig::default()
-            },
-            discriminator: DiscriminatorConfig {
-                metric: temporary,
-                pack: if temporary { 2 } else { 1 },
-                ..DiscriminatorConfig::default()
             },
             ..small(1)
         };
@@ -189,8 +180,6 @@ fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
             )
             .unwrap();
             assert_eq!(card.evolution, name);
-            assert_eq!(card.options.discriminator.metric, temporary);
-            assert_eq!(card.options.discriminator.pack, 1 + temporary as i64);
             assert_eq!(card.covers.len(), 2);
             let merged = load_generator(&dir, Device::Cpu).unwrap();
             assert_eq!(merged.bank.tasks(), 2);
@@ -259,11 +248,6 @@ fn bad_gan_settings_are_refused_with_exit_2() {
             train(&["--select-every", "2", "--select-scenes", "10"]),
             "checkpoint selection needs",
         ),
-        (
-            train(&["--pack", "300", "--batch-size", "512"]),
-            "discriminator's pack",
-        ),
-        (train(&["--pack", "0"]), "discriminator's pack"),
         (
             vec![
                 "gan",
@@ -367,66 +351,4 @@ fn real_and_anchored_scenes_sit_on_their_grid_anchors() {
             }
         }
     }
-}
-
-/// A metric discriminator judges real scenes in metres: the GAN view of a batch, put
-/// back into metres, is every vehicle's recorded position relative to the target's
-/// first point; and a metric discriminator scores a scene differently once it is
-/// stretched, which the reference's shape-only one cannot see.
-#[test]
-fn the_metric_view_of_real_scenes_is_their_recorded_positions() {
-    use grtp::generative::discriminator::Discriminator;
-    use grtp::generative::scenes::{normalised_in_metres, GanScenes};
-    use grtp::scenes::Split;
-    let _rng = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = tempfile::tempdir().unwrap();
-    let t = task(dir.path(), "autobahn", "auto");
-    let p = &t.manifest.scene_params;
-    let gan = GanScenes::from_task(&t, Split::Train).unwrap();
-    let ids: Vec<i64> = vec![0, 5, 17, 40];
-    let batch = gan.batch(&ids, Device::Cpu);
-    let metres = normalised_in_metres(&batch.windows, &batch.layout, &batch.scale);
-    let got = Vec::<f32>::try_from(metres.flatten(0, -1)).unwrap();
-    let mut want = Vec::new();
-    let mut window = Vec::new();
-    let first_scene = t.split_range(Split::Train).start;
-    for &k in &ids {
-        let sc = first_scene + k as usize;
-        let rows = t.scenes.rows(sc);
-        let (x0, y0) = t.scenes.position(sc, rows.start, 0, p.history);
-        for r in rows {
-            window.clear();
-            t.scenes.window(sc, r, p, &mut window);
-            for xy in window.chunks(2) {
-                want.extend([xy[0] - x0, xy[1] - y0]);
-            }
-        }
-    }
-    assert_eq!(got.len(), want.len());
-    let worst = got
-        .iter()
-        .zip(&want)
-        .map(|(a, b)| (a - b).abs())
-        .fold(0f32, f32::max);
-    assert!(
-        worst < 1e-3,
-        "metres differ from the recording by {worst} m"
-    );
-    // Twice as fast and twice the gaps: same shape, other metres.
-    tch::manual_seed(3);
-    let vs = tch::nn::VarStore::new(Device::Cpu);
-    let config = DiscriminatorConfig {
-        metric: true,
-        ..DiscriminatorConfig::default()
-    };
-    let d = Discriminator::new(&vs.root(), config);
-    let stretched = &metres * Tensor::from_slice(&[2f32, 1.0]);
-    let change = (d.forward(&stretched, &batch.layout) - d.forward(&metres, &batch.layout))
-        .abs()
-        .min()
-        .double_value(&[]);
-    assert!(
-        change > 1e-4,
-        "the metric discriminator ignores speed: {change}"
-    );
 }

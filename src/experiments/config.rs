@@ -2,7 +2,6 @@
 //! setting of the run. Paths are relative to the config file.
 
 use crate::divergence::DivergenceOptions;
-use crate::generative::discriminator::DiscriminatorConfig;
 use crate::generative::generator::{GeneratorConfig, GeneratorOutput};
 use crate::generative::selection::SelectionOptions;
 use crate::generative::training::{ConditionSource, GanOptions, ReplayMix};
@@ -137,13 +136,6 @@ pub struct GanSection {
     pub conditions: ConditionSource,
     /// Generator output: displacements, anchored or positions (the reference).
     pub output: GeneratorOutput,
-    /// The discriminator judges scenes in metres, not only up to scale (false = the
-    /// reference).
-    pub metric_discriminator: bool,
-    /// Scenes the discriminator scores jointly (1 = each alone, the reference).
-    pub pack: i64,
-    /// The discriminator also sees the future's departure from constant velocity.
-    pub residual_discriminator: bool,
     /// Weight of feature matching in the generator loss (0 = none, the reference).
     pub feature_matching: f64,
     /// Decay of the generator's weight average (0 = none, the reference).
@@ -173,9 +165,6 @@ impl Default for GanSection {
             mix: ReplayMix::Paper,
             conditions: ConditionSource::Current,
             output: g.generator.output,
-            metric_discriminator: g.discriminator.metric,
-            pack: g.discriminator.pack,
-            residual_discriminator: g.discriminator.residual,
             feature_matching: g.feature_matching,
             ema_decay: g.ema_decay,
             lr_decay_start: g.lr_decay_start,
@@ -327,12 +316,6 @@ impl ChainConfig {
                     output: g.output,
                     ..GeneratorConfig::default()
                 },
-                discriminator: DiscriminatorConfig {
-                    metric: g.metric_discriminator,
-                    pack: g.pack,
-                    residual: g.residual_discriminator,
-                    ..DiscriminatorConfig::default()
-                },
                 epochs: g.epochs,
                 batch_size: g.batch_size,
                 learning_rate: g.learning_rate,
@@ -348,6 +331,7 @@ impl ChainConfig {
                     g.select_scenes,
                     g.select_epochs,
                 ),
+                ..GanOptions::default()
             },
             mix: g.mix,
             conditions: g.conditions,

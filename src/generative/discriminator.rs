@@ -1,10 +1,8 @@
 //! The regression discriminator: sees a scene as the predictor does (re-centred on the
 //! target's current point, re-scaled by the history's per-axis extent) and scores the
-//! target's history, its future and the pooled target–neighbour history differences;
-//! a metric discriminator also sees the scale it re-scaled by, in metres.
+//! target's history, its future and the pooled target–neighbour history differences.
 
 use super::scenes::GanBatchLayout;
-use crate::predictor::data::MIN_SCALE_M;
 use crate::predictor::model::Pooling;
 use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module};
@@ -19,30 +17,6 @@ pub struct DiscriminatorConfig {
     pub future: i64,
     /// Neighbour pooling (the reference has both; max in `sgan-nsl`).
     pub pooling: Pooling,
-    /// Windows come in metres, and the discriminator also sees the per-axis scale
-    /// (m) it re-scales each scene by, as the predictor is given it: speeds, gaps and
-    /// lateral moves are then judged in metres, not only up to scale (false: the
-    /// reference, which sees shapes alone).
-    #[serde(default)]
-    pub metric: bool,
-    /// Scenes scored jointly (PacGAN, Lin et al. 2018): consecutive groups of this
-    /// many scenes get one score, so a generator whose scenes are too alike (dropped
-    /// manoeuvres, one speed) is seen in a group even where each scene alone passes
-    /// (1: every scene alone, the reference).
-    #[serde(default = "DiscriminatorConfig::alone")]
-    pub pack: i64,
-    /// The target's future is also encoded relative to the constant-velocity
-    /// continuation of its history: what a predictor must learn beyond constant
-    /// velocity (turns into lane changes, braking) is then an input of its own
-    /// (false: history and future alone, the reference).
-    #[serde(default)]
-    pub residual: bool,
-}
-
-impl DiscriminatorConfig {
-    fn alone() -> i64 {
-        1
-    }
 }
 
 impl Default for DiscriminatorConfig {
@@ -51,18 +25,12 @@ impl Default for DiscriminatorConfig {
             history: 16,
             future: 25,
             pooling: Pooling::Max,
-            metric: false,
-            pack: 1,
-            residual: false,
         }
     }
 }
 
 /// Smallest per-axis history extent (normalised units) used to re-scale a scene.
 const MIN_EXTENT: f64 = 1e-2;
-
-/// Width of a metric discriminator's embedding of the log scale.
-const SCALE_WIDTH: i64 = 64;
 
 fn lrelu(x: &Tensor) -> Tensor {
     x.maximum(&(x * 0.1))
@@ -86,18 +54,6 @@ pub(crate) fn per_scene_max(values: &Tensor, index: &Tensor, pad: f64) -> Tensor
         .amax([1i64].as_slice(), false)
 }
 
-/// How far each point of the futures of `windows` `[B, window, 2]` (after `history`
-/// points) lies from the constant-velocity continuation of the last history step →
-/// `[B, window − history, 2]`.
-fn departure_from_constant_velocity(windows: &Tensor, history: i64) -> Tensor {
-    let future = windows.size()[1] - history;
-    let last = windows.select(1, history - 1).unsqueeze(1);
-    let velocity = &last - windows.select(1, history - 2).unsqueeze(1);
-    let ahead =
-        Tensor::arange_start(1, future + 1, (Kind::Float, windows.device())).view([1, future, 1]);
-    windows.narrow(1, history, future) - last - velocity * ahead
-}
-
 /// The discriminator; parameters live in the `VarStore` it was built on.
 #[derive(Debug)]
 pub struct Discriminator {
@@ -105,10 +61,6 @@ pub struct Discriminator {
     fut: (nn::Linear, nn::Linear),
     nbr: nn::Linear,
     dyn_embedding: nn::Linear,
-    /// Embedding of the log per-axis scale (m), for a metric discriminator.
-    scale: Option<nn::Linear>,
-    /// Encoder of the future's departure from constant velocity, if enabled.
-    residual: Option<(nn::Linear, nn::Linear)>,
     joint: nn::Linear,
     score: nn::Linear,
     config: DiscriminatorConfig,
@@ -130,39 +82,20 @@ impl Discriminator {
             ),
             nbr: nn::linear(p / "nbr", h, 256, c),
             dyn_embedding: nn::linear(p / "dyn", 256, 64, c),
-            scale: config
-                .metric
-                .then(|| nn::linear(p / "scale", 2, SCALE_WIDTH, c)),
-            residual: config.residual.then(|| {
-                (
-                    nn::linear(p / "res1", f, 64, c),
-                    nn::linear(p / "res2", 64, 256, c),
-                )
-            }),
-            joint: nn::linear(
-                p / "joint",
-                config.pack
-                    * (192
-                        + if config.metric { SCALE_WIDTH } else { 0 }
-                        + if config.residual { 64 } else { 0 }),
-                256,
-                c,
-            ),
+            joint: nn::linear(p / "joint", 192, 256, c),
             score: nn::linear(p / "score", 256, 1, c),
             config,
         }
     }
 
-    /// Real/fake logits `[B / pack]` of the scenes `windows` `[R, window, 2]` (in
-    /// metres for a metric discriminator) laid out by `layout`, one per group of
-    /// `pack` consecutive scenes (a last incomplete group is not scored). The sigmoid
-    /// of a logit is the probability that the scenes are real.
+    /// Real/fake logits `[B]` of the scenes `windows` `[R, window, 2]` laid out by
+    /// `layout` (the sigmoid of a logit is the probability that the scene is real).
     pub fn forward(&self, windows: &Tensor, layout: &GanBatchLayout) -> Tensor {
         self.scores_and_features(windows, layout).0
     }
 
-    /// The logits `[B / pack]` and the 256-wide joint features `[B / pack, 256]` they
-    /// are scored from (for feature matching).
+    /// The logits `[B]` and the 256-wide joint features `[B, 256]` they are scored
+    /// from (for feature matching).
     pub fn scores_and_features(
         &self,
         windows: &Tensor,
@@ -173,13 +106,7 @@ impl Discriminator {
         // Re-centre on the target's current point and re-scale by the history extent.
         let rel = windows - layout.target_point(windows, hl - 1);
         let extent = rel.narrow(1, 0, hl).abs().amax([1i64].as_slice(), false); // [R, 2]
-                                                                                // A metric scale is floored as the predictor floors its own.
-        let min_extent = if self.config.metric {
-            f64::from(MIN_SCALE_M)
-        } else {
-            MIN_EXTENT
-        };
-        let scale = per_scene_max(&extent, &layout.scene_rows, 0.0).clamp_min(min_extent);
+        let scale = per_scene_max(&extent, &layout.scene_rows, 0.0).clamp_min(MIN_EXTENT);
         let norm = rel / scale.index_select(0, &layout.owner).unsqueeze(1);
         let target = norm.index_select(0, &layout.targets);
         let hist = target.narrow(1, 0, hl).flatten(1, -1);
@@ -218,22 +145,7 @@ impl Discriminator {
             Tensor::zeros([b, 256], (Kind::Float, windows.device()))
         };
         let pooled = dynamics(&pooled);
-        let mut parts = vec![h, pooled, f];
-        if let Some((first, second)) = &self.residual {
-            let departure = departure_from_constant_velocity(&target, hl).flatten(1, -1);
-            parts.push(dynamics(&lrelu(
-                &second.forward(&lrelu(&first.forward(&departure))),
-            )));
-        }
-        if let Some(embed) = &self.scale {
-            parts.push(lrelu(&embed.forward(&scale.log())));
-        }
-        let scenes = Tensor::cat(&parts, 1);
-        let (pack, width) = (self.config.pack, scenes.size()[1]);
-        let packed = scenes
-            .narrow(0, 0, b / pack * pack)
-            .reshape([b / pack, pack * width]);
-        let joint = lrelu(&self.joint.forward(&packed));
+        let joint = lrelu(&self.joint.forward(&Tensor::cat(&[h, pooled, f], 1)));
         (self.score.forward(&joint).squeeze_dim(1), joint)
     }
 }
@@ -247,91 +159,34 @@ mod tests {
     fn scores_ignore_offset_scale_and_neighbour_order() {
         tch::manual_seed(2);
         for pooling in [Pooling::Max, Pooling::Mean] {
-            for (metric, residual) in [(false, false), (true, false), (false, true)] {
-                let vs = nn::VarStore::new(Device::Cpu);
-                let d = Discriminator::new(
-                    &vs.root(),
-                    DiscriminatorConfig {
-                        pooling,
-                        metric,
-                        residual,
-                        ..DiscriminatorConfig::default()
-                    },
-                );
-                // Scene 0: target + 2 neighbours; scene 1: a lone target (metres).
-                let windows = Tensor::randn([4, 41, 2], (Kind::Float, Device::Cpu)) * 20.0;
-                let layout = GanBatchLayout::new(&[0, 3, 4], Device::Cpu);
-                let score = d.forward(&windows, &layout);
-                assert_eq!(score.size(), vec![2]);
-                let change = |w: &Tensor| {
-                    (d.forward(w, &layout) - &score)
-                        .abs()
-                        .max()
-                        .double_value(&[])
-                };
-                // Shifted: the predictor's view is unchanged.
-                let shifted = &windows + Tensor::from_slice(&[7f32, -2.0]);
-                assert!(change(&shifted) < 1e-4, "{pooling:?} {metric}");
-                // Stretched per axis: only a metric discriminator sees it.
-                let stretched = &windows * Tensor::from_slice(&[3f32, 0.5]);
-                if metric {
-                    assert!(change(&stretched) > 1e-3, "{pooling:?}");
-                } else {
-                    assert!(change(&stretched) < 1e-4, "{pooling:?}");
-                }
-                // Neighbours swapped.
-                let swapped = windows.index_select(0, &Tensor::from_slice(&[0i64, 2, 1, 3]));
-                assert!(change(&swapped) < 1e-5, "{pooling:?} {metric}");
-            }
-        }
-    }
-
-    #[test]
-    fn a_packed_score_depends_on_its_own_group_of_scenes_only() {
-        tch::manual_seed(4);
-        let vs = nn::VarStore::new(Device::Cpu);
-        let config = DiscriminatorConfig {
-            pack: 2,
-            ..DiscriminatorConfig::default()
-        };
-        let d = Discriminator::new(&vs.root(), config);
-        // Five scenes of 2, 1, 2, 1 and 1 vehicles: groups {0, 1}, {2, 3}; 4 unscored.
-        let layout = GanBatchLayout::new(&[0, 2, 3, 5, 6, 7], Device::Cpu);
-        let windows = Tensor::randn([7, 41, 2], (Kind::Float, Device::Cpu));
-        let score = d.forward(&windows, &layout);
-        assert_eq!(score.size(), vec![2]);
-        // Scene 1 (row 2) changed: only the first group's score moves.
-        let changed = windows.copy();
-        changed
-            .get(2)
-            .copy_(&(windows.get(2) + Tensor::randn([41, 2], (Kind::Float, Device::Cpu))));
-        let moved = (d.forward(&changed, &layout) - &score).abs();
-        assert!(moved.double_value(&[0]) > 1e-4);
-        assert!(moved.double_value(&[1]) < 1e-6);
-        // The unscored fifth scene changes nothing.
-        let last = windows.copy();
-        last.get(6)
-            .copy_(&Tensor::randn([41, 2], (Kind::Float, Device::Cpu)));
-        let moved = (d.forward(&last, &layout) - &score).abs().max();
-        assert!(moved.double_value(&[]) < 1e-6);
-    }
-
-    #[test]
-    fn departure_is_zero_at_constant_velocity_and_the_offset_of_a_lane_change() {
-        // 16 + 25 points at 1.5 units per step lengthways; the second target moves
-        // sideways by 0.1 per step from the fifth future point on.
-        let t = Tensor::arange(41, (Kind::Float, Device::Cpu)) * 1.5;
-        let straight = Tensor::stack(&[t.shallow_clone(), t.zeros_like()], 1);
-        let side = (Tensor::arange(41, (Kind::Float, Device::Cpu)) - 19.0).clamp_min(0.0) * 0.1;
-        let turning = Tensor::stack(&[t, side], 1);
-        let d = departure_from_constant_velocity(&Tensor::stack(&[straight, turning], 0), 16);
-        assert_eq!(d.size(), vec![2, 25, 2]);
-        assert!(d.get(0).abs().max().double_value(&[]) < 1e-4);
-        assert!(d.get(1).select(1, 0).abs().max().double_value(&[]) < 1e-4);
-        let lateral = Vec::<f32>::try_from(d.get(1).select(1, 1)).unwrap();
-        for (k, v) in lateral.iter().enumerate() {
-            let want = ((16 + k) as f32 - 19.0).max(0.0) * 0.1;
-            assert!((v - want).abs() < 1e-4, "step {k}: {v} against {want}");
+            let vs = nn::VarStore::new(Device::Cpu);
+            let d = Discriminator::new(
+                &vs.root(),
+                DiscriminatorConfig {
+                    pooling,
+                    ..DiscriminatorConfig::default()
+                },
+            );
+            // Scene 0: target + 2 neighbours; scene 1: a lone target.
+            let windows = Tensor::randn([4, 41, 2], (Kind::Float, Device::Cpu));
+            let layout = GanBatchLayout::new(&[0, 3, 4], Device::Cpu);
+            let score = d.forward(&windows, &layout);
+            assert_eq!(score.size(), vec![2]);
+            // Shifted and stretched per axis: the predictor's view is unchanged.
+            let moved =
+                &windows * Tensor::from_slice(&[3f32, 0.5]) + Tensor::from_slice(&[7f32, -2.0]);
+            let diff = (d.forward(&moved, &layout) - &score)
+                .abs()
+                .max()
+                .double_value(&[]);
+            assert!(diff < 1e-4, "{pooling:?}: {diff}");
+            // Neighbours swapped.
+            let swapped = windows.index_select(0, &Tensor::from_slice(&[0i64, 2, 1, 3]));
+            let diff = (d.forward(&swapped, &layout) - &score)
+                .abs()
+                .max()
+                .double_value(&[]);
+            assert!(diff < 1e-5, "{pooling:?}: {diff}");
         }
     }
 }

@@ -45,24 +45,6 @@ pub fn grid_in_metres(windows: &Tensor, layout: &GanBatchLayout, p: &SceneParams
     (windows - layout.target_point(windows, 0)) * metres_per_unit
 }
 
-/// A generator's windows `[R, window, 2]` of output `output` in metres, re-centred on
-/// each scene's target's first point: [`grid_in_metres`] for anchored outputs, else
-/// [`in_metres`] with the extents `[B, 2]` (m) of the configurations drawn.
-pub fn generated_in_metres(
-    output: GeneratorOutput,
-    windows: &Tensor,
-    layout: &GanBatchLayout,
-    extent: &Tensor,
-    p: &SceneParams,
-) -> Tensor {
-    match output {
-        GeneratorOutput::Anchored => grid_in_metres(windows, layout, p),
-        GeneratorOutput::Displacements | GeneratorOutput::Positions => {
-            in_metres(windows, layout, extent)
-        }
-    }
-}
-
 /// Draws `n` generated scenes (configurations chosen at random, seeded) and returns
 /// them as a task named `name`: positions in metres (for normalised outputs each
 /// scene spans the extent of the configuration it was drawn for, see [`in_metres`];
@@ -134,13 +116,10 @@ pub fn sample_scenes(
         };
         let layout = GanBatchLayout::new(&offsets, device);
         let windows = tch::no_grad(|| generator.forward(&cond.to_device(device), &layout));
-        let metres = generated_in_metres(
-            generator.config().output,
-            &windows,
-            &layout,
-            &scale.to_device(device),
-            p,
-        )
+        let metres = match generator.config().output {
+            GeneratorOutput::Anchored => grid_in_metres(&windows, &layout, p),
+            _ => in_metres(&windows, &layout, &scale.to_device(device)),
+        }
         .to_device(Device::Cpu);
         let xy = Vec::<f32>::try_from(metres.flatten(0, -1))?;
         let c = Vec::<f32>::try_from(cond.flatten(0, -1))?;

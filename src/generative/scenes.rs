@@ -125,13 +125,6 @@ impl GanBatchLayout {
     }
 }
 
-/// Normalised windows `[R, window, 2]` of scenes laid out by `layout`, with per-scene
-/// extents `scale` `[B, 2]` (m per unit), back in metres relative to each target's
-/// first point.
-pub fn normalised_in_metres(windows: &Tensor, layout: &GanBatchLayout, scale: &Tensor) -> Tensor {
-    windows * scale.index_select(0, &layout.owner).unsqueeze(1)
-}
-
 /// A batch of scenes on a device.
 pub struct GanBatch {
     /// `[R, window, 2]`.

@@ -6,13 +6,12 @@
 use super::bank::ConditionBank;
 use super::discriminator::{Discriminator, DiscriminatorConfig};
 use super::generator::{Generator, GeneratorConfig};
-use super::sample::generated_in_metres;
-use super::scenes::{normalised_in_metres, GanBatchLayout, GanScenes};
+use super::scenes::{GanBatchLayout, GanScenes};
 use super::selection::{self, SelectionOptions};
 use super::store::{self as genstore, GeneratorCard, RunState};
 use crate::predictor::checkpoint::TaskRef;
 use crate::predictor::Adam;
-use crate::scenes::{SceneParams, Split};
+use crate::scenes::Split;
 use crate::store::Task;
 use anyhow::{bail, ensure, Result};
 use rand::seq::SliceRandom;
@@ -143,12 +142,6 @@ impl GanOptions {
             "the learning-rate decay start must be a fraction of the epochs in [0, 1], not {}",
             self.lr_decay_start
         );
-        let pack = self.discriminator.pack;
-        ensure!(
-            pack >= 1 && self.batch_size as i64 >= 2 * pack,
-            "the discriminator's pack must be ≥ 1 and at most half the batch ({} scenes), not {pack}",
-            self.batch_size
-        );
         if let Some(s) = &self.selection {
             s.check()?;
         }
@@ -262,13 +255,11 @@ pub fn bce(logits: &Tensor, real: bool) -> Tensor {
     logits.binary_cross_entropy_with_logits::<Tensor>(&target, None, None, tch::Reduction::Mean)
 }
 
-/// The "real" side of one batch: windows, conditions, layout and the extents `[B, 2]`
-/// (m) of the configurations, which generated scenes for them are given in metres.
+/// The "real" side of one batch: windows, conditions and layout.
 struct RealSide {
     windows: Tensor,
     conditions: Tensor,
     offsets: Vec<i64>,
-    extent: Tensor,
 }
 
 fn concat_offsets(a: &[i64], b: &[i64]) -> Vec<i64> {
@@ -315,7 +306,6 @@ pub fn train_gan(
         .map(|_| selection::validation_samples(task))
         .transpose()?;
     let scenes = GanScenes::from_task(task, Split::Train)?;
-    let metres = opts.discriminator.metric.then_some(p);
     let evolution = match replay {
         None => "single",
         Some(r) if r.temporary.is_some() => "ltm",
@@ -393,28 +383,19 @@ pub fn train_gan(
         let steps_before: usize = log.iter().map(|e| e.generator_steps).sum();
         let mut spread = f64::NAN;
         for (i, ids) in order.chunks(opts.batch_size).enumerate() {
-            if ids.len() < 2 || (ids.len() as i64) < opts.discriminator.pack {
-                continue; // a merge needs an old and a new side; a pack needs its scenes
+            if ids.len() < 2 {
+                continue; // a merge needs an old and a new side
             }
-            let real = real_side(&scenes, ids, replay, metres, &mut rng, device);
+            let real = real_side(&scenes, ids, replay, &mut rng, device);
             let layout = GanBatchLayout::new(&real.offsets, device);
             // One draw serves the discriminator step and, on generator iterations, the
             // generator step that follows it (scored by the updated discriminator).
             let g_step = i % opts.critic_steps == 0;
-            let draw = || {
-                let windows = generator.forward(&real.conditions, &layout);
-                match metres {
-                    Some(p) => generated_in_metres(
-                        opts.generator.output,
-                        &windows,
-                        &layout,
-                        &real.extent,
-                        p,
-                    ),
-                    None => windows,
-                }
+            let fake = if g_step {
+                generator.forward(&real.conditions, &layout)
+            } else {
+                tch::no_grad(|| generator.forward(&real.conditions, &layout))
             };
-            let fake = if g_step { draw() } else { tch::no_grad(draw) };
             let real_logits = discriminator.forward(&real.windows, &layout);
             let fake_logits = discriminator.forward(&fake.detach(), &layout);
             let d_loss = (bce(&real_logits, true) + bce(&fake_logits, false)) * 0.5;
@@ -577,48 +558,32 @@ fn selects(log: &[GanEpoch], e: &GanEpoch, selection: bool) -> bool {
 
 /// The real side of a batch of current-task scenes `ids`: as they are (one task), or
 /// with a share replaced by old-generator scenes and, for LTM, the rest by the
-/// temporary generator's. With `metres` (the scene parameters, for a metric
-/// discriminator) every window is in metres, see [`generated_in_metres`].
+/// temporary generator's.
 fn real_side(
     scenes: &GanScenes,
     ids: &[i64],
     replay: Option<&Replay>,
-    metres: Option<&SceneParams>,
     rng: &mut ChaCha8Rng,
     device: Device,
 ) -> RealSide {
     let batch = scenes.batch(ids, device);
-    let real_windows = |windows: Tensor, scale: &Tensor, layout: &GanBatchLayout| match metres {
-        Some(_) => normalised_in_metres(&windows, layout, scale),
-        None => windows,
-    };
-    let generated = |g: &Generator, cond: &Tensor, layout: &GanBatchLayout, extent: &Tensor| {
-        let windows = tch::no_grad(|| g.forward(cond, layout));
-        match metres {
-            Some(p) => generated_in_metres(g.config().output, &windows, layout, extent, p),
-            None => windows,
-        }
-    };
     let Some(r) = replay else {
         return RealSide {
-            windows: real_windows(batch.windows, &batch.scale, &batch.layout),
+            windows: batch.windows,
             conditions: batch.conditions,
             offsets: batch.offsets,
-            extent: batch.scale,
         };
     };
     let n_old = (ids.len() as f64 * r.old_share()).round() as usize;
     let n_old = n_old.clamp(1, ids.len() - 1);
-    let n_new = (ids.len() - n_old) as i64;
-    // Old-generator scenes: configurations of the first n_old current scenes, or of
+    // Old-generator scenes: conditions of the first n_old current scenes, or of
     // scenes drawn from the old generator's bank.
-    let (old_cond, old_offsets, old_extent) = match r.conditions {
+    let (old_cond, old_offsets) = match r.conditions {
         ConditionSource::Current => {
             let rows = batch.offsets[n_old];
             (
                 batch.conditions.narrow(0, 0, rows),
                 batch.offsets[..=n_old].to_vec(),
-                batch.scale.narrow(0, 0, n_old as i64),
             )
         }
         ConditionSource::Bank => {
@@ -626,38 +591,30 @@ fn real_side(
                 .map(|_| rng.random_range(0..r.old_bank.len()))
                 .collect();
             let (c, o) = r.old_bank.conditions_of(&picks);
-            (
-                c.to_device(device),
-                o,
-                r.old_bank.scale_of(&picks).to_device(device),
-            )
+            (c.to_device(device), o)
         }
     };
     let old_layout = GanBatchLayout::new(&old_offsets, device);
-    let old_windows = generated(r.old, &old_cond, &old_layout, &old_extent);
+    let old_windows = tch::no_grad(|| r.old.forward(&old_cond, &old_layout));
     // New-task side: the remaining current scenes, real or from the temporary generator.
     let first_new = batch.offsets[n_old];
     let rows_new = batch.offsets[ids.len()] - first_new;
     let new_cond = batch.conditions.narrow(0, first_new, rows_new);
-    let new_extent = batch.scale.narrow(0, n_old as i64, n_new);
     let new_offsets: Vec<i64> = batch.offsets[n_old..]
         .iter()
         .map(|o| o - first_new)
         .collect();
-    let new_layout = GanBatchLayout::new(&new_offsets, device);
     let new_windows = match r.temporary {
-        Some(t) => generated(t, &new_cond, &new_layout, &new_extent),
-        None => real_windows(
-            batch.windows.narrow(0, first_new, rows_new),
-            &new_extent,
-            &new_layout,
-        ),
+        Some(t) => {
+            let layout = GanBatchLayout::new(&new_offsets, device);
+            tch::no_grad(|| t.forward(&new_cond, &layout))
+        }
+        None => batch.windows.narrow(0, first_new, rows_new),
     };
     RealSide {
         windows: Tensor::cat(&[old_windows, new_windows], 0),
         conditions: Tensor::cat(&[old_cond, new_cond], 0),
         offsets: concat_offsets(&old_offsets, &new_offsets),
-        extent: Tensor::cat(&[old_extent, new_extent], 0),
     }
 }
 

@@ -88,21 +88,6 @@ pub struct GanTrainArgs {
     /// Discriminator neighbour pooling.
     #[arg(long, value_enum, default_value = "max")]
     pooling: Pooling,
-    /// The discriminator judges scenes in metres: besides each scene's shape it sees
-    /// the per-axis scale the predictor is given, so speeds and gaps are held to the
-    /// real ones (default: shapes alone, the reference).
-    #[arg(long)]
-    metric_discriminator: bool,
-    /// Scenes the discriminator scores jointly (PacGAN): groups that are too alike
-    /// give a generator away even where each scene alone passes (1: each alone, the
-    /// reference).
-    #[arg(long, default_value_t = 1)]
-    pack: i64,
-    /// The discriminator also encodes the target's future relative to the
-    /// constant-velocity continuation of its history (default: history and future
-    /// alone, the reference).
-    #[arg(long)]
-    residual_discriminator: bool,
     /// What the generator outputs: displacements (a start point and per-step
     /// displacements, continuous windows), anchored (displacements around each
     /// vehicle's grid cell, in grid units) or positions (every point, the reference).
@@ -223,9 +208,6 @@ fn options(a: &GanTrainArgs) -> GanOptions {
         },
         discriminator: DiscriminatorConfig {
             pooling: a.pooling,
-            metric: a.metric_discriminator,
-            pack: a.pack,
-            residual: a.residual_discriminator,
             ..DiscriminatorConfig::default()
         },
         epochs: a.epochs,
