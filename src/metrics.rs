@@ -24,6 +24,10 @@ pub struct HorizonErrors {
     ade_sum: f64,
     /// Σ over scenes of the Euclidean error at the last step (m).
     fde_sum: f64,
+    /// Σ of the signed error (prediction − truth) at the last step, per axis (m).
+    final_sum: [f64; 2],
+    /// Σ of its square, per axis (m²).
+    final_sq_sum: [f64; 2],
     /// Scenes added (every scene contributes one error to every step).
     scenes: u64,
 }
@@ -35,6 +39,8 @@ impl HorizonErrors {
             sq_sum: vec![0.0; steps],
             ade_sum: 0.0,
             fde_sum: 0.0,
+            final_sum: [0.0; 2],
+            final_sq_sum: [0.0; 2],
             scenes: 0,
         }
     }
@@ -66,6 +72,7 @@ impl HorizonErrors {
         }
         let mut dist_sum = 0.0;
         let mut last = 0.0;
+        let mut last_axes = [0.0; 2];
         for ((sq, p), t) in self
             .sq_sum
             .iter_mut()
@@ -76,10 +83,15 @@ impl HorizonErrors {
             let d2 = dx * dx + dy * dy;
             *sq += d2;
             last = d2.sqrt();
+            last_axes = [dx, dy];
             dist_sum += last;
         }
         self.ade_sum += dist_sum / self.steps() as f64;
         self.fde_sum += last;
+        for (a, d) in last_axes.into_iter().enumerate() {
+            self.final_sum[a] += d;
+            self.final_sq_sum[a] += d * d;
+        }
         self.scenes += 1;
         Ok(())
     }
@@ -98,6 +110,10 @@ impl HorizonErrors {
             .for_each(|(a, b)| *a += b);
         self.ade_sum += other.ade_sum;
         self.fde_sum += other.fde_sum;
+        for a in 0..2 {
+            self.final_sum[a] += other.final_sum[a];
+            self.final_sq_sum[a] += other.final_sq_sum[a];
+        }
         self.scenes += other.scenes;
         Ok(())
     }
@@ -124,6 +140,10 @@ impl HorizonErrors {
             rmse_m,
             ade_m: self.ade_sum / n,
             fde_m: self.fde_sum / n,
+            final_per_axis: AxisErrors {
+                rmse_m: self.final_sq_sum.map(|s| (s / n).sqrt()),
+                mean_m: self.final_sum.map(|s| s / n),
+            },
         }
     }
 }
@@ -143,6 +163,19 @@ pub struct ErrorReport {
     pub ade_m: f64,
     /// Final displacement error.
     pub fde_m: f64,
+    /// Errors at the last future step along each axis of the scene frame.
+    #[serde(default)]
+    pub final_per_axis: AxisErrors,
+}
+
+/// Errors along the axes of the scene frame, `[lateral, longitudinal]` (m).
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize, PartialEq)]
+pub struct AxisErrors {
+    /// Root mean square error per axis.
+    pub rmse_m: [f64; 2],
+    /// Mean signed error (prediction − truth) per axis: a bias, such as predicting
+    /// too short a distance travelled (longitudinal < 0).
+    pub mean_m: [f64; 2],
 }
 
 impl ErrorReport {
@@ -189,6 +222,26 @@ mod tests {
         assert_eq!(r.horizons_s, vec![1.0, 2.0, 3.0, 4.0, 5.0]);
         assert!(r.rmse_m.iter().all(|&v| close(v, 5.0)));
         assert!(close(r.ade_m, 5.0) && close(r.fde_m, 5.0));
+    }
+
+    #[test]
+    fn final_errors_per_axis_give_rmse_and_bias() {
+        // Last-step errors (lateral, longitudinal): (1, −3), (−1, −5), and one scene
+        // whose error at the last step is 0 (but not before).
+        let truth = [0.0; 4];
+        let mut e = HorizonErrors::new(2);
+        e.add(&[9.0, 9.0, 1.0, -3.0], &truth).unwrap();
+        let mut other = HorizonErrors::new(2);
+        other.add(&[0.0, 0.0, -1.0, -5.0], &truth).unwrap();
+        other.add(&[4.0, 4.0, 0.0, 0.0], &truth).unwrap();
+        e.merge(&other).unwrap();
+        let f = e.report(5.0).final_per_axis;
+        assert!(
+            close(f.mean_m[0], 0.0) && close(f.mean_m[1], -8.0 / 3.0),
+            "{f:?}"
+        );
+        assert!(close(f.rmse_m[0], (2.0f64 / 3.0).sqrt()), "{f:?}");
+        assert!(close(f.rmse_m[1], (34.0f64 / 3.0).sqrt()), "{f:?}");
     }
 
     #[test]

@@ -199,6 +199,26 @@ fn gan_eval_reports_every_repeat_with_mean_and_spread() {
         );
     }
     assert!(field(&q, "rmse_5s_constant_velocity_m") > 0.0);
+    // Per-axis errors at the last step (5 s) make up that step's RMSE.
+    for (report, axes) in [
+        (
+            "rmse_5s_train_on_generated_m",
+            "final_per_axis_train_on_generated",
+        ),
+        ("rmse_5s_train_on_real_m", "final_per_axis_train_on_real"),
+    ] {
+        for r in repeats {
+            let rmse = &r[axes]["rmse_m"];
+            let (lateral, longitudinal) = (rmse[0].as_f64().unwrap(), rmse[1].as_f64().unwrap());
+            let total = field(r, report);
+            assert!(
+                (lateral.hypot(longitudinal) - total).abs() < 1e-6 * total,
+                "{axes}"
+            );
+            assert!(r[axes]["mean_m"][1].as_f64().unwrap().abs() <= longitudinal + 1e-9);
+        }
+    }
+    assert!(text.contains("mean longitudinal error"), "{text}");
     assert!(out.join("repeat-2").join("generated").is_dir());
     assert!(out.join("scenes.png").is_file() && out.join("quality.md").is_file());
     assert!(q["ckld_real_to_generated"].as_f64().unwrap().is_finite());

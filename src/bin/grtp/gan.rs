@@ -12,7 +12,7 @@ use grtp::generative::sample::{sample_task, SampleConditions};
 use grtp::generative::selection::{scoring_predictor, SelectionOptions};
 use grtp::generative::store::{load_generator, LoadedGenerator};
 use grtp::generative::training::{train_gan, ConditionSource, GanOptions, Replay, ReplayMix};
-use grtp::metrics::ErrorReport;
+use grtp::metrics::{AxisErrors, ErrorReport};
 use grtp::predictor::checkpoint::TaskRef;
 use grtp::predictor::model::Pooling;
 use grtp::predictor::training;
@@ -461,6 +461,22 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
     let (gen_on_gen, _) = mean_and_sd(&per_repeat(|r| &r.train_and_test_on_generated));
     let (real_on_gen, _) = mean_and_sd(&per_repeat(|r| &r.train_on_real_test_on_generated));
     let (trtr, trtr_sd) = mean_and_sd(&per_repeat(|r| &r.train_on_real));
+    // Where the gap lies: per-axis errors at the last step, averaged over the repeats.
+    let axes = |report: fn(&Repeat) -> &ErrorReport| -> String {
+        let mean = |f: &dyn Fn(&AxisErrors) -> f64| {
+            repeats
+                .iter()
+                .map(|r| f(&report(r).final_per_axis))
+                .sum::<f64>()
+                / repeats.len() as f64
+        };
+        format!(
+            "{:.3} / {:.3} / {:+.3}",
+            mean(&|e| e.rmse_m[0]),
+            mean(&|e| e.rmse_m[1]),
+            mean(&|e| e.mean_m[1])
+        )
+    };
     let cv = at5(&grtp::baseline::evaluate(
         &real,
         grtp::scenes::Split::Test,
@@ -485,6 +501,8 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
             "rmse_5s_train_and_test_on_generated_m": at5(&r.train_and_test_on_generated),
             "rmse_5s_train_on_real_m": at5(&r.train_on_real),
             "rmse_5s_train_on_real_test_on_generated_m": at5(&r.train_on_real_test_on_generated),
+            "final_per_axis_train_on_generated": r.train_on_generated.final_per_axis,
+            "final_per_axis_train_on_real": r.train_on_real.final_per_axis,
         })).collect::<Vec<_>>(),
         "train_on_generated": repeats[0].train_on_generated,
         "train_on_real": repeats[0].train_on_real,
@@ -512,6 +530,8 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         "# Generator quality: {} on {}\n\n| measure | value |\n|---|---:|\n\
          | RMSE at 5 s, predictor trained on generated (m) | {tstr:.3}{} |\n\
          | RMSE at 5 s, predictor trained on real (m) | {trtr:.3}{} |\n\
+         | at 5 s, trained on generated: lateral RMSE / longitudinal RMSE / mean longitudinal error (m) | {} |\n\
+         | at 5 s, trained on real: lateral RMSE / longitudinal RMSE / mean longitudinal error (m) | {} |\n\
          | ratio | {:.3} |\n\
          | RMSE at 5 s, constant-velocity baseline (m) | {cv:.3} |\n\
          | RMSE at 5 s, trained and tested on generated (m: how predictable generated scenes are) | {gen_on_gen:.3} |\n\
@@ -524,6 +544,8 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         real.manifest.name,
         spread(tstr_sd),
         spread(trtr_sd),
+        axes(|r| &r.train_on_generated),
+        axes(|r| &r.train_on_real),
         tstr / trtr,
         ckld.matrix[0][1],
         ckld.standard_error[0][1],
