@@ -179,7 +179,8 @@ pub struct AxisErrors {
 }
 
 impl ErrorReport {
-    /// A Markdown table of RMSE per horizon, followed by a line with ADE and FDE.
+    /// A Markdown table of RMSE per horizon, followed by a line with ADE and FDE and
+    /// one with the last step's errors per axis.
     pub fn markdown_table(&self) -> String {
         let mut s = String::from("| horizon (s) | RMSE (m) |\n|---:|---:|\n");
         for (h, r) in self.horizons_s.iter().zip(&self.rmse_m) {
@@ -190,6 +191,12 @@ impl ErrorReport {
             s,
             "\nADE {:.3} m, FDE {:.3} m over {} scenes",
             self.ade_m, self.fde_m, self.scenes
+        );
+        let f = &self.final_per_axis;
+        let _ = writeln!(
+            s,
+            "last step: RMSE {:.3} m lateral, {:.3} m longitudinal; mean error {:+.3} m lateral, {:+.3} m longitudinal",
+            f.rmse_m[0], f.rmse_m[1], f.mean_m[0], f.mean_m[1]
         );
         s
     }
@@ -323,5 +330,9 @@ mod tests {
         let t = r.markdown_table();
         assert!(t.contains("| 3 | 5.000 |"), "{t}");
         assert!(t.contains("ADE 5.000 m, FDE 5.000 m over 1 scenes"), "{t}");
+        assert!(
+            t.contains("RMSE 3.000 m lateral, 4.000 m longitudinal; mean error +3.000 m lateral, +4.000 m longitudinal"),
+            "{t}"
+        );
     }
 }
