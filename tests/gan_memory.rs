@@ -225,6 +225,18 @@ fn gan_eval_reports_every_repeat_with_mean_and_spread() {
     for k in ["sideways_share_real", "sideways_share_generated"] {
         assert!((0.0..=1.0).contains(&q[k].as_f64().unwrap()), "{k}");
     }
+    for k in [
+        "coverage_of_real_target_histories",
+        "coverage_of_real_target_windows",
+        "coverage_of_real_target_histories_by_real_training",
+        "coverage_of_real_target_windows_by_real_training",
+    ] {
+        assert!(
+            (0.0..=1.0).contains(&q[k]["coverage"].as_f64().unwrap()),
+            "{k}"
+        );
+        assert!(q[k]["density"].as_f64().unwrap() >= 0.0, "{k}");
+    }
     // us-dense has lane changes: some real test targets move sideways by half a lane.
     assert!(q["sideways_share_real"].as_f64().unwrap() > 0.0);
     // --repeats 0 is refused.

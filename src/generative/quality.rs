@@ -1,14 +1,19 @@
 //! How good a generator is as a memory: distribution checks of generated against real
-//! scenes (speed, acceleration, lateral offset, gap to the leader) and a picture of
-//! example scenes. Train-on-generated / test-on-real RMSE and CKLD(real ‖ generated)
+//! scenes (speed, acceleration, lateral offset, gap to the leader), nearest-neighbour
+//! coverage of real targets by generated ones, and a picture of example scenes. Train-on-generated / test-on-real RMSE and CKLD(real ‖ generated)
 //! are assembled by `grtp gan eval` from the predictor and divergence modules.
 
+use crate::predictor::data::Samples;
 use crate::scenes::Split;
 use crate::store::Task;
-use anyhow::{anyhow, Result};
+use anyhow::{anyhow, ensure, Result};
 use plotters::prelude::*;
+use rand::seq::SliceRandom;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::path::Path;
+use tch::{Kind, Tensor};
 
 /// One quantity's distribution, real against generated.
 #[derive(Debug, Clone, Serialize)]
@@ -148,6 +153,86 @@ pub fn sideways_shares(real: &Task, generated: &Task) -> [f64; 2] {
     [share(real, Split::Test), share(generated, Split::Train)]
 }
 
+/// Nearest-neighbour coverage and density (Naeem et al. 2020) of real points by
+/// generated ones.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Coverage {
+    /// Share of real points with a generated point inside their ball (the distance to
+    /// their k-th nearest real neighbour): low when the generator drops regions.
+    pub coverage: f64,
+    /// Mean number of real balls a generated point lies in, over k: about 1 when the
+    /// two match, above 1 when generated points crowd where real ones are dense.
+    pub density: f64,
+}
+
+/// [`Coverage`] of the real points `real` `[N, D]` by `generated` `[M, D]` with balls
+/// of the k-th nearest real neighbour (N > k).
+pub fn coverage_and_density(real: &Tensor, generated: &Tensor, k: i64) -> Coverage {
+    let distances = |a: &Tensor, b: &Tensor| {
+        let cross = a.matmul(&b.tr());
+        (a.square().sum_dim_intlist(1, true, Kind::Float)
+            + b.square().sum_dim_intlist(1, true, Kind::Float).tr()
+            - cross * 2.0)
+            .clamp_min(0.0)
+            .sqrt()
+    };
+    // The nearest "neighbour" of a real point is itself, at distance 0.
+    let (nearest, _) = distances(real, real).topk(k + 1, 1, false, true);
+    let radius = nearest.select(1, k).unsqueeze(0); // [1, N]
+    let inside = distances(generated, real).le_tensor(&radius); // [M, N]
+    let m = generated.size()[0] as f64;
+    Coverage {
+        coverage: inside
+            .any_dim(0, false)
+            .to_kind(Kind::Float)
+            .mean(Kind::Float)
+            .double_value(&[]),
+        density: inside
+            .to_kind(Kind::Float)
+            .sum(Kind::Float)
+            .double_value(&[])
+            / (k as f64 * m),
+    }
+}
+
+/// Coverage of the real test scenes of `real` by the training scenes of `generated`,
+/// as the predictor sees them (normalised per scene), with k = 5: of the target
+/// histories (the predictor's input) and of the target's whole window. At most
+/// `max_scenes` of each side take part (a seeded sample).
+pub fn target_coverage(
+    real: &Task,
+    generated: &Task,
+    max_scenes: usize,
+    seed: u64,
+) -> Result<[Coverage; 2]> {
+    let points = |task: &Task, split: Split, salt: u64| -> Result<(Tensor, Tensor)> {
+        let s = Samples::from_tasks(&[task], split)?;
+        let mut ids: Vec<i64> = (0..s.len() as i64).collect();
+        ids.shuffle(&mut ChaCha8Rng::seed_from_u64(seed ^ salt));
+        ids.truncate(max_scenes);
+        let ids = Tensor::from_slice(&ids);
+        let hist = s.hist.index_select(0, &ids).flatten(1, -1);
+        let window = Tensor::cat(
+            &[
+                hist.shallow_clone(),
+                s.fut.index_select(0, &ids).flatten(1, -1),
+            ],
+            1,
+        );
+        Ok((hist, window))
+    };
+    let (real_hist, real_window) = points(real, Split::Test, 1)?;
+    let (gen_hist, gen_window) = points(generated, Split::Train, 2)?;
+    ensure!(
+        real_hist.size()[0] > 5 && gen_hist.size()[0] > 0,
+        "coverage needs more than 5 real test scenes and a generated training scene"
+    );
+    Ok([
+        coverage_and_density(&real_hist, &gen_hist, 5),
+        coverage_and_density(&real_window, &gen_window, 5),
+    ])
+}
+
 /// Draws `count` real test scenes (top row) above `count` generated scenes (bottom
 /// row): every vehicle's whole window, target blue, others grey, history solid and
 /// the current point marked.
@@ -239,4 +324,31 @@ pub fn draw_examples(real: &Task, generated: &Task, count: usize, out: &Path) ->
         root.present()
             .map_err(|e| anyhow!("cannot write {}: {e}", tmp.display()))
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Device;
+
+    #[test]
+    fn coverage_is_full_for_a_copy_and_small_for_a_collapse() {
+        tch::manual_seed(5);
+        let real = Tensor::randn([400, 8], (Kind::Float, Device::Cpu));
+        // A slightly jittered copy covers nearly everything, at density about 1.
+        let copy = &real + Tensor::randn([400, 8], (Kind::Float, Device::Cpu)) * 0.01;
+        let c = coverage_and_density(&real, &copy, 5);
+        assert!(c.coverage > 0.95, "{c:?}");
+        assert!((c.density - 1.0).abs() < 0.25, "{c:?}");
+        // Every generated point at one real point: few balls are reached, and that
+        // crowd sits in the same few balls.
+        let collapsed = real.narrow(0, 0, 1).repeat([400, 1]);
+        let c = coverage_and_density(&real, &collapsed, 5);
+        assert!(c.coverage < 0.05, "{c:?}");
+        // Far from everything: nothing covered.
+        let far = Tensor::full([50, 8], 100.0, (Kind::Float, Device::Cpu));
+        let c = coverage_and_density(&real, &far, 5);
+        assert_eq!(c.coverage, 0.0);
+        assert_eq!(c.density, 0.0);
+    }
 }

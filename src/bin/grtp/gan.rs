@@ -452,6 +452,11 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
     )?;
     let distributions = quality::compare_distributions(&real, &generated);
     let sideways = quality::sideways_shares(&real, &generated);
+    let [hist_cover, window_cover] =
+        quality::target_coverage(&real, &generated, COVERAGE_SCENES, a.seed)?;
+    // The yardstick: how well the real training scenes cover the real test scenes.
+    let [hist_cover_real, window_cover_real] =
+        quality::target_coverage(&real, &real, COVERAGE_SCENES, a.seed)?;
     quality::draw_examples(&real, &generated, 4, &a.out.join("scenes.png"))?;
     let at5 = |r: &ErrorReport| r.rmse_m.last().copied().unwrap_or(f64::NAN);
     let per_repeat = |report: fn(&Repeat) -> &ErrorReport| -> Vec<f64> {
@@ -512,6 +517,10 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         "distributions": distributions,
         "sideways_share_real": sideways[0],
         "sideways_share_generated": sideways[1],
+        "coverage_of_real_target_histories": hist_cover,
+        "coverage_of_real_target_windows": window_cover,
+        "coverage_of_real_target_histories_by_real_training": hist_cover_real,
+        "coverage_of_real_target_windows_by_real_training": window_cover_real,
         "generator_memory_bytes": gen.card.memory_bytes,
     });
     std::fs::create_dir_all(&a.out)?;
@@ -538,7 +547,9 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
          | RMSE at 5 s, trained on real, tested on generated (m: whether generated futures follow from their histories as real ones do) | {real_on_gen:.3} |\n\
          | CKLD(real ‖ generated) | {:.2} ± {:.2} |\n\
          | CKLD(generated ‖ real) | {:.2} ± {:.2} |\n\
-         | targets moving sideways by more than half a lane, real / generated | {:.1} % / {:.1} % |\n\n\
+         | targets moving sideways by more than half a lane, real / generated | {:.1} % / {:.1} % |\n\
+         | real test target histories covered (k-NN coverage; density), by generated / by real training scenes | {:.1} % ; {:.2} / {:.1} % ; {:.2} |\n\
+         | real test target windows covered (k-NN coverage; density), by generated / by real training scenes | {:.1} % ; {:.2} / {:.1} % ; {:.2} |\n\n\
          | quantity | real p5 / p50 / p95 | generated p5 / p50 / p95 | W1 | real IQR |\n|---|---|---|---:|---:|\n",
         a.gen.display(),
         real.manifest.name,
@@ -553,6 +564,14 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         ckld.standard_error[1][0],
         100.0 * sideways[0],
         100.0 * sideways[1],
+        100.0 * hist_cover.coverage,
+        hist_cover.density,
+        100.0 * hist_cover_real.coverage,
+        hist_cover_real.density,
+        100.0 * window_cover.coverage,
+        window_cover.density,
+        100.0 * window_cover_real.coverage,
+        window_cover_real.density,
     );
     for c in &distributions {
         md += &format!(
@@ -572,6 +591,9 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
     print!("{md}");
     Ok(())
 }
+
+/// Scenes of each side in `gan eval`'s nearest-neighbour coverage (a seeded sample).
+const COVERAGE_SCENES: usize = 4000;
 
 /// Test-split errors of one `gan eval` repeat.
 struct Repeat {
