@@ -1,7 +1,8 @@
 //! How good a generator is as a memory: distribution checks of generated against real
 //! scenes (speed, acceleration, lateral offset, gap to the leader), nearest-neighbour
-//! coverage of real targets by generated ones, and a picture of example scenes. Train-on-generated / test-on-real RMSE and CKLD(real ‖ generated)
-//! are assembled by `grtp gan eval` from the predictor and divergence modules.
+//! coverage of real targets by generated ones, and a picture of example scenes.
+//! Train-on-generated / test-on-real RMSE and CKLD(real ‖ generated) are assembled by
+//! `grtp gan eval` from the predictor and divergence modules.
 
 use crate::predictor::data::Samples;
 use crate::scenes::Split;
@@ -165,46 +166,66 @@ pub struct Coverage {
     pub density: f64,
 }
 
-/// [`Coverage`] of the real points `real` `[N, D]` by `generated` `[M, D]` with balls
-/// of the k-th nearest real neighbour (N > k).
-pub fn coverage_and_density(real: &Tensor, generated: &Tensor, k: i64) -> Coverage {
-    let distances = |a: &Tensor, b: &Tensor| {
-        let cross = a.matmul(&b.tr());
-        (a.square().sum_dim_intlist(1, true, Kind::Float)
-            + b.square().sum_dim_intlist(1, true, Kind::Float).tr()
-            - cross * 2.0)
-            .clamp_min(0.0)
-            .sqrt()
-    };
-    // The nearest "neighbour" of a real point is itself, at distance 0.
-    let (nearest, _) = distances(real, real).topk(k + 1, 1, false, true);
-    let radius = nearest.select(1, k).unsqueeze(0); // [1, N]
-    let inside = distances(generated, real).le_tensor(&radius); // [M, N]
-    let m = generated.size()[0] as f64;
-    Coverage {
-        coverage: inside
-            .any_dim(0, false)
-            .to_kind(Kind::Float)
-            .mean(Kind::Float)
-            .double_value(&[]),
-        density: inside
-            .to_kind(Kind::Float)
-            .sum(Kind::Float)
-            .double_value(&[])
-            / (k as f64 * m),
+/// Euclidean distances `[A, B]` between the rows of `a` `[A, D]` and `b` `[B, D]`.
+fn distances(a: &Tensor, b: &Tensor) -> Tensor {
+    (a.square().sum_dim_intlist(1, true, Kind::Float)
+        + b.square().sum_dim_intlist(1, true, Kind::Float).tr()
+        - a.matmul(&b.tr()) * 2.0)
+        .clamp_min(0.0)
+        .sqrt()
+}
+
+/// Real points `[N, D]`, each with its ball: the distance to its k-th nearest real
+/// neighbour (N > k). Built once, it scores any number of generated sets.
+pub struct RealBalls {
+    centres: Tensor,
+    /// `[1, N]`.
+    radius: Tensor,
+    k: i64,
+}
+
+impl RealBalls {
+    /// The balls of `real` `[N, D]` with the k-th nearest neighbour.
+    pub fn new(real: &Tensor, k: i64) -> RealBalls {
+        // The nearest "neighbour" of a real point is itself, at distance 0.
+        let (nearest, _) = distances(real, real).topk(k + 1, 1, false, true);
+        RealBalls {
+            centres: real.shallow_clone(),
+            radius: nearest.select(1, k).unsqueeze(0),
+            k,
+        }
+    }
+
+    /// [`Coverage`] of these real points by `generated` `[M, D]`.
+    pub fn coverage(&self, generated: &Tensor) -> Coverage {
+        let inside = distances(generated, &self.centres).le_tensor(&self.radius); // [M, N]
+        let m = generated.size()[0] as f64;
+        Coverage {
+            coverage: inside
+                .any_dim(0, false)
+                .to_kind(Kind::Float)
+                .mean(Kind::Float)
+                .double_value(&[]),
+            density: inside
+                .to_kind(Kind::Float)
+                .sum(Kind::Float)
+                .double_value(&[])
+                / (self.k as f64 * m),
+        }
     }
 }
 
-/// Coverage of the real test scenes of `real` by the training scenes of `generated`,
-/// as the predictor sees them (normalised per scene), with k = 5: of the target
+/// Coverage of the real test scenes of `real` by the training scenes of each task of
+/// `by`, as the predictor sees them (normalised per scene), with k = 5: of the target
 /// histories (the predictor's input) and of the target's whole window. At most
-/// `max_scenes` of each side take part (a seeded sample).
+/// `max_scenes` of each side take part (a seeded sample); the real side is prepared
+/// once for all of `by`.
 pub fn target_coverage(
     real: &Task,
-    generated: &Task,
+    by: &[&Task],
     max_scenes: usize,
     seed: u64,
-) -> Result<[Coverage; 2]> {
+) -> Result<Vec<[Coverage; 2]>> {
     let points = |task: &Task, split: Split, salt: u64| -> Result<(Tensor, Tensor)> {
         let s = Samples::from_tasks(&[task], split)?;
         let mut ids: Vec<i64> = (0..s.len() as i64).collect();
@@ -222,15 +243,25 @@ pub fn target_coverage(
         Ok((hist, window))
     };
     let (real_hist, real_window) = points(real, Split::Test, 1)?;
-    let (gen_hist, gen_window) = points(generated, Split::Train, 2)?;
     ensure!(
-        real_hist.size()[0] > 5 && gen_hist.size()[0] > 0,
-        "coverage needs more than 5 real test scenes and a generated training scene"
+        real_hist.size()[0] > 5,
+        "coverage needs more than 5 real test scenes"
     );
-    Ok([
-        coverage_and_density(&real_hist, &gen_hist, 5),
-        coverage_and_density(&real_window, &gen_window, 5),
-    ])
+    let (hist_balls, window_balls) = (
+        RealBalls::new(&real_hist, 5),
+        RealBalls::new(&real_window, 5),
+    );
+    by.iter()
+        .map(|task| {
+            let (hist, window) = points(task, Split::Train, 2)?;
+            ensure!(
+                hist.size()[0] > 0,
+                "coverage needs a training scene of {}",
+                task.manifest.name
+            );
+            Ok([hist_balls.coverage(&hist), window_balls.coverage(&window)])
+        })
+        .collect()
 }
 
 /// Draws `count` real test scenes (top row) above `count` generated scenes (bottom
@@ -337,17 +368,18 @@ mod tests {
         let real = Tensor::randn([400, 8], (Kind::Float, Device::Cpu));
         // A slightly jittered copy covers nearly everything, at density about 1.
         let copy = &real + Tensor::randn([400, 8], (Kind::Float, Device::Cpu)) * 0.01;
-        let c = coverage_and_density(&real, &copy, 5);
+        let balls = RealBalls::new(&real, 5);
+        let c = balls.coverage(&copy);
         assert!(c.coverage > 0.95, "{c:?}");
         assert!((c.density - 1.0).abs() < 0.25, "{c:?}");
         // Every generated point at one real point: few balls are reached, and that
         // crowd sits in the same few balls.
         let collapsed = real.narrow(0, 0, 1).repeat([400, 1]);
-        let c = coverage_and_density(&real, &collapsed, 5);
+        let c = balls.coverage(&collapsed);
         assert!(c.coverage < 0.05, "{c:?}");
         // Far from everything: nothing covered.
         let far = Tensor::full([50, 8], 100.0, (Kind::Float, Device::Cpu));
-        let c = coverage_and_density(&real, &far, 5);
+        let c = balls.coverage(&far);
         assert_eq!(c.coverage, 0.0);
         assert_eq!(c.density, 0.0);
     }

@@ -452,11 +452,10 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
     )?;
     let distributions = quality::compare_distributions(&real, &generated);
     let sideways = quality::sideways_shares(&real, &generated);
-    let [hist_cover, window_cover] =
-        quality::target_coverage(&real, &generated, COVERAGE_SCENES, a.seed)?;
-    // The yardstick: how well the real training scenes cover the real test scenes.
-    let [hist_cover_real, window_cover_real] =
-        quality::target_coverage(&real, &real, COVERAGE_SCENES, a.seed)?;
+    // By the generated scenes, and the yardstick: by the real training scenes.
+    let coverage = quality::target_coverage(&real, &[&generated, &real], COVERAGE_SCENES, a.seed)?;
+    let ([hist_cover, window_cover], [hist_cover_real, window_cover_real]) =
+        (coverage[0], coverage[1]);
     quality::draw_examples(&real, &generated, 4, &a.out.join("scenes.png"))?;
     let at5 = |r: &ErrorReport| r.rmse_m.last().copied().unwrap_or(f64::NAN);
     let per_repeat = |report: fn(&Repeat) -> &ErrorReport| -> Vec<f64> {
