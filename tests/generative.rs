@@ -7,9 +7,11 @@ use common::gan::{small, task, TORCH_RNG};
 use common::{grtp, weights};
 use grtp::generative::generator::{GeneratorConfig, GeneratorOutput};
 use grtp::generative::sample::{sample_task, SampleConditions};
+use grtp::generative::scenes::{GanScenes, CONDITION_WIDTH};
 use grtp::generative::store::load_generator;
 use grtp::generative::training::{train_gan, ConditionSource, GanOptions, Replay, ReplayMix};
 use grtp::predictor::checkpoint::TaskRef;
+use grtp::scenes::Split;
 use grtp::store::{self, Task};
 use tch::Device;
 
@@ -241,6 +243,10 @@ fn bad_gan_settings_are_refused_with_exit_2() {
         (train(&["--feature-matching=-1"]), "feature-matching weight"),
         (train(&["--ema-decay", "1"]), "weight-average decay"),
         (
+            train(&["--velocity-condition"]),
+            "velocity condition needs the anchored",
+        ),
+        (
             train(&["--lr-decay-start", "1.5"]),
             "learning-rate decay start",
         ),
@@ -274,10 +280,19 @@ fn bad_gan_settings_are_refused_with_exit_2() {
     }
 }
 
+/// Each scene's target's velocity condition, from conditions and row offsets.
+fn target_velocities((conditions, offsets): &(tch::Tensor, Vec<i64>)) -> Vec<[f32; 2]> {
+    let w = CONDITION_WIDTH as usize;
+    let c = Vec::<f32>::try_from(conditions.flatten(0, -1)).unwrap();
+    offsets[..offsets.len() - 1]
+        .iter()
+        .map(|&r| [c[w * r as usize + 2], c[w * r as usize + 3]])
+        .collect()
+}
+
 /// The largest (lateral, longitudinal) distance, in grid units, of a neighbour's
 /// current point from the centre of its grid cell, over the training scenes of `t`.
 fn largest_anchor_offsets(t: &Task) -> [f64; 2] {
-    use grtp::generative::scenes::GanScenes;
     let p = &t.manifest.scene_params;
     let s = GanScenes::from_task(t, grtp::scenes::Split::Train).unwrap();
     let current = s.windows.select(1, p.history as i64 - 1);
@@ -292,7 +307,8 @@ fn largest_anchor_offsets(t: &Task) -> [f64; 2] {
         for r in target + 1..end {
             for a in 0..2 {
                 let metres = (w[2 * r + a] - w[2 * target + a]) * extent[2 * k + a];
-                let off = (metres as f64 / unit[a] - c[2 * r + a] as f64).abs();
+                let cell = c[CONDITION_WIDTH as usize * r + a];
+                let off = (metres as f64 / unit[a] - cell as f64).abs();
                 largest[a] = largest[a].max(off);
             }
             neighbours += 1;
@@ -309,6 +325,8 @@ fn largest_anchor_offsets(t: &Task) -> [f64; 2] {
 /// The anchored generator places every vehicle's current point within
 /// `ANCHOR_RESIDUAL` of its grid cell's centre: real scenes of both road kinds (lanes
 /// known, lane changes) sit there too, and so do sampled anchored scenes in metres.
+/// With a velocity condition, every sampled target's mean velocity over its history
+/// (in metres, as written) is one of the condition bank's.
 #[test]
 fn real_and_anchored_scenes_sit_on_their_grid_anchors() {
     use grtp::generative::generator::ANCHOR_RESIDUAL;
@@ -331,6 +349,7 @@ fn real_and_anchored_scenes_sit_on_their_grid_anchors() {
             let opts = GanOptions {
                 generator: GeneratorConfig {
                     output: GeneratorOutput::Anchored,
+                    velocity_condition: true,
                     ..GeneratorConfig::default()
                 },
                 ..small(1)
@@ -340,15 +359,33 @@ fn real_and_anchored_scenes_sit_on_their_grid_anchors() {
             let gen = load_generator(&g, Device::Cpu).unwrap();
             let (manifest, scenes) =
                 sample_task(&gen, SampleConditions::Bank, 200, "gen", 1, Device::Cpu).unwrap();
-            let sampled = largest_anchor_offsets(&Task { manifest, scenes });
+            let sampled = Task { manifest, scenes };
+            let offsets = largest_anchor_offsets(&sampled);
             for a in 0..2 {
                 // The stored grid cell is the rounded condition, exactly the anchor.
                 assert!(
-                    sampled[a] <= ANCHOR_RESIDUAL[a] + 1e-3,
+                    offsets[a] <= ANCHOR_RESIDUAL[a] + 1e-3,
                     "sampled, axis {a}: {} grid units off the cell",
-                    sampled[a]
+                    offsets[a]
                 );
             }
+            let bank = target_velocities(
+                &gen.bank
+                    .conditions_of(&(0..gen.bank.len()).collect::<Vec<_>>()),
+            );
+            let s = GanScenes::from_task(&sampled, Split::Train).unwrap();
+            let drawn = target_velocities(&(s.conditions, s.offsets));
+            for v in &drawn {
+                let nearest = bank
+                    .iter()
+                    .map(|b| (b[0] - v[0]).abs().max((b[1] - v[1]).abs()))
+                    .fold(f32::INFINITY, f32::min);
+                assert!(
+                    nearest < 1e-4,
+                    "target velocity {v:?} is {nearest} off the bank's"
+                );
+            }
+            assert!(drawn.len() > 100, "{} sampled training scenes", drawn.len());
         }
     }
 }

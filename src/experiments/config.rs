@@ -136,6 +136,9 @@ pub struct GanSection {
     pub conditions: ConditionSource,
     /// Generator output: displacements, anchored or positions (the reference).
     pub output: GeneratorOutput,
+    /// Anchored output only: condition the generator on each vehicle's mean velocity
+    /// over the history too.
+    pub velocity_condition: bool,
     /// Weight of feature matching in the generator loss (0 = none, the reference).
     pub feature_matching: f64,
     /// Decay of the generator's weight average (0 = none, the reference).
@@ -165,6 +168,7 @@ impl Default for GanSection {
             mix: ReplayMix::Paper,
             conditions: ConditionSource::Current,
             output: g.generator.output,
+            velocity_condition: g.generator.velocity_condition,
             feature_matching: g.feature_matching,
             ema_decay: g.ema_decay,
             lr_decay_start: g.lr_decay_start,
@@ -314,6 +318,7 @@ impl ChainConfig {
             gan: GanOptions {
                 generator: GeneratorConfig {
                     output: g.output,
+                    velocity_condition: g.velocity_condition,
                     ..GeneratorConfig::default()
                 },
                 epochs: g.epochs,

@@ -1,8 +1,8 @@
 //! The condition bank: a small stored sample of the scene configurations (vehicle
-//! count, position conditions and metric extent) of the tasks a generator has learned,
+//! count, conditions and metric extent) of the tasks a generator has learned,
 //! so that it can be sampled, and replayed, without the old recordings.
 
-use super::scenes::GanScenes;
+use super::scenes::{GanScenes, CONDITION_WIDTH};
 use anyhow::{ensure, Context, Result};
 use rand::seq::index::sample;
 use rand::SeedableRng;
@@ -12,8 +12,11 @@ use tch::Tensor;
 /// Scene configurations of one or more tasks.
 #[derive(Debug)]
 pub struct ConditionBank {
-    /// Position conditions of every row, `[R, 2]`.
+    /// Conditions of every row, `[R, CONDITION_WIDTH]`.
     conditions: Tensor,
+    /// False for banks saved before conditions carried velocities (their velocity
+    /// columns read as zero).
+    velocities: bool,
     /// Rows of entry `e`: `offsets[e]..offsets[e + 1]` (the first is the target).
     offsets: Vec<i64>,
     /// Metric extent of each entry's scene, `[E, 2]` (m per normalised unit).
@@ -43,7 +46,14 @@ impl ConditionBank {
             offsets,
             scale: scenes.scale.index_select(0, &Tensor::from_slice(&ids)),
             task: vec![task as i64; picks.len()],
+            velocities: true,
         }
+    }
+
+    /// Whether the conditions carry each vehicle's velocity (banks saved before they
+    /// did do not).
+    pub fn has_velocities(&self) -> bool {
+        self.velocities
     }
 
     /// Number of stored scenes.
@@ -74,7 +84,7 @@ impl ConditionBank {
             + self.task.len() * 8) as u64
     }
 
-    /// Conditions `[rows, 2]` and row offsets of entries `picks` (in that order).
+    /// Conditions `[rows, CONDITION_WIDTH]` and row offsets of entries `picks` (in that order).
     pub fn conditions_of(&self, picks: &[usize]) -> (Tensor, Vec<i64>) {
         let (mut rows, mut offsets) = (Vec::new(), vec![0i64]);
         for &e in picks {
@@ -129,6 +139,7 @@ impl ConditionBank {
             offsets,
             scale: Tensor::cat(&scale, 0),
             task,
+            velocities: self.velocities && other.velocities,
         }
     }
 
@@ -136,9 +147,10 @@ impl ConditionBank {
     pub fn save(&self, path: &Path) -> Result<()> {
         let offsets = Tensor::from_slice(&self.offsets);
         let task = Tensor::from_slice(&self.task);
+        let width = if self.velocities { CONDITION_WIDTH } else { 2 };
         Tensor::write_safetensors(
             &[
-                ("conditions", &self.conditions),
+                ("conditions", &self.conditions.narrow(1, 0, width)),
                 ("offsets", &offsets),
                 ("scale", &self.scale),
                 ("task", &task),
@@ -155,19 +167,28 @@ impl ConditionBank {
         let offsets = Vec::<i64>::try_from(get("offsets")?)?;
         let task = Vec::<i64>::try_from(get("task")?)?;
         let (conditions, scale) = (get("conditions")?, get("scale")?);
+        let rows = *offsets.last().unwrap_or(&-1);
+        let velocities = conditions.size() == [rows, CONDITION_WIDTH];
         ensure!(
             !offsets.is_empty()
                 && task.len() + 1 == offsets.len()
                 && scale.size() == [task.len() as i64, 2]
-                && conditions.size() == [*offsets.last().unwrap(), 2],
+                && (velocities || conditions.size() == [rows, 2]),
             "{}: condition bank has inconsistent shapes",
             path.display()
         );
+        let conditions = if velocities {
+            conditions
+        } else {
+            let zeros = conditions.zeros_like();
+            Tensor::cat(&[conditions, zeros], 1)
+        };
         Ok(ConditionBank {
             conditions,
             offsets,
             scale,
             task,
+            velocities,
         })
     }
 }

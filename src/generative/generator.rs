@@ -3,10 +3,12 @@
 //! code → mean pairwise interaction with the scene's other vehicles → tanh output of a
 //! 41 × 2 window for every vehicle: positions (the reference), a start point and
 //! per-step displacements summed along the window, or displacements around each
-//! vehicle's grid cell at the current step (anchored, in grid units).
+//! vehicle's grid cell at the current step (anchored, in grid units). An anchored
+//! generator can also take each vehicle's mean velocity over the history as a
+//! condition and keep to it exactly.
 
 use super::gp::GaussianProcess;
-use super::scenes::GanBatchLayout;
+use super::scenes::{GanBatchLayout, CONDITION_WIDTH};
 use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
@@ -32,6 +34,13 @@ pub struct GeneratorConfig {
     /// last one, the current step.
     #[serde(default = "GeneratorConfig::reference_history")]
     pub history: i64,
+    /// Anchored only: each vehicle's condition also holds its mean velocity over the
+    /// history (from the real scene, or the condition bank), which the generator is
+    /// given and which its window keeps to exactly (see [`Generator::forward`]).
+    /// Speeds, and the speed differences between a scene's vehicles, then come from
+    /// the conditions instead of being learned.
+    #[serde(default)]
+    pub velocity_condition: bool,
 }
 
 /// How the generator's tanh output becomes a window.
@@ -83,6 +92,7 @@ impl Default for GeneratorConfig {
             code: 16,
             output: GeneratorOutput::Displacements,
             history: 16,
+            velocity_condition: false,
         }
     }
 }
@@ -90,6 +100,16 @@ impl Default for GeneratorConfig {
 impl GeneratorConfig {
     fn reference_history() -> i64 {
         16
+    }
+
+    /// Condition columns the generator reads: the grid cell, and the velocity when
+    /// it has a velocity condition.
+    pub fn condition_width(&self) -> i64 {
+        if self.velocity_condition {
+            CONDITION_WIDTH
+        } else {
+            2
+        }
     }
 }
 
@@ -224,13 +244,14 @@ impl Generator {
     /// A new generator with parameters under `p`.
     pub fn new(p: &nn::Path, config: GeneratorConfig) -> Generator {
         let (e, h, c) = (config.embedding, config.hidden, config.code);
+        let w = config.condition_width();
         Generator {
             path_embedding: (
                 Block::new(p / "path1", config.paths, config.paths),
                 Block::new(p / "path2", config.paths, e),
             ),
-            forward_state: (Block::new(p / "fwd1", 2, 64), Block::new(p / "fwd2", 64, h)),
-            backward_state: (Block::new(p / "bwd1", 2, 64), Block::new(p / "bwd2", 64, h)),
+            forward_state: (Block::new(p / "fwd1", w, 64), Block::new(p / "fwd2", 64, h)),
+            backward_state: (Block::new(p / "bwd1", w, 64), Block::new(p / "bwd2", 64, h)),
             gru: BiGruLn::new(&(p / "gru"), e, h),
             code: Block::new(p / "code", h, c),
             pair: Block::new(p / "pair", c, c),
@@ -248,14 +269,21 @@ impl Generator {
         self.config
     }
 
-    /// Windows `[R, window, 2]` for the rows' position conditions `[R, 2]` (lane
-    /// offset, (cell − mid) / mid), grouped into scenes by `layout`: normalised, in
-    /// [−1, 1] for `positions` and a start in [−1, 1] plus at most 40 · [`MAX_STEP`]
-    /// for `displacements`; in grid units for `anchored`. Noise comes from libtorch's
+    /// Windows `[R, window, 2]` for the rows' conditions `[R, CONDITION_WIDTH]` (see
+    /// [`CONDITION_WIDTH`]), grouped into scenes by `layout`: normalised, in [−1, 1]
+    /// for `positions` and a start in [−1, 1] plus at most 40 · [`MAX_STEP`] for
+    /// `displacements`; in grid units for `anchored`. With a velocity condition the
+    /// anchored window is then tilted about its current point by a constant velocity
+    /// so that its mean velocity over the history is the condition's; the future
+    /// keeps its course relative to the history. Noise comes from libtorch's
     /// generator.
     pub fn forward(&self, conditions: &Tensor, layout: &GanBatchLayout) -> Tensor {
         let rows = conditions.size()[0];
         let device = conditions.device();
+        let (cells, conditions) = (
+            conditions.narrow(1, 0, 2),
+            conditions.narrow(1, 0, self.config.condition_width()),
+        );
         let z = self.prior.sample(rows, self.config.paths, device); // [T, R, paths]
         let e = self
             .path_embedding
@@ -265,10 +293,10 @@ impl Generator {
             &[
                 self.forward_state
                     .1
-                    .forward(&self.forward_state.0.forward(conditions)),
+                    .forward(&self.forward_state.0.forward(&conditions)),
                 self.backward_state
                     .1
-                    .forward(&self.backward_state.0.forward(conditions)),
+                    .forward(&self.backward_state.0.forward(&conditions)),
             ],
             0,
         );
@@ -292,7 +320,14 @@ impl Generator {
             GeneratorOutput::Displacements => {
                 out.narrow(0, 0, 1) + summed_steps(&out, &[MAX_STEP, MAX_STEP])
             }
-            GeneratorOutput::Anchored => self.anchored(&out, conditions, layout),
+            GeneratorOutput::Anchored => {
+                let anchored = self.anchored(&out, &cells, layout);
+                if self.config.velocity_condition {
+                    self.with_velocity(&anchored, &conditions.narrow(1, 2, 2))
+                } else {
+                    anchored
+                }
+            }
         };
         windows.permute([1, 0, 2]).to_kind(Kind::Float)
     }
@@ -309,6 +344,15 @@ impl Generator {
             Tensor::ones([1, rows, 1], (Kind::Float, device)).index_fill(1, &layout.targets, 0.0);
         let residual = out.narrow(0, 0, 1) * per_axis(&ANCHOR_RESIDUAL, device) * is_neighbour;
         path - current + (conditions.unsqueeze(0) + residual)
+    }
+
+    /// `window` `[T, R, 2]` tilted about its current point by the constant velocity
+    /// that makes its mean velocity over the history `velocity` `[R, 2]` (per step).
+    fn with_velocity(&self, window: &Tensor, velocity: &Tensor) -> Tensor {
+        let (t, last) = (window.size()[0], self.config.history - 1);
+        let own = (window.get(last) - window.get(0)) / last as f64;
+        let from_current = Tensor::arange(t, (Kind::Float, window.device())) - last as f64;
+        window + from_current.view([t, 1, 1]) * (velocity - own).unsqueeze(0)
     }
 }
 
@@ -341,20 +385,26 @@ mod tests {
             GeneratorOutput::Displacements,
             GeneratorOutput::Anchored,
         ] {
-            check_output(output);
+            check_output(output, false);
         }
+        check_output(GeneratorOutput::Anchored, true);
     }
 
-    fn check_output(output: GeneratorOutput) {
+    fn check_output(output: GeneratorOutput, velocity_condition: bool) {
         tch::manual_seed(0);
         let vs = nn::VarStore::new(Device::Cpu);
         let config = GeneratorConfig {
             output,
+            velocity_condition,
             ..GeneratorConfig::default()
         };
         let g = Generator::new(&vs.root(), config);
-        let cond =
+        let cells =
             Tensor::from_slice(&[0f32, 0.0, -1.0, 0.5, 0.0, 0.0, 0.0, 0.0, 1.0, -1.0]).view([5, 2]);
+        let velocity =
+            Tensor::from_slice(&[0f32, 0.2, 0.03, 0.1, -0.05, 0.3, 0.0, 0.0, 0.01, 0.25])
+                .view([5, 2]);
+        let cond = Tensor::cat(&[&cells, &velocity], 1);
         let layout = GanBatchLayout::new(&[0, 2, 3, 5], Device::Cpu);
         assert_eq!(layout.pair_first.size(), vec![4]);
         tch::manual_seed(1);
@@ -365,6 +415,11 @@ mod tests {
             .abs()
             .max()
             .double_value(&[]);
+        if velocity_condition {
+            let own = (out.select(1, 15) - out.select(1, 0)) / 15.0;
+            let off = (own - &velocity).abs().max().double_value(&[]);
+            assert!(off < 1e-5, "mean history velocity {off} off its condition");
+        }
         match output {
             GeneratorOutput::Positions => assert!(largest <= 1.0),
             GeneratorOutput::Displacements => {
@@ -375,7 +430,7 @@ mod tests {
                 let per_axis =
                     |t: Tensor| Vec::<f64>::try_from(t.amax([0i64, 1].as_slice(), false)).unwrap();
                 let steps = per_axis((out.narrow(1, 1, 40) - out.narrow(1, 0, 40)).abs());
-                let off = per_axis((out.select(1, 15) - &cond).abs().unsqueeze(1));
+                let off = per_axis((out.select(1, 15) - &cells).abs().unsqueeze(1));
                 let targets = out.select(1, 15).index_select(0, &layout.targets);
                 assert_eq!(
                     targets.abs().max().double_value(&[]),
@@ -384,7 +439,7 @@ mod tests {
                 );
                 for a in 0..2 {
                     assert!(
-                        steps[a] <= ANCHORED_MAX_STEP[a] + 1e-6,
+                        velocity_condition || steps[a] <= ANCHORED_MAX_STEP[a] + 1e-6,
                         "axis {a}: a step of {}",
                         steps[a]
                     );

@@ -1,6 +1,7 @@
 //! Scenes as the GAN sees them: every vehicle's full window relative to the target's
 //! first point, divided by the scene's per-axis extent over all points (values in
-//! [−1, 1]), with each vehicle's position condition.
+//! [−1, 1]), with each vehicle's condition: its grid cell and its mean velocity over
+//! the history.
 
 use crate::scenes::Split;
 use crate::store::Task;
@@ -11,11 +12,17 @@ use tch::{Device, Tensor};
 /// position exactly (simulated data) is not blown up.
 pub const MIN_EXTENT_M: f32 = 0.5;
 
+/// Columns of a condition row: the grid cell (lane offset, (cell − mid) / mid) and the
+/// mean velocity over the history (lateral, longitudinal), both in grid units (lane
+/// widths and half reaches; the velocity per step). Generators without a velocity
+/// condition read the first two.
+pub const CONDITION_WIDTH: i64 = 4;
+
 /// The GAN view of one or more task splits.
 pub struct GanScenes {
     /// Windows `[R, window, 2]` (normalised, see the module doc).
     pub windows: Tensor,
-    /// Position conditions `[R, 2]`: (lane offset, (cell − mid) / mid).
+    /// Conditions `[R, CONDITION_WIDTH]` (see [`CONDITION_WIDTH`]).
     pub conditions: Tensor,
     /// Rows of scene `s`: `offsets[s]..offsets[s + 1]`; the first is the target.
     pub offsets: Vec<i64>,
@@ -129,7 +136,7 @@ impl GanBatchLayout {
 pub struct GanBatch {
     /// `[R, window, 2]`.
     pub windows: Tensor,
-    /// `[R, 2]`.
+    /// `[R, CONDITION_WIDTH]`.
     pub conditions: Tensor,
     /// Row offsets within the batch, `len = B + 1`.
     pub offsets: Vec<i64>,
@@ -145,6 +152,8 @@ impl GanScenes {
         let p = &task.manifest.scene_params;
         let s = &task.scenes;
         let cells = p.cells;
+        let steps = (p.history.max(2) - 1) as f32;
+        let per_step_unit = [steps * p.lane_width_m as f32, steps * p.reach_m() as f32];
         let (mut windows, mut conditions, mut scale) = (Vec::new(), Vec::new(), Vec::new());
         let mut offsets = vec![0i64];
         let mut window = Vec::with_capacity(2 * p.window());
@@ -156,6 +165,8 @@ impl GanScenes {
             for r in rows.clone() {
                 window.clear();
                 s.window(sc, r, p, &mut window);
+                let (first, current) = (&window[..2], &window[2 * p.history - 2..][..2]);
+                let velocity = [0, 1].map(|a| (current[a] - first[a]) / per_step_unit[a]);
                 for xy in window.chunks(2) {
                     let (x, y) = (xy[0] - x0, xy[1] - y0);
                     ex = ex.max(x.abs());
@@ -163,6 +174,7 @@ impl GanScenes {
                     windows.extend([x, y]);
                 }
                 conditions.extend(s.condition(r, cells));
+                conditions.extend(velocity);
             }
             let (ex, ey) = (ex.max(MIN_EXTENT_M), ey.max(MIN_EXTENT_M));
             for xy in windows[start..].chunks_mut(2) {
@@ -182,7 +194,7 @@ impl GanScenes {
         let n = offsets.len() as i64 - 1;
         Ok(GanScenes {
             windows: Tensor::from_slice(&windows).view([r, p.window() as i64, 2]),
-            conditions: Tensor::from_slice(&conditions).view([r, 2]),
+            conditions: Tensor::from_slice(&conditions).view([r, CONDITION_WIDTH]),
             offsets,
             scale: Tensor::from_slice(&scale).view([n, 2]),
         })

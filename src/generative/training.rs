@@ -142,6 +142,12 @@ impl GanOptions {
             "the learning-rate decay start must be a fraction of the epochs in [0, 1], not {}",
             self.lr_decay_start
         );
+        ensure!(
+            !self.generator.velocity_condition
+                || self.generator.output == super::generator::GeneratorOutput::Anchored,
+            "a velocity condition needs the anchored generator output (--generator-output \
+             anchored): only there are windows in the grid units the velocity is given in"
+        );
         if let Some(s) = &self.selection {
             s.check()?;
         }
@@ -295,6 +301,11 @@ pub fn train_gan(
         opts.generator.history,
         opts.generator.window - opts.generator.history,
         opts.discriminator.history
+    );
+    ensure!(
+        !opts.generator.velocity_condition || replay.is_none_or(|r| r.old_bank.has_velocities()),
+        "the old generator's condition bank was saved before conditions carried velocities; \
+         train the new generator without --velocity-condition, or retrain the old one"
     );
     ensure!(
         replay.is_none() || opts.selection.is_none(),

@@ -93,6 +93,10 @@ pub struct GanTrainArgs {
     /// vehicle's grid cell, in grid units) or positions (every point, the reference).
     #[arg(long, value_enum, default_value = "displacements")]
     generator_output: GeneratorOutput,
+    /// Anchored output only: also condition every vehicle on its mean velocity over
+    /// the history (stored in the condition bank), which its window keeps to.
+    #[arg(long)]
+    velocity_condition: bool,
     /// Weight of feature matching in the generator loss (0: adversarial loss alone,
     /// the reference).
     #[arg(long, default_value_t = 0.0)]
@@ -204,6 +208,7 @@ fn options(a: &GanTrainArgs) -> GanOptions {
     GanOptions {
         generator: GeneratorConfig {
             output: a.generator_output,
+            velocity_condition: a.velocity_condition,
             ..GeneratorConfig::default()
         },
         discriminator: DiscriminatorConfig {
