@@ -2,6 +2,7 @@
 //! setting of the run. Paths are relative to the config file.
 
 use crate::divergence::DivergenceOptions;
+use crate::generative::discriminator::DiscriminatorConfig;
 use crate::generative::generator::{GeneratorConfig, GeneratorOutput};
 use crate::generative::selection::SelectionOptions;
 use crate::generative::training::{ConditionSource, GanOptions, ReplayMix};
@@ -139,6 +140,8 @@ pub struct GanSection {
     /// Anchored output only: condition the generator on each vehicle's mean velocity
     /// over the history too.
     pub velocity_condition: bool,
+    /// The discriminator also sees the future's departure from constant velocity.
+    pub residual_discriminator: bool,
     /// Weight of feature matching in the generator loss (0 = none, the reference).
     pub feature_matching: f64,
     /// Decay of the generator's weight average (0 = none, the reference).
@@ -169,6 +172,7 @@ impl Default for GanSection {
             conditions: ConditionSource::Current,
             output: g.generator.output,
             velocity_condition: g.generator.velocity_condition,
+            residual_discriminator: g.discriminator.residual,
             feature_matching: g.feature_matching,
             ema_decay: g.ema_decay,
             lr_decay_start: g.lr_decay_start,
@@ -320,6 +324,10 @@ impl ChainConfig {
                     output: g.output,
                     velocity_condition: g.velocity_condition,
                     ..GeneratorConfig::default()
+                },
+                discriminator: DiscriminatorConfig {
+                    residual: g.residual_discriminator,
+                    ..DiscriminatorConfig::default()
                 },
                 epochs: g.epochs,
                 batch_size: g.batch_size,

@@ -17,6 +17,12 @@ pub struct DiscriminatorConfig {
     pub future: i64,
     /// Neighbour pooling (the reference has both; max in `sgan-nsl`).
     pub pooling: Pooling,
+    /// The target's future is also encoded relative to the constant-velocity
+    /// continuation of its history: what a predictor must learn beyond constant
+    /// velocity (braking, the end of a lane change) is then an input of its own
+    /// (false: history and future alone, the reference).
+    #[serde(default)]
+    pub residual: bool,
 }
 
 impl Default for DiscriminatorConfig {
@@ -25,6 +31,7 @@ impl Default for DiscriminatorConfig {
             history: 16,
             future: 25,
             pooling: Pooling::Max,
+            residual: false,
         }
     }
 }
@@ -54,6 +61,18 @@ pub(crate) fn per_scene_max(values: &Tensor, index: &Tensor, pad: f64) -> Tensor
         .amax([1i64].as_slice(), false)
 }
 
+/// How far each point of the futures of `windows` `[B, window, 2]` (after `history`
+/// points) lies from the constant-velocity continuation of the last history step →
+/// `[B, window − history, 2]`.
+fn departure_from_constant_velocity(windows: &Tensor, history: i64) -> Tensor {
+    let future = windows.size()[1] - history;
+    let last = windows.select(1, history - 1).unsqueeze(1);
+    let velocity = &last - windows.select(1, history - 2).unsqueeze(1);
+    let ahead =
+        Tensor::arange_start(1, future + 1, (Kind::Float, windows.device())).view([1, future, 1]);
+    windows.narrow(1, history, future) - last - velocity * ahead
+}
+
 /// The discriminator; parameters live in the `VarStore` it was built on.
 #[derive(Debug)]
 pub struct Discriminator {
@@ -61,6 +80,8 @@ pub struct Discriminator {
     fut: (nn::Linear, nn::Linear),
     nbr: nn::Linear,
     dyn_embedding: nn::Linear,
+    /// Encoder of the future's departure from constant velocity, if enabled.
+    residual: Option<(nn::Linear, nn::Linear)>,
     joint: nn::Linear,
     score: nn::Linear,
     config: DiscriminatorConfig,
@@ -82,7 +103,13 @@ impl Discriminator {
             ),
             nbr: nn::linear(p / "nbr", h, 256, c),
             dyn_embedding: nn::linear(p / "dyn", 256, 64, c),
-            joint: nn::linear(p / "joint", 192, 256, c),
+            residual: config.residual.then(|| {
+                (
+                    nn::linear(p / "res1", f, 64, c),
+                    nn::linear(p / "res2", 64, 256, c),
+                )
+            }),
+            joint: nn::linear(p / "joint", if config.residual { 256 } else { 192 }, 256, c),
             score: nn::linear(p / "score", 256, 1, c),
             config,
         }
@@ -145,7 +172,14 @@ impl Discriminator {
             Tensor::zeros([b, 256], (Kind::Float, windows.device()))
         };
         let pooled = dynamics(&pooled);
-        let joint = lrelu(&self.joint.forward(&Tensor::cat(&[h, pooled, f], 1)));
+        let mut parts = vec![h, pooled, f];
+        if let Some((first, second)) = &self.residual {
+            let departure = departure_from_constant_velocity(&target, hl).flatten(1, -1);
+            parts.push(dynamics(&lrelu(
+                &second.forward(&lrelu(&first.forward(&departure))),
+            )));
+        }
+        let joint = lrelu(&self.joint.forward(&Tensor::cat(&parts, 1)));
         (self.score.forward(&joint).squeeze_dim(1), joint)
     }
 }
@@ -158,12 +192,17 @@ mod tests {
     #[test]
     fn scores_ignore_offset_scale_and_neighbour_order() {
         tch::manual_seed(2);
-        for pooling in [Pooling::Max, Pooling::Mean] {
+        for (pooling, residual) in [
+            (Pooling::Max, false),
+            (Pooling::Mean, false),
+            (Pooling::Max, true),
+        ] {
             let vs = nn::VarStore::new(Device::Cpu);
             let d = Discriminator::new(
                 &vs.root(),
                 DiscriminatorConfig {
                     pooling,
+                    residual,
                     ..DiscriminatorConfig::default()
                 },
             );
@@ -187,6 +226,25 @@ mod tests {
                 .max()
                 .double_value(&[]);
             assert!(diff < 1e-5, "{pooling:?}: {diff}");
+        }
+    }
+
+    #[test]
+    fn departure_is_zero_at_constant_velocity_and_the_offset_of_a_lane_change() {
+        // 16 + 25 points at 1.5 units per step lengthways; the second target moves
+        // sideways by 0.1 per step from the fifth future point on.
+        let t = Tensor::arange(41, (Kind::Float, Device::Cpu)) * 1.5;
+        let straight = Tensor::stack(&[t.shallow_clone(), t.zeros_like()], 1);
+        let side = (Tensor::arange(41, (Kind::Float, Device::Cpu)) - 19.0).clamp_min(0.0) * 0.1;
+        let turning = Tensor::stack(&[t, side], 1);
+        let d = departure_from_constant_velocity(&Tensor::stack(&[straight, turning], 0), 16);
+        assert_eq!(d.size(), vec![2, 25, 2]);
+        assert!(d.get(0).abs().max().double_value(&[]) < 1e-4);
+        assert!(d.get(1).select(1, 0).abs().max().double_value(&[]) < 1e-4);
+        let lateral = Vec::<f32>::try_from(d.get(1).select(1, 1)).unwrap();
+        for (k, v) in lateral.iter().enumerate() {
+            let want = ((16 + k) as f32 - 19.0).max(0.0) * 0.1;
+            assert!((v - want).abs() < 1e-4, "step {k}: {v} against {want}");
         }
     }
 }

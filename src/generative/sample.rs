@@ -122,6 +122,7 @@ pub fn sample_scenes(
         }
         .to_device(Device::Cpu);
         let xy = Vec::<f32>::try_from(metres.flatten(0, -1))?;
+        let width = cond.size()[1] as usize;
         let c = Vec::<f32>::try_from(cond.flatten(0, -1))?;
         for s in 0..count {
             let rows = offsets[s] as usize..offsets[s + 1] as usize;
@@ -147,8 +148,9 @@ pub fn sample_scenes(
                 out.track_source.push(0);
                 out.track_size.extend([0.0, 0.0]);
                 out.row_track.push((out.track_offsets.len() - 2) as u32);
-                let lane = (c[2 * r].round() + 1.0).clamp(0.0, 2.0) as usize;
-                let cell = (c[2 * r + 1] * mid + mid).round().clamp(0.0, 2.0 * mid) as usize;
+                let (lateral, longitudinal) = (c[width * r], c[width * r + 1]);
+                let lane = (lateral.round() + 1.0).clamp(0.0, 2.0) as usize;
+                let cell = (longitudinal * mid + mid).round().clamp(0.0, 2.0 * mid) as usize;
                 out.row_grid.push((lane * p.cells + cell) as u8);
             }
             let last = *out.scene_offsets.last().unwrap();

@@ -88,6 +88,11 @@ pub struct GanTrainArgs {
     /// Discriminator neighbour pooling.
     #[arg(long, value_enum, default_value = "max")]
     pooling: Pooling,
+    /// The discriminator also encodes the target's future relative to the
+    /// constant-velocity continuation of its history (default: history and future
+    /// alone, the reference).
+    #[arg(long)]
+    residual_discriminator: bool,
     /// What the generator outputs: displacements (a start point and per-step
     /// displacements, continuous windows), anchored (displacements around each
     /// vehicle's grid cell, in grid units) or positions (every point, the reference).
@@ -213,6 +218,7 @@ fn options(a: &GanTrainArgs) -> GanOptions {
         },
         discriminator: DiscriminatorConfig {
             pooling: a.pooling,
+            residual: a.residual_discriminator,
             ..DiscriminatorConfig::default()
         },
         epochs: a.epochs,
