@@ -274,9 +274,8 @@ impl Generator {
     /// for `positions` and a start in [−1, 1] plus at most 40 · [`MAX_STEP`] for
     /// `displacements`; in grid units for `anchored`. With a velocity condition the
     /// anchored window is then tilted about its current point by a constant velocity
-    /// so that its mean velocity over the history is the condition's; the future
-    /// keeps its course relative to the history. Noise comes from libtorch's
-    /// generator.
+    /// so that its mean velocity over the history is the condition's (see
+    /// `with_velocity` for the future). Noise comes from libtorch's generator.
     pub fn forward(&self, conditions: &Tensor, layout: &GanBatchLayout) -> Tensor {
         let rows = conditions.size()[0];
         let device = conditions.device();
@@ -348,11 +347,18 @@ impl Generator {
 
     /// `window` `[T, R, 2]` tilted about its current point by the constant velocity
     /// that makes its mean velocity over the history `velocity` `[R, 2]` (per step).
+    /// Lengthways the tilt runs through the future too (speed persists, so the future
+    /// keeps its speed relative to the history); sideways it stops at the current
+    /// point and the future keeps the generator's own course, because sideways motion
+    /// does not persist: real autobahn targets that moved more than 1 m sideways in
+    /// their history move on sideways by a median 0 of their history rate, and a tilt
+    /// through the future made every generated one move on at exactly that rate.
     fn with_velocity(&self, window: &Tensor, velocity: &Tensor) -> Tensor {
         let (t, last) = (window.size()[0], self.config.history - 1);
         let own = (window.get(last) - window.get(0)) / last as f64;
         let from_current = Tensor::arange(t, (Kind::Float, window.device())) - last as f64;
-        window + from_current.view([t, 1, 1]) * (velocity - own).unsqueeze(0)
+        let tilt = Tensor::stack(&[from_current.clamp_max(0.0), from_current], 1);
+        window + tilt.unsqueeze(1) * (velocity - own).unsqueeze(0)
     }
 }
 
@@ -466,6 +472,30 @@ mod tests {
         loss.backward();
         for (name, v) in vs.variables() {
             assert!(v.grad().defined(), "{name} has no gradient");
+        }
+    }
+
+    #[test]
+    fn the_velocity_tilt_runs_lengthways_through_the_window_and_sideways_up_to_now() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let config = GeneratorConfig {
+            output: GeneratorOutput::Anchored,
+            velocity_condition: true,
+            ..GeneratorConfig::default()
+        };
+        let g = Generator::new(&vs.root(), config);
+        // A standing vehicle given 0.1 lanes and 0.2 half reaches per step.
+        let window = Tensor::zeros([41, 1, 2], (Kind::Float, Device::Cpu));
+        let tilted = g.with_velocity(&window, &Tensor::from_slice(&[0.1f32, 0.2]).view([1, 2]));
+        let xy = Vec::<f32>::try_from(tilted.flatten(0, -1)).unwrap();
+        for t in 0..41 {
+            let from_now = t as f32 - 15.0;
+            let (x, y) = (xy[2 * t], xy[2 * t + 1]);
+            assert!(
+                (x - 0.1 * from_now.min(0.0)).abs() < 1e-5,
+                "step {t}: x {x}"
+            );
+            assert!((y - 0.2 * from_now).abs() < 1e-5, "step {t}: y {y}");
         }
     }
 }
