@@ -237,6 +237,19 @@ fn gan_eval_reports_every_repeat_with_mean_and_spread() {
         );
         assert!(q[k]["density"].as_f64().unwrap() >= 0.0, "{k}");
     }
+    // Every distribution check has the real training scenes beside it, in order.
+    let checks = q["distributions"].as_array().unwrap();
+    assert_eq!(checks.len(), 4);
+    for c in checks {
+        let train: Vec<f64> = c["real_training"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        assert!(train.windows(2).all(|w| w[0] <= w[1]), "{c}");
+        assert!(c["real_training_wasserstein"].as_f64().unwrap() >= 0.0, "{c}");
+    }
     // us-dense has lane changes: some real test targets move sideways by half a lane.
     assert!(q["sideways_share_real"].as_f64().unwrap() > 0.0);
     // --repeats 0 is refused.

@@ -30,6 +30,12 @@ pub struct Comparison {
     pub wasserstein: f64,
     /// The real distribution's interquartile range, to judge the distance against.
     pub real_iqr: f64,
+    /// Percentiles of the real training scenes (those the generator learned), the
+    /// yardstick: their test scenes may differ (the split is by vehicle, and later
+    /// vehicles meet other traffic).
+    pub real_training: [f64; 5],
+    /// 1-Wasserstein distance of the real training scenes from the real test scenes.
+    pub real_training_wasserstein: f64,
 }
 
 /// Per-scene quantities of one split of a task, in metres and seconds.
@@ -103,40 +109,60 @@ fn percentiles(v: &mut [f64], qs: &[f64]) -> Vec<f64> {
         .collect()
 }
 
-fn compare(quantity: &str, real: &mut [f64], generated: &mut [f64]) -> Comparison {
-    let five = [0.05, 0.25, 0.5, 0.75, 0.95];
+/// 1-Wasserstein distance between two samples, from 100 quantiles.
+fn wasserstein(a: &mut [f64], b: &mut [f64]) -> f64 {
     let grid: Vec<f64> = (0..100).map(|i| (i as f64 + 0.5) / 100.0).collect();
-    let (r, g) = (percentiles(real, &grid), percentiles(generated, &grid));
-    let wasserstein = r.iter().zip(&g).map(|(a, b)| (a - b).abs()).sum::<f64>() / 100.0;
+    let (qa, qb) = (percentiles(a, &grid), percentiles(b, &grid));
+    qa.iter().zip(&qb).map(|(x, y)| (x - y).abs()).sum::<f64>() / 100.0
+}
+
+fn compare(
+    quantity: &str,
+    real: &mut [f64],
+    generated: &mut [f64],
+    real_training: &mut [f64],
+) -> Comparison {
+    let five = [0.05, 0.25, 0.5, 0.75, 0.95];
     let rp = percentiles(real, &five);
-    let gp = percentiles(generated, &five);
+    let five_of =
+        |v: &mut [f64]| -> [f64; 5] { percentiles(v, &five).try_into().expect("five percentiles") };
     Comparison {
         quantity: quantity.to_string(),
-        real: [rp[0], rp[1], rp[2], rp[3], rp[4]],
-        generated: [gp[0], gp[1], gp[2], gp[3], gp[4]],
-        wasserstein,
+        real: five_of(real),
+        generated: five_of(generated),
+        wasserstein: wasserstein(real, generated),
         real_iqr: rp[3] - rp[1],
+        real_training: five_of(real_training),
+        real_training_wasserstein: wasserstein(real, real_training),
     }
 }
 
 /// Distribution checks of the training scenes of `generated` against the test scenes
-/// of `real`.
+/// of `real`, with the real training scenes beside them.
 pub fn compare_distributions(real: &Task, generated: &Task) -> Vec<Comparison> {
     let mut r = quantities(real, Split::Test);
     let mut g = quantities(generated, Split::Train);
+    let mut t = quantities(real, Split::Train);
     vec![
-        compare("target speed (m/s)", &mut r.speed, &mut g.speed),
+        compare(
+            "target speed (m/s)",
+            &mut r.speed,
+            &mut g.speed,
+            &mut t.speed,
+        ),
         compare(
             "target acceleration (m/s²)",
             &mut r.acceleration,
             &mut g.acceleration,
+            &mut t.acceleration,
         ),
         compare(
             "target lateral offset over 8 s (m)",
             &mut r.lateral,
             &mut g.lateral,
+            &mut t.lateral,
         ),
-        compare("gap to the leader (m)", &mut r.gap, &mut g.gap),
+        compare("gap to the leader (m)", &mut r.gap, &mut g.gap, &mut t.gap),
     ]
 }
 

@@ -560,7 +560,7 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
          | targets moving sideways by more than half a lane, real / generated | {:.1} % / {:.1} % |\n\
          | real test target histories covered (k-NN coverage; density), by generated / by real training scenes | {:.1} % ; {:.2} / {:.1} % ; {:.2} |\n\
          | real test target windows covered (k-NN coverage; density), by generated / by real training scenes | {:.1} % ; {:.2} / {:.1} % ; {:.2} |\n\n\
-         | quantity | real p5 / p50 / p95 | generated p5 / p50 / p95 | W1 | real IQR |\n|---|---|---|---:|---:|\n",
+         | quantity | real p5 / p50 / p95 | generated p5 / p50 / p95 | W1 | real IQR | real training p5 / p50 / p95 | its W1 |\n|---|---|---|---:|---:|---|---:|\n",
         a.gen.display(),
         real.manifest.name,
         spread(tstr_sd),
@@ -585,7 +585,7 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
     );
     for c in &distributions {
         md += &format!(
-            "| {} | {:.2} / {:.2} / {:.2} | {:.2} / {:.2} / {:.2} | {:.3} | {:.3} |\n",
+            "| {} | {:.2} / {:.2} / {:.2} | {:.2} / {:.2} / {:.2} | {:.3} | {:.3} | {:.2} / {:.2} / {:.2} | {:.3} |\n",
             c.quantity,
             c.real[0],
             c.real[2],
@@ -594,7 +594,11 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
             c.generated[2],
             c.generated[4],
             c.wasserstein,
-            c.real_iqr
+            c.real_iqr,
+            c.real_training[0],
+            c.real_training[2],
+            c.real_training[4],
+            c.real_training_wasserstein
         );
     }
     grtp::atomic::write_file(&a.out.join("quality.md"), md.as_bytes())?;
