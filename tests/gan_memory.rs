@@ -248,7 +248,10 @@ fn gan_eval_reports_every_repeat_with_mean_and_spread() {
             .map(|v| v.as_f64().unwrap())
             .collect();
         assert!(train.windows(2).all(|w| w[0] <= w[1]), "{c}");
-        assert!(c["real_training_wasserstein"].as_f64().unwrap() >= 0.0, "{c}");
+        assert!(
+            c["real_training_wasserstein"].as_f64().unwrap() >= 0.0,
+            "{c}"
+        );
     }
     // us-dense has lane changes: some real test targets move sideways by half a lane.
     assert!(q["sideways_share_real"].as_f64().unwrap() > 0.0);
