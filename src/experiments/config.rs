@@ -344,7 +344,6 @@ impl ChainConfig {
                     g.select_scenes,
                     g.select_epochs,
                 ),
-                ..GanOptions::default()
             },
             mix: g.mix,
             conditions: g.conditions,
