@@ -150,7 +150,10 @@ impl ConditionBank {
         let width = if self.velocities { CONDITION_WIDTH } else { 2 };
         Tensor::write_safetensors(
             &[
-                ("conditions", &self.conditions.narrow(1, 0, width)),
+                (
+                    "conditions",
+                    &self.conditions.narrow(1, 0, width).contiguous(),
+                ),
                 ("offsets", &offsets),
                 ("scale", &self.scale),
                 ("task", &task),
@@ -190,5 +193,58 @@ impl ConditionBank {
             task,
             velocities,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tch::Kind;
+
+    #[test]
+    fn banks_saved_without_velocities_still_load_and_say_so() {
+        let dir = tempfile::tempdir().unwrap();
+        let bank = ConditionBank {
+            conditions: Tensor::from_slice(&[0f32, 0.5, 0.01, 0.2, 1.0, -0.5, 0.0, 0.3])
+                .view([2, CONDITION_WIDTH]),
+            velocities: true,
+            offsets: vec![0, 2],
+            scale: Tensor::from_slice(&[3f32, 40.0]).view([1, 2]),
+            task: vec![0],
+        };
+        let path = dir.path().join("bank.safetensors");
+        bank.save(&path).unwrap();
+        let again = ConditionBank::load(&path).unwrap();
+        assert!(again.has_velocities());
+        assert_eq!(again.conditions_of(&[0]).0, bank.conditions);
+        // A bank of grid cells alone, as saved before velocities.
+        let cells = bank.conditions.narrow(1, 0, 2).contiguous();
+        let offsets = Tensor::from_slice(&bank.offsets);
+        let task = Tensor::from_slice(&bank.task);
+        Tensor::write_safetensors(
+            &[
+                ("conditions", &cells),
+                ("offsets", &offsets),
+                ("scale", &bank.scale),
+                ("task", &task),
+            ],
+            &path,
+        )
+        .unwrap();
+        let old = ConditionBank::load(&path).unwrap();
+        assert!(!old.has_velocities());
+        let read = old.conditions_of(&[0]).0;
+        assert_eq!(read.narrow(1, 0, 2), cells);
+        assert_eq!(
+            read.narrow(1, 2, 2)
+                .abs()
+                .sum(Kind::Float)
+                .double_value(&[]),
+            0.0
+        );
+        assert!(!old.merged_with(&bank, 4, 1).has_velocities());
+        // Saved again, it stays a bank without velocities.
+        old.save(&path).unwrap();
+        assert!(!ConditionBank::load(&path).unwrap().has_velocities());
     }
 }
