@@ -109,13 +109,8 @@ fn percentiles(v: &mut [f64], qs: &[f64]) -> Vec<f64> {
         .collect()
 }
 
-/// 1-Wasserstein distance between two samples, from 100 quantiles.
-fn wasserstein(a: &mut [f64], b: &mut [f64]) -> f64 {
-    let grid: Vec<f64> = (0..100).map(|i| (i as f64 + 0.5) / 100.0).collect();
-    let (qa, qb) = (percentiles(a, &grid), percentiles(b, &grid));
-    qa.iter().zip(&qb).map(|(x, y)| (x - y).abs()).sum::<f64>() / 100.0
-}
-
+/// Percentiles (5 … 95) of `generated` and `real_training` against those of `real`,
+/// with their 1-Wasserstein distances from `real` (from 100 quantiles each).
 fn compare(
     quantity: &str,
     real: &mut [f64],
@@ -123,17 +118,28 @@ fn compare(
     real_training: &mut [f64],
 ) -> Comparison {
     let five = [0.05, 0.25, 0.5, 0.75, 0.95];
-    let rp = percentiles(real, &five);
+    let grid: Vec<f64> = (0..100).map(|i| (i as f64 + 0.5) / 100.0).collect();
+    let real_quantiles = percentiles(real, &grid);
+    let wasserstein = |other: &mut [f64]| {
+        let q = percentiles(other, &grid);
+        real_quantiles
+            .iter()
+            .zip(&q)
+            .map(|(x, y)| (x - y).abs())
+            .sum::<f64>()
+            / 100.0
+    };
     let five_of =
         |v: &mut [f64]| -> [f64; 5] { percentiles(v, &five).try_into().expect("five percentiles") };
+    let real_five = five_of(real);
     Comparison {
         quantity: quantity.to_string(),
-        real: five_of(real),
+        real: real_five,
         generated: five_of(generated),
-        wasserstein: wasserstein(real, generated),
-        real_iqr: rp[3] - rp[1],
+        wasserstein: wasserstein(generated),
+        real_iqr: real_five[3] - real_five[1],
         real_training: five_of(real_training),
-        real_training_wasserstein: wasserstein(real, real_training),
+        real_training_wasserstein: wasserstein(real_training),
     }
 }
 
