@@ -253,6 +253,18 @@ fn gan_eval_reports_every_repeat_with_mean_and_spread() {
             "{c}"
         );
     }
+    // The history foretells the real futures' departure from constant velocity
+    // (us-dense's stop-and-go waves: a vehicle speeding up keeps speeding up).
+    let follows = &q["future_follows_history"];
+    for k in ["real_test", "generated", "real_training"] {
+        let r2 = follows[k]["r2"].as_f64().unwrap();
+        assert!((0.0..=1.0).contains(&r2), "{k}: {r2}");
+        assert!(follows[k]["departure_sd_m"].as_f64().unwrap() >= 0.0, "{k}");
+    }
+    for k in ["real_test", "real_training"] {
+        assert!(follows[k]["slope_s"].as_f64().unwrap() > 0.0, "{follows}");
+    }
+    assert!(text.contains("change of speed"), "{text}");
     // us-dense has lane changes: some real test targets move sideways by half a lane.
     assert!(q["sideways_share_real"].as_f64().unwrap() > 0.0);
     // --repeats 0 is refused.

@@ -144,6 +144,9 @@ pub struct GanSection {
     pub residual_discriminator: bool,
     /// Weight of feature matching in the generator loss (0 = none, the reference).
     pub feature_matching: f64,
+    /// Weight of kinematic moment matching in the generator loss (0 = none, the
+    /// reference).
+    pub kinematic_matching: f64,
     /// Decay of the generator's weight average (0 = none, the reference).
     pub ema_decay: f64,
     /// Fraction of the epochs after which the learning rate decays linearly (1 =
@@ -174,6 +177,7 @@ impl Default for GanSection {
             velocity_condition: g.generator.velocity_condition,
             residual_discriminator: g.discriminator.residual,
             feature_matching: g.feature_matching,
+            kinematic_matching: g.kinematic_matching,
             ema_decay: g.ema_decay,
             lr_decay_start: g.lr_decay_start,
             select_every: 0,
@@ -337,6 +341,7 @@ impl ChainConfig {
                 bank_scenes: g.bank_scenes,
                 seed: self.seed,
                 feature_matching: g.feature_matching,
+                kinematic_matching: g.kinematic_matching,
                 ema_decay: g.ema_decay,
                 lr_decay_start: g.lr_decay_start,
                 selection: SelectionOptions::every(

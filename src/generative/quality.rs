@@ -1,5 +1,6 @@
 //! How good a generator is as a memory: distribution checks of generated against real
-//! scenes (speed, acceleration, lateral offset, gap to the leader), nearest-neighbour
+//! scenes (speed, acceleration, lateral offset, gap to the leader), whether generated
+//! futures depart from constant velocity as the history foretells, nearest-neighbour
 //! coverage of real targets by generated ones, and a picture of example scenes.
 //! Train-on-generated / test-on-real RMSE and CKLD(real ‖ generated) are assembled by
 //! `grtp gan eval` from the predictor and divergence modules.
@@ -46,6 +47,11 @@ struct Quantities {
     gap: Vec<f64>,
     /// Sideways range of the target over the window (max − min lateral position).
     sideways: Vec<f64>,
+    /// Longitudinal speed over the history's last second minus its first (m/s).
+    speed_change: Vec<f64>,
+    /// Longitudinal departure at the window's end from the constant-velocity
+    /// continuation of the history's last second (m).
+    departure: Vec<f64>,
 }
 
 fn quantities(task: &Task, split: Split) -> Quantities {
@@ -60,7 +66,11 @@ fn quantities(task: &Task, split: Split) -> Quantities {
         lateral: Vec::new(),
         gap: Vec::new(),
         sideways: Vec::new(),
+        speed_change: Vec::new(),
+        departure: Vec::new(),
     };
+    let second = (p.rate_hz.round() as usize).clamp(1, now);
+    let future_s = p.future as f64 * dt;
     for sc in task.split_range(split) {
         let rows = s.rows(sc);
         let at = |r: usize, j: usize| {
@@ -80,6 +90,11 @@ fn quantities(task: &Task, split: Split) -> Quantities {
             (lo.min(x), hi.max(x))
         });
         q.sideways.push(hi - lo);
+        let lengthways = |a: usize, b: usize| (at(t, b).1 - at(t, a).1) / ((b - a) as f64 * dt);
+        let end_speed = lengthways(now - second, now);
+        q.speed_change.push(end_speed - lengthways(0, second));
+        q.departure
+            .push(at(t, p.window() - 1).1 - at(t, now).1 - end_speed * future_s);
         // Nearest vehicle ahead in the own lane row at the current step.
         let gap = (rows.start + 1..rows.end)
             .filter(|&r| {
@@ -143,13 +158,72 @@ fn compare(
     }
 }
 
-/// Distribution checks of the training scenes of `generated` against the test scenes
-/// of `real`, with the real training scenes beside them.
-pub fn compare_distributions(real: &Task, generated: &Task) -> Vec<Comparison> {
+/// How the future's longitudinal departure from constant velocity follows from the
+/// history's change of speed, in one set of scenes: the least-squares line of one on
+/// the other. Real traffic keeps much of its acceleration, so real scenes have a
+/// clear slope; a generator whose futures ignore their histories has none.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Dependence {
+    /// Standard deviation of the departure at the window's end (m).
+    pub departure_sd_m: f64,
+    /// Standard deviation of the history's change of speed (m/s).
+    pub speed_change_sd_m_per_s: f64,
+    /// Slope of the departure on the change of speed (m per m/s).
+    pub slope_s: f64,
+    /// Share of the departure's variance the line explains.
+    pub r2: f64,
+}
+
+impl Dependence {
+    fn of(q: &Quantities) -> Dependence {
+        let n = q.departure.len().max(1) as f64;
+        let mean = |v: &[f64]| v.iter().sum::<f64>() / n;
+        let (mx, my) = (mean(&q.speed_change), mean(&q.departure));
+        let (mut sxx, mut syy, mut sxy) = (0.0, 0.0, 0.0);
+        for (x, y) in q.speed_change.iter().zip(&q.departure) {
+            sxx += (x - mx) * (x - mx);
+            syy += (y - my) * (y - my);
+            sxy += (x - mx) * (y - my);
+        }
+        let sd = |ss: f64| (ss / (n - 1.0).max(1.0)).sqrt();
+        Dependence {
+            departure_sd_m: sd(syy),
+            speed_change_sd_m_per_s: sd(sxx),
+            slope_s: sxy / sxx,
+            r2: sxy * sxy / (sxx * syy),
+        }
+    }
+}
+
+/// Every check of generated against real scenes that needs no model.
+#[derive(Debug, Clone, Serialize)]
+pub struct SceneChecks {
+    /// Distribution checks of the generated training scenes against the real test
+    /// scenes, with the real training scenes beside them.
+    pub distributions: Vec<Comparison>,
+    /// Share of scenes whose target moves sideways by more than half a lane within its
+    /// window (the lane-change proxy of generated scenes): real test scenes, then
+    /// generated training scenes. Rare manoeuvres are what a generator most easily
+    /// drops.
+    pub sideways_shares: [f64; 2],
+    /// [`Dependence`] in the real test, generated training and real training scenes.
+    pub dependence: [Dependence; 3],
+}
+
+/// [`SceneChecks`] of the training scenes of `generated` against the test scenes of
+/// `real`.
+pub fn scene_checks(real: &Task, generated: &Task) -> SceneChecks {
     let mut r = quantities(real, Split::Test);
     let mut g = quantities(generated, Split::Train);
     let mut t = quantities(real, Split::Train);
-    vec![
+    let half_lane = 0.5 * real.manifest.scene_params.lane_width_m;
+    let share = |q: &Quantities| {
+        q.sideways.iter().filter(|&&r| r > half_lane).count() as f64
+            / q.sideways.len().max(1) as f64
+    };
+    let sideways_shares = [share(&r), share(&g)];
+    let dependence = [Dependence::of(&r), Dependence::of(&g), Dependence::of(&t)];
+    let distributions = vec![
         compare(
             "target speed (m/s)",
             &mut r.speed,
@@ -169,21 +243,12 @@ pub fn compare_distributions(real: &Task, generated: &Task) -> Vec<Comparison> {
             &mut t.lateral,
         ),
         compare("gap to the leader (m)", &mut r.gap, &mut g.gap, &mut t.gap),
-    ]
-}
-
-/// Share of scenes whose target moves sideways by more than half a lane within its
-/// window (the lane-change proxy of generated scenes): real test scenes of `real`,
-/// then training scenes of `generated`. Rare manoeuvres are what a generator most
-/// easily drops.
-pub fn sideways_shares(real: &Task, generated: &Task) -> [f64; 2] {
-    let share = |t: &Task, split: Split| {
-        let half_lane = 0.5 * t.manifest.scene_params.lane_width_m;
-        let q = quantities(t, split);
-        q.sideways.iter().filter(|&&r| r > half_lane).count() as f64
-            / q.sideways.len().max(1) as f64
-    };
-    [share(real, Split::Test), share(generated, Split::Train)]
+    ];
+    SceneChecks {
+        distributions,
+        sideways_shares,
+        dependence,
+    }
 }
 
 /// Nearest-neighbour coverage and density (Naeem et al. 2020) of real points by
@@ -393,6 +458,31 @@ pub fn draw_examples(real: &Task, generated: &Task, count: usize, out: &Path) ->
 mod tests {
     use super::*;
     use tch::Device;
+
+    #[test]
+    fn dependence_is_the_least_squares_line() {
+        let speed_change = vec![0.0, 1.0, 2.0, 3.0];
+        let line = Quantities {
+            departure: speed_change.iter().map(|x| 2.0 * x + 1.0).collect(),
+            speed_change: speed_change.clone(),
+            speed: Vec::new(),
+            acceleration: Vec::new(),
+            lateral: Vec::new(),
+            gap: Vec::new(),
+            sideways: Vec::new(),
+        };
+        let d = Dependence::of(&line);
+        assert!((d.slope_s - 2.0).abs() < 1e-12 && (d.r2 - 1.0).abs() < 1e-12);
+        assert!((d.speed_change_sd_m_per_s - (5.0f64 / 3.0).sqrt()).abs() < 1e-12);
+        assert!((d.departure_sd_m - 2.0 * (5.0f64 / 3.0).sqrt()).abs() < 1e-12);
+        // A departure unrelated to the change of speed: no slope, R² 0.
+        let flat = Quantities {
+            departure: vec![1.0, -1.0, -1.0, 1.0],
+            ..line
+        };
+        let d = Dependence::of(&flat);
+        assert!(d.slope_s.abs() < 1e-12 && d.r2 < 1e-12);
+    }
 
     #[test]
     fn coverage_is_full_for_a_copy_and_small_for_a_collapse() {

@@ -106,6 +106,12 @@ pub struct GanTrainArgs {
     /// the reference).
     #[arg(long, default_value_t = 0.0)]
     feature_matching: f64,
+    /// Weight of kinematic moment matching in the generator loss: pulls the mean and
+    /// covariance of the generated targets' history speed, change of speed and the
+    /// future's departure from constant velocity toward the real batch's (0: none, the
+    /// reference).
+    #[arg(long, default_value_t = 0.0)]
+    kinematic_matching: f64,
     /// Decay of the moving average of the generator's weights that the generator
     /// files hold (0: no average, the trained weights, as the reference).
     #[arg(long, default_value_t = 0.995)]
@@ -229,6 +235,7 @@ fn options(a: &GanTrainArgs) -> GanOptions {
         bank_scenes: a.bank_scenes,
         seed: a.seed,
         feature_matching: a.feature_matching,
+        kinematic_matching: a.kinematic_matching,
         ema_decay: a.ema_decay,
         lr_decay_start: a.lr_decay_start,
         selection: SelectionOptions::every(a.select_every, a.select_scenes, a.select_epochs),
@@ -461,8 +468,8 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         device,
         quiet,
     )?;
-    let distributions = quality::compare_distributions(&real, &generated);
-    let sideways = quality::sideways_shares(&real, &generated);
+    let checks = quality::scene_checks(&real, &generated);
+    let sideways = checks.sideways_shares;
     // By the generated scenes, and the yardstick: by the real training scenes.
     let coverage = quality::target_coverage(&real, &[&generated, &real], COVERAGE_SCENES, a.seed)?;
     let ([hist_cover, window_cover], [hist_cover_real, window_cover_real]) =
@@ -524,7 +531,12 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         "ckld_real_to_generated": ckld.matrix[0][1],
         "ckld_generated_to_real": ckld.matrix[1][0],
         "ckld_standard_error": [ckld.standard_error[0][1], ckld.standard_error[1][0]],
-        "distributions": distributions,
+        "distributions": checks.distributions,
+        "future_follows_history": {
+            "real_test": checks.dependence[0],
+            "generated": checks.dependence[1],
+            "real_training": checks.dependence[2],
+        },
         "sideways_share_real": sideways[0],
         "sideways_share_generated": sideways[1],
         "coverage_of_real_target_histories": hist_cover,
@@ -560,6 +572,8 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
          | targets moving sideways by more than half a lane, real / generated | {:.1} % / {:.1} % |\n\
          | real test target histories covered (k-NN coverage; density), by generated / by real training scenes | {:.1} % ; {:.2} / {:.1} % ; {:.2} |\n\
          | real test target windows covered (k-NN coverage; density), by generated / by real training scenes | {:.1} % ; {:.2} / {:.1} % ; {:.2} |\n\n\
+         Longitudinal departure at 5 s from the constant-velocity continuation of the history's last second, against the history's change of speed (last second minus first):\n\n\
+         | scenes | departure sd (m) | change of speed sd (m/s) | slope (m per m/s) | R² |\n|---|---:|---:|---:|---:|\n{}\n\
          | quantity | real p5 / p50 / p95 | generated p5 / p50 / p95 | W1 | real IQR | real training p5 / p50 / p95 | its W1 |\n|---|---|---|---:|---:|---|---:|\n",
         a.gen.display(),
         real.manifest.name,
@@ -582,8 +596,16 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         window_cover.density,
         100.0 * window_cover_real.coverage,
         window_cover_real.density,
+        ["real test", "generated", "real training"]
+            .iter()
+            .zip(&checks.dependence)
+            .map(|(name, d)| format!(
+                "| {name} | {:.2} | {:.2} | {:.2} | {:.3} |\n",
+                d.departure_sd_m, d.speed_change_sd_m_per_s, d.slope_s, d.r2
+            ))
+            .collect::<String>(),
     );
-    for c in &distributions {
+    for c in &checks.distributions {
         md += &format!(
             "| {} | {:.2} / {:.2} / {:.2} | {:.2} / {:.2} / {:.2} | {:.3} | {:.3} | {:.2} / {:.2} / {:.2} | {:.3} |\n",
             c.quantity,
