@@ -37,11 +37,10 @@ fn a_resumed_run_ends_with_the_same_generator() {
         weights(&a.join("generator.safetensors")),
         weights(&b.join("generator.safetensors"))
     );
-    // Feature and kinematic matching enter the generator's updates; with them, a weight average and a
+    // Feature matching enters the generator's updates; with it, a weight average and a
     // learning rate that decays in the second epoch a run resumes exactly too.
     let matching = GanOptions {
         feature_matching: 0.5,
-        kinematic_matching: 0.5,
         ema_decay: 0.9,
         lr_decay_start: 0.25,
         ..small(2)
@@ -209,22 +208,6 @@ fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
         conditions: ConditionSource::Current,
     };
     assert_eq!(replay.old_share(), 0.75);
-    // Kinematic matching needs the real scenes' metres, which replayed scenes lack.
-    let matching = GanOptions {
-        kinematic_matching: 1.0,
-        ..small(1)
-    };
-    let refused = train_gan(
-        &second,
-        Some(&replay),
-        &covers,
-        &d.join("kinematic-merge"),
-        &matching,
-        Device::Cpu,
-        true,
-    )
-    .unwrap_err();
-    assert!(refused.to_string().contains("single-task"), "{refused}");
 }
 
 #[test]
@@ -262,6 +245,10 @@ fn bad_gan_settings_are_refused_with_exit_2() {
         (
             train(&["--velocity-condition"]),
             "velocity condition needs the anchored",
+        ),
+        (
+            train(&["--acceleration-persistence"]),
+            "acceleration persistence needs the anchored",
         ),
         (
             train(&["--lr-decay-start", "1.5"]),

@@ -140,13 +140,13 @@ pub struct GanSection {
     /// Anchored output only: condition the generator on each vehicle's mean velocity
     /// over the history too.
     pub velocity_condition: bool,
+    /// Anchored output only: the future keeps a generator-chosen share of the history's
+    /// lengthways acceleration.
+    pub acceleration_persistence: bool,
     /// The discriminator also sees the future's departure from constant velocity.
     pub residual_discriminator: bool,
     /// Weight of feature matching in the generator loss (0 = none, the reference).
     pub feature_matching: f64,
-    /// Weight of kinematic moment matching in the generator loss (0 = none, the
-    /// reference).
-    pub kinematic_matching: f64,
     /// Decay of the generator's weight average (0 = none, the reference).
     pub ema_decay: f64,
     /// Fraction of the epochs after which the learning rate decays linearly (1 =
@@ -175,9 +175,9 @@ impl Default for GanSection {
             conditions: ConditionSource::Current,
             output: g.generator.output,
             velocity_condition: g.generator.velocity_condition,
+            acceleration_persistence: g.generator.acceleration_persistence,
             residual_discriminator: g.discriminator.residual,
             feature_matching: g.feature_matching,
-            kinematic_matching: g.kinematic_matching,
             ema_decay: g.ema_decay,
             lr_decay_start: g.lr_decay_start,
             select_every: 0,
@@ -327,6 +327,7 @@ impl ChainConfig {
                 generator: GeneratorConfig {
                     output: g.output,
                     velocity_condition: g.velocity_condition,
+                    acceleration_persistence: g.acceleration_persistence,
                     ..GeneratorConfig::default()
                 },
                 discriminator: DiscriminatorConfig {
@@ -341,7 +342,6 @@ impl ChainConfig {
                 bank_scenes: g.bank_scenes,
                 seed: self.seed,
                 feature_matching: g.feature_matching,
-                kinematic_matching: g.kinematic_matching,
                 ema_decay: g.ema_decay,
                 lr_decay_start: g.lr_decay_start,
                 selection: SelectionOptions::every(

@@ -61,19 +61,6 @@ pub(crate) fn per_scene_max(values: &Tensor, index: &Tensor, pad: f64) -> Tensor
         .amax([1i64].as_slice(), false)
 }
 
-/// Every row of `windows` `[R, window, 2]` as the predictor sees its scene:
-/// re-centred on the target's current point (the last of `history` points) and
-/// re-scaled per axis by the largest history extent of the scene's vehicles.
-fn predictor_view(windows: &Tensor, layout: &GanBatchLayout, history: i64) -> Tensor {
-    let rel = windows - layout.target_point(windows, history - 1);
-    let extent = rel
-        .narrow(1, 0, history)
-        .abs()
-        .amax([1i64].as_slice(), false); // [R, 2]
-    let scale = per_scene_max(&extent, &layout.scene_rows, 0.0).clamp_min(MIN_EXTENT);
-    rel / scale.index_select(0, &layout.owner).unsqueeze(1)
-}
-
 /// How far each point of the futures of `windows` `[B, window, 2]` (after `history`
 /// points) lies from the constant-velocity continuation of the last history step →
 /// `[B, window − history, 2]`.
@@ -143,7 +130,11 @@ impl Discriminator {
     ) -> (Tensor, Tensor) {
         let (hl, fl) = (self.config.history, self.config.future);
         let b = layout.targets.size()[0];
-        let norm = predictor_view(windows, layout, hl);
+        // Re-centre on the target's current point and re-scale by the history extent.
+        let rel = windows - layout.target_point(windows, hl - 1);
+        let extent = rel.narrow(1, 0, hl).abs().amax([1i64].as_slice(), false); // [R, 2]
+        let scale = per_scene_max(&extent, &layout.scene_rows, 0.0).clamp_min(MIN_EXTENT);
+        let norm = rel / scale.index_select(0, &layout.owner).unsqueeze(1);
         let target = norm.index_select(0, &layout.targets);
         let hist = target.narrow(1, 0, hl).flatten(1, -1);
         let fut = target.narrow(1, hl, fl).flatten(1, -1);

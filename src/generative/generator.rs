@@ -41,6 +41,12 @@ pub struct GeneratorConfig {
     /// the conditions instead of being learned.
     #[serde(default)]
     pub velocity_condition: bool,
+    /// Anchored only: the future keeps a share of the acceleration of the window's own
+    /// history lengthways, a share in [0, 1] the generator chooses per vehicle (see
+    /// `with_persistence`). Real traffic keeps much of its acceleration; a generator
+    /// whose speeds fluctuate about a level makes futures that revert instead.
+    #[serde(default)]
+    pub acceleration_persistence: bool,
 }
 
 /// How the generator's tanh output becomes a window.
@@ -93,6 +99,7 @@ impl Default for GeneratorConfig {
             output: GeneratorOutput::Displacements,
             history: 16,
             velocity_condition: false,
+            acceleration_persistence: false,
         }
     }
 }
@@ -236,6 +243,8 @@ pub struct Generator {
     code: Block,
     pair: Block,
     output: (Block, nn::Linear),
+    /// Head of the per-vehicle acceleration persistence, if enabled.
+    persistence: Option<nn::Linear>,
     prior: GaussianProcess,
     config: GeneratorConfig,
 }
@@ -259,6 +268,9 @@ impl Generator {
                 Block::new(p / "out1", 2 * c, 8),
                 nn::linear(p / "out2", 8, 2, Default::default()),
             ),
+            persistence: config
+                .acceleration_persistence
+                .then(|| nn::linear(p / "persistence", c, 1, Default::default())),
             prior: GaussianProcess::new(config.window as usize, 3.0, 1.0, 1.0),
             config,
         }
@@ -300,6 +312,10 @@ impl Generator {
             0,
         );
         let q = self.code.forward(&self.gru.forward(&e, &h0)); // [T, R, code]
+        let persistence = self
+            .persistence
+            .as_ref()
+            .map(|head| head.forward(&q.mean_dim(0, false, Kind::Float)).sigmoid()); // [R, 1]
         let interaction = if layout.pair_first.size()[0] > 0 {
             let diff =
                 q.index_select(1, &layout.pair_first) - q.index_select(1, &layout.pair_second);
@@ -320,7 +336,10 @@ impl Generator {
                 out.narrow(0, 0, 1) + summed_steps(&out, &[MAX_STEP, MAX_STEP])
             }
             GeneratorOutput::Anchored => {
-                let anchored = self.anchored(&out, &cells, layout);
+                let mut anchored = self.anchored(&out, &cells, layout);
+                if let Some(share) = &persistence {
+                    anchored = self.with_persistence(&anchored, share);
+                }
                 if self.config.velocity_condition {
                     self.with_velocity(&anchored, &conditions.narrow(1, 2, 2))
                 } else {
@@ -343,6 +362,24 @@ impl Generator {
             Tensor::ones([1, rows, 1], (Kind::Float, device)).index_fill(1, &layout.targets, 0.0);
         let residual = out.narrow(0, 0, 1) * per_axis(&ANCHOR_RESIDUAL, device) * is_neighbour;
         path - current + (conditions.unsqueeze(0) + residual)
+    }
+
+    /// `window` `[T, R, 2]` whose future also keeps the share `share` `[R, 1]` of its
+    /// history's lengthways acceleration: the change between the mean velocities of
+    /// the history's first and last thirds, over the steps between their centres, adds
+    /// `share · a · s² / 2` at s steps after the current point. The history is
+    /// unchanged, so the velocity tilt after it still sees the generator's own.
+    fn with_persistence(&self, window: &Tensor, share: &Tensor) -> Tensor {
+        let (t, last) = (window.size()[0], self.config.history - 1);
+        let k = (last / 3).max(1);
+        let lengthways = window.select(2, 1); // [T, R]
+        let velocity = |a: i64| (lengthways.get(a + k) - lengthways.get(a)) / k as f64;
+        let acceleration = (velocity(last - k) - velocity(0)) / (last - k) as f64; // [R]
+        let after =
+            (Tensor::arange(t, (Kind::Float, window.device())) - last as f64).clamp_min(0.0);
+        let added =
+            after.square().unsqueeze(1) * 0.5 * acceleration.unsqueeze(0) * share.view([1, -1]);
+        window + Tensor::stack(&[added.zeros_like(), added], 2)
     }
 
     /// `window` `[T, R, 2]` tilted about its current point by the constant velocity
@@ -472,6 +509,38 @@ mod tests {
         loss.backward();
         for (name, v) in vs.variables() {
             assert!(v.grad().defined(), "{name} has no gradient");
+        }
+    }
+
+    #[test]
+    fn persistence_continues_the_history_acceleration_by_its_share() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let config = GeneratorConfig {
+            output: GeneratorOutput::Anchored,
+            acceleration_persistence: true,
+            ..GeneratorConfig::default()
+        };
+        let g = Generator::new(&vs.root(), config);
+        // Lengthways 0.01 · t² / 2 (acceleration 0.01 per step²) over the history, then
+        // constant speed; sideways a ramp. Shares 0 and 0.5.
+        let t = Tensor::arange(41, (Kind::Float, Device::Cpu));
+        let hist = t.clamp_max(15.0);
+        let lengthways = hist.square() * 0.005 + (&t - 15.0).clamp_min(0.0) * 0.15;
+        let one = Tensor::stack(&[&t * 0.1, lengthways], 1).unsqueeze(1);
+        let window = Tensor::cat(&[one.shallow_clone(), one.shallow_clone()], 1);
+        let out = g.with_persistence(&window, &Tensor::from_slice(&[0f32, 0.5]).view([2, 1]));
+        let diff = Vec::<Vec<Vec<f32>>>::try_from(out - &window).unwrap();
+        for (s, step) in diff.iter().enumerate() {
+            let after = (s as f32 - 15.0).max(0.0);
+            let [kept, half] = [&step[0], &step[1]];
+            assert!(kept.iter().all(|v| v.abs() < 1e-6), "step {s}: {kept:?}");
+            assert!(half[0].abs() < 1e-6, "sideways untouched: {half:?}");
+            let want = 0.5 * 0.01 * after * after / 2.0;
+            assert!(
+                (half[1] - want).abs() < 1e-4,
+                "step {s}: {} against {want}",
+                half[1]
+            );
         }
     }
 

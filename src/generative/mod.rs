@@ -1,6 +1,6 @@
 //! R2GAN, the generative memory (paper § "Generative Replay"): a Gaussian-process prior
 //! ([`gp`]), the condition-driven scene generator ([`generator`]), the regression
-//! discriminator ([`discriminator`]), kinematic moment matching ([`kinematics`]), their training and the LDM / LTM evolution steps
+//! discriminator ([`discriminator`]), their training and the LDM / LTM evolution steps
 //! ([`training`]), generator directories ([`store`]) with a condition bank ([`bank`]),
 //! sampling generated scenes into a task store ([`sample`]), checkpoint selection by
 //! validation TSTR ([`selection`]) and quality checks ([`quality`]).
@@ -9,7 +9,6 @@ pub mod bank;
 pub mod discriminator;
 pub mod generator;
 pub mod gp;
-pub mod kinematics;
 pub mod quality;
 pub mod sample;
 pub mod scenes;

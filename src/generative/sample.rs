@@ -45,22 +45,6 @@ pub fn grid_in_metres(windows: &Tensor, layout: &GanBatchLayout, p: &SceneParams
     (windows - layout.target_point(windows, 0)) * metres_per_unit
 }
 
-/// Generated windows `[R, window, 2]` of a generator with `output` in metres:
-/// [`grid_in_metres`] for anchored output, else [`in_metres`] with the scenes'
-/// configured extents `[B, 2]`.
-pub fn generated_in_metres(
-    windows: &Tensor,
-    layout: &GanBatchLayout,
-    output: GeneratorOutput,
-    p: &SceneParams,
-    extent: &Tensor,
-) -> Tensor {
-    match output {
-        GeneratorOutput::Anchored => grid_in_metres(windows, layout, p),
-        _ => in_metres(windows, layout, extent),
-    }
-}
-
 /// Draws `n` generated scenes (configurations chosen at random, seeded) and returns
 /// them as a task named `name`: positions in metres (for normalised outputs each
 /// scene spans the extent of the configuration it was drawn for, see [`in_metres`];
@@ -132,13 +116,10 @@ pub fn sample_scenes(
         };
         let layout = GanBatchLayout::new(&offsets, device);
         let windows = tch::no_grad(|| generator.forward(&cond.to_device(device), &layout));
-        let metres = generated_in_metres(
-            &windows,
-            &layout,
-            generator.config().output,
-            p,
-            &scale.to_device(device),
-        )
+        let metres = match generator.config().output {
+            GeneratorOutput::Anchored => grid_in_metres(&windows, &layout, p),
+            _ => in_metres(&windows, &layout, &scale.to_device(device)),
+        }
         .to_device(Device::Cpu);
         let xy = Vec::<f32>::try_from(metres.flatten(0, -1))?;
         let width = cond.size()[1] as usize;

@@ -6,8 +6,6 @@
 use super::bank::ConditionBank;
 use super::discriminator::{Discriminator, DiscriminatorConfig};
 use super::generator::{Generator, GeneratorConfig};
-use super::kinematics;
-use super::sample;
 use super::scenes::{GanBatchLayout, GanScenes};
 use super::selection::{self, SelectionOptions};
 use super::store::{self as genstore, GeneratorCard, RunState};
@@ -69,11 +67,6 @@ pub struct GanOptions {
     /// scenes (0: the reference's adversarial loss alone).
     #[serde(default)]
     pub feature_matching: f64,
-    /// Weight of kinematic moment matching in the generator loss: the gap between the
-    /// means and covariances of the targets' kinematic quantities on generated and
-    /// real scenes ([`super::kinematics`]; 0: none, the reference).
-    #[serde(default)]
-    pub kinematic_matching: f64,
     /// Decay of an exponential moving average of the generator's weights, updated
     /// after every generator step (warmed up as `min(decay, (1 + t) / (10 + t))` after
     /// t steps); the generator files then hold the average (default 0.995). 0: no
@@ -103,7 +96,6 @@ impl Default for GanOptions {
             bank_scenes: 2048,
             seed: 1,
             feature_matching: 0.0,
-            kinematic_matching: 0.0,
             ema_decay: 0.995,
             lr_decay_start: 1.0,
             selection: None,
@@ -146,11 +138,6 @@ impl GanOptions {
             self.feature_matching
         );
         ensure!(
-            self.kinematic_matching.is_finite() && self.kinematic_matching >= 0.0,
-            "the kinematic-matching weight must be a finite number ≥ 0, not {}",
-            self.kinematic_matching
-        );
-        ensure!(
             (0.0..=1.0).contains(&self.lr_decay_start),
             "the learning-rate decay start must be a fraction of the epochs in [0, 1], not {}",
             self.lr_decay_start
@@ -160,6 +147,12 @@ impl GanOptions {
                 || self.generator.output == super::generator::GeneratorOutput::Anchored,
             "a velocity condition needs the anchored generator output (--generator-output \
              anchored): only there are windows in the grid units the velocity is given in"
+        );
+        ensure!(
+            !self.generator.acceleration_persistence
+                || self.generator.output == super::generator::GeneratorOutput::Anchored,
+            "acceleration persistence needs the anchored generator output (--generator-output \
+             anchored): only there is the second axis lengthways"
         );
         if let Some(s) = &self.selection {
             s.check()?;
@@ -201,7 +194,7 @@ pub struct GanEpoch {
     pub epoch: usize,
     /// Mean discriminator loss.
     pub d_loss: f64,
-    /// Mean generator loss (adversarial plus any feature or kinematic matching).
+    /// Mean generator loss (adversarial plus any feature matching).
     pub g_loss: f64,
     /// Mean discriminator probability of real scenes.
     pub p_real: f64,
@@ -279,10 +272,6 @@ struct RealSide {
     windows: Tensor,
     conditions: Tensor,
     offsets: Vec<i64>,
-    /// Per-scene extents `[B, 2]` (m per unit) of the batch's current-task scenes. In
-    /// a merge the replayed scenes are in the old generator's units instead, so only
-    /// single-task runs can put their windows in metres.
-    scale: Tensor,
 }
 
 fn concat_offsets(a: &[i64], b: &[i64]) -> Vec<i64> {
@@ -323,12 +312,6 @@ pub fn train_gan(
         !opts.generator.velocity_condition || replay.is_none_or(|r| r.old_bank.has_velocities()),
         "the old generator's condition bank was saved before conditions carried velocities; \
          train the new generator without --velocity-condition, or retrain the old one"
-    );
-    ensure!(
-        replay.is_none() || opts.kinematic_matching == 0.0,
-        "kinematic matching compares generated scenes with the task's real ones in metres; \
-         a merge's replayed scenes have no metres of their own, so it is for single-task \
-         runs (and the LTM temporary generator) only"
     );
     ensure!(
         replay.is_none() || opts.selection.is_none(),
@@ -453,31 +436,16 @@ pub fn train_gan(
             if g_step {
                 let (logits, features) = discriminator.scores_and_features(&fake, &layout);
                 let adversarial = bce(&logits, true);
-                let mut g_loss = adversarial;
-                if opts.feature_matching > 0.0 {
+                let g_loss = if opts.feature_matching > 0.0 {
                     let real_features = tch::no_grad(|| {
                         discriminator.scores_and_features(&real.windows, &layout).1
                     });
                     let gap = features.mean_dim(0, false, Kind::Float)
                         - real_features.mean_dim(0, false, Kind::Float);
-                    g_loss += gap.square().sum(Kind::Float) * opts.feature_matching;
-                }
-                if opts.kinematic_matching > 0.0 {
-                    let history = opts.discriminator.history;
-                    let fake_m = sample::generated_in_metres(
-                        &fake,
-                        &layout,
-                        opts.generator.output,
-                        p,
-                        &real.scale,
-                    );
-                    let real_m = sample::in_metres(&real.windows, &layout, &real.scale);
-                    let gap = kinematics::moment_gap(
-                        &kinematics::target_kinematics(&fake_m, &layout, history),
-                        &kinematics::target_kinematics(&real_m, &layout, history),
-                    );
-                    g_loss += gap * opts.kinematic_matching;
-                }
+                    adversarial + gap.square().sum(Kind::Float) * opts.feature_matching
+                } else {
+                    adversarial
+                };
                 let g_value = g_loss.double_value(&[]);
                 if !g_value.is_finite() {
                     bar.finish_and_clear();
@@ -621,7 +589,6 @@ fn real_side(
             windows: batch.windows,
             conditions: batch.conditions,
             offsets: batch.offsets,
-            scale: batch.scale,
         };
     };
     let n_old = (ids.len() as f64 * r.old_share()).round() as usize;
@@ -665,7 +632,6 @@ fn real_side(
         windows: Tensor::cat(&[old_windows, new_windows], 0),
         conditions: Tensor::cat(&[old_cond, new_cond], 0),
         offsets: concat_offsets(&old_offsets, &new_offsets),
-        scale: batch.scale,
     }
 }
 

@@ -102,16 +102,14 @@ pub struct GanTrainArgs {
     /// the history (stored in the condition bank), which its window keeps to.
     #[arg(long)]
     velocity_condition: bool,
+    /// Anchored output only: the future keeps a share, chosen by the generator per
+    /// vehicle, of the acceleration of the window's own history lengthways.
+    #[arg(long)]
+    acceleration_persistence: bool,
     /// Weight of feature matching in the generator loss (0: adversarial loss alone,
     /// the reference).
     #[arg(long, default_value_t = 0.0)]
     feature_matching: f64,
-    /// Weight of kinematic moment matching in the generator loss: pulls the mean and
-    /// covariance of the generated targets' history speed, change of speed and the
-    /// future's departure from constant velocity toward the real batch's (0: none, the
-    /// reference).
-    #[arg(long, default_value_t = 0.0)]
-    kinematic_matching: f64,
     /// Decay of the moving average of the generator's weights that the generator
     /// files hold (0: no average, the trained weights, as the reference).
     #[arg(long, default_value_t = 0.995)]
@@ -220,6 +218,7 @@ fn options(a: &GanTrainArgs) -> GanOptions {
         generator: GeneratorConfig {
             output: a.generator_output,
             velocity_condition: a.velocity_condition,
+            acceleration_persistence: a.acceleration_persistence,
             ..GeneratorConfig::default()
         },
         discriminator: DiscriminatorConfig {
@@ -235,7 +234,6 @@ fn options(a: &GanTrainArgs) -> GanOptions {
         bank_scenes: a.bank_scenes,
         seed: a.seed,
         feature_matching: a.feature_matching,
-        kinematic_matching: a.kinematic_matching,
         ema_decay: a.ema_decay,
         lr_decay_start: a.lr_decay_start,
         selection: SelectionOptions::every(a.select_every, a.select_scenes, a.select_epochs),
