@@ -5,9 +5,10 @@ mod common;
 
 use common::gan::{small, task, TORCH_RNG};
 use common::{grtp, weights};
+use grtp::generative::options::{ConditionSource, GanOptions, ReplayMix};
 use grtp::generative::selection::SelectionOptions;
 use grtp::generative::store::{load_generator, LoadedGenerator};
-use grtp::generative::training::{train_gan, ConditionSource, GanOptions, Replay, ReplayMix};
+use grtp::generative::training::{train_gan, Replay};
 use grtp::predictor::checkpoint::TaskRef;
 use grtp::store::{self, Task};
 use std::path::Path;

@@ -4,8 +4,8 @@
 use crate::divergence::DivergenceOptions;
 use crate::generative::discriminator::DiscriminatorConfig;
 use crate::generative::generator::{GeneratorConfig, GeneratorOutput};
+use crate::generative::options::{ConditionSource, GanOptions, ReplayMix};
 use crate::generative::selection::SelectionOptions;
-use crate::generative::training::{ConditionSource, GanOptions, ReplayMix};
 use crate::ingest::{Format, ReaderOptions};
 use crate::predictor::model::ModelConfig;
 use crate::predictor::training::TrainOptions;

@@ -5,7 +5,8 @@
 
 use super::bank::ConditionBank;
 use super::generator::Generator;
-use super::training::{GanEpoch, GanOptions};
+use super::options::GanOptions;
+use super::training::GanEpoch;
 use crate::predictor::checkpoint::TaskRef;
 use crate::predictor::Adam;
 use crate::scenes::SceneParams;

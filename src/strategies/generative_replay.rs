@@ -13,10 +13,11 @@
 use super::{FineTune, Stage, StageOutcome, Strategy};
 use crate::generative::bank::ConditionBank;
 use crate::generative::generator::Generator;
+use crate::generative::options::{ConditionSource, GanOptions, ReplayMix};
 use crate::generative::sample::{sample_task, SampleConditions};
 use crate::generative::scenes::GanScenes;
 use crate::generative::store::{self as genstore, load_generator, weight_bytes};
-use crate::generative::training::{train_gan, ConditionSource, GanOptions, Replay, ReplayMix};
+use crate::generative::training::{train_gan, Replay};
 use crate::predictor::checkpoint::TaskRef;
 use crate::predictor::training::Plain;
 use crate::scenes::Split;

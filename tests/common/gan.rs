@@ -1,7 +1,7 @@
 //! GAN test helpers: small simulated tasks, small GAN settings and the lock around
 //! libtorch's global random generator.
 
-use grtp::generative::training::GanOptions;
+use grtp::generative::options::GanOptions;
 use grtp::ingest::{ingest, Format, ReaderOptions};
 use grtp::scenes::SceneParams;
 use grtp::store::Task;
