@@ -216,12 +216,12 @@ pub fn scene_checks(real: &Task, generated: &Task) -> SceneChecks {
     let mut r = quantities(real, Split::Test);
     let mut g = quantities(generated, Split::Train);
     let mut t = quantities(real, Split::Train);
-    let half_lane = 0.5 * real.manifest.scene_params.lane_width_m;
-    let share = |q: &Quantities| {
+    let share = |q: &Quantities, task: &Task| {
+        let half_lane = 0.5 * task.manifest.scene_params.lane_width_m;
         q.sideways.iter().filter(|&&r| r > half_lane).count() as f64
             / q.sideways.len().max(1) as f64
     };
-    let sideways_shares = [share(&r), share(&g)];
+    let sideways_shares = [share(&r, real), share(&g, generated)];
     let dependence = [Dependence::of(&r), Dependence::of(&g), Dependence::of(&t)];
     let distributions = vec![
         compare(
