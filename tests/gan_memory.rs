@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::gan::{small, task, TORCH_RNG};
+use common::gan::{exclusive_torch, small, task};
 use common::{grtp, weights};
 use grtp::generative::options::{ConditionSource, GanOptions, ReplayMix};
 use grtp::generative::selection::SelectionOptions;
@@ -31,7 +31,7 @@ fn refused_merge(t: &Task, old: &LoadedGenerator, out: &Path, opts: &GanOptions)
 
 #[test]
 fn checkpoint_selection_publishes_the_best_scored_epoch_and_resumes_exactly() {
-    let _rng = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let _torch = exclusive_torch();
     let dir = tempfile::tempdir().unwrap();
     let t = task(dir.path(), "us-dense", "dense");
     let covers = [TaskRef::of(&t)];
@@ -130,7 +130,7 @@ fn gan_eval_reports_every_repeat_with_mean_and_spread() {
     let t = task(d, "us-dense", "dense");
     let gen = d.join("gen");
     {
-        let _rng = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+        let _torch = exclusive_torch();
         train_gan(
             &t,
             None,

@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::gan::{small, task, TORCH_RNG};
+use common::gan::{exclusive_torch, small, task};
 use common::{grtp, weights};
 use grtp::generative::generator::{GeneratorConfig, GeneratorOutput};
 use grtp::generative::options::{ConditionSource, GanOptions, ReplayMix};
@@ -18,7 +18,7 @@ use tch::Device;
 
 #[test]
 fn a_resumed_run_ends_with_the_same_generator() {
-    let _rng = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let _torch = exclusive_torch();
     let dir = tempfile::tempdir().unwrap();
     let t = task(dir.path(), "us-dense", "dense");
     let covers = [TaskRef::of(&t)];
@@ -92,7 +92,7 @@ fn a_resumed_run_ends_with_the_same_generator() {
 
 #[test]
 fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
-    let _rng = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let _torch = exclusive_torch();
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     let first = task(d, "us-dense", "dense");
@@ -335,7 +335,7 @@ fn largest_anchor_offsets(t: &Task) -> [f64; 2] {
 #[test]
 fn real_and_anchored_scenes_sit_on_their_grid_anchors() {
     use grtp::generative::generator::ANCHOR_RESIDUAL;
-    let _rng = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
+    let _torch = exclusive_torch();
     let dir = tempfile::tempdir().unwrap();
     for preset in ["us-dense", "autobahn"] {
         let t = task(dir.path(), preset, preset);

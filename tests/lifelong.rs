@@ -87,9 +87,22 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
     let run = d.join("run");
     let run_s = run.to_str().unwrap();
     let cfg_s = config.to_str().unwrap();
-    let table = ok(grtp(&[
-        "-q", "lifelong", "--config", cfg_s, "--out", run_s, "--device", "cpu",
-    ]));
+    // One thread, where two runs agree bit for bit.
+    let run_chain = || {
+        ok(grtp(&[
+            "-q",
+            "lifelong",
+            "--config",
+            cfg_s,
+            "--out",
+            run_s,
+            "--device",
+            "cpu",
+            "--threads",
+            "1",
+        ]))
+    };
+    let table = run_chain();
     assert!(table.contains("| GRTP-D |"), "{table}");
 
     let first = results(&run);
@@ -170,9 +183,7 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
     std::fs::remove_dir_all(run.join("strategies/MIR/stage-2")).unwrap();
     std::fs::remove_file(run.join("strategies/DERpp/stage-2/result.json")).unwrap();
     std::fs::remove_file(run.join("results.json")).unwrap();
-    ok(grtp(&[
-        "-q", "lifelong", "--config", cfg_s, "--out", run_s, "--device", "cpu",
-    ]));
+    run_chain();
     let again = results(&run);
     assert_eq!(again["final_rmse"], first["final_rmse"]);
     for (a, b) in again["strategies"]
