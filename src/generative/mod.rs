@@ -15,4 +15,5 @@ pub mod sample;
 pub mod scenes;
 pub mod selection;
 pub mod store;
+pub mod teacher;
 pub mod training;
