@@ -121,17 +121,6 @@ fn checkpoint_selection_publishes_the_best_scored_epoch_and_resumes_exactly() {
     let old = load_generator(&a, Device::Cpu).unwrap();
     let err = refused_merge(&t, &old, &dir.path().join("merge"), &selected);
     assert!(err.contains("cannot be selected"), "{err}");
-    // Nor taught.
-    let taught = GanOptions {
-        teacher_weight: 1.0,
-        generator: grtp::generative::generator::GeneratorConfig {
-            output: grtp::generative::generator::GeneratorOutput::Anchored,
-            ..small(1).generator
-        },
-        ..small(1)
-    };
-    let err = refused_merge(&t, &old, &dir.path().join("merge"), &taught);
-    assert!(err.contains("cannot be taught"), "{err}");
 }
 
 #[test]

@@ -38,27 +38,16 @@ fn a_resumed_run_ends_with_the_same_generator() {
         weights(&a.join("generator.safetensors")),
         weights(&b.join("generator.safetensors"))
     );
-    // Feature matching and a teacher enter the generator's updates; with them, a weight
-    // average and a learning rate that decays in the second epoch a run resumes exactly
-    // too (the resumed run loads the teacher the first one fitted).
+    // Feature matching enters the generator's updates; with it, a weight average and a
+    // learning rate that decays in the second epoch a run resumes exactly too.
     let matching = GanOptions {
         feature_matching: 0.5,
-        teacher_weight: 2.0,
-        generator: GeneratorConfig {
-            output: GeneratorOutput::Anchored,
-            ..small(2).generator
-        },
         ema_decay: 0.9,
         lr_decay_start: 0.25,
         ..small(2)
     };
     let (c, e) = (dir.path().join("c"), dir.path().join("e"));
-    let taught = train_gan(&t, None, &covers, &c, &matching, Device::Cpu, true).unwrap();
-    let [teacher, constant_velocity] = taught.teacher_rmse.unwrap();
-    assert!(
-        teacher > 0.0 && teacher < constant_velocity,
-        "teacher {teacher} against constant velocity {constant_velocity}"
-    );
+    train_gan(&t, None, &covers, &c, &matching, Device::Cpu, true).unwrap();
     assert_ne!(
         weights(&a.join("generator.safetensors")),
         weights(&c.join("generator.safetensors"))
@@ -253,11 +242,6 @@ fn bad_gan_settings_are_refused_with_exit_2() {
             "diverged",
         ),
         (train(&["--feature-matching=-1"]), "feature-matching weight"),
-        (train(&["--teacher-weight", "nan"]), "teacher weight"),
-        (
-            train(&["--teacher-weight", "1"]),
-            "teacher needs the anchored",
-        ),
         (train(&["--ema-decay", "1"]), "weight-average decay"),
         (
             train(&["--velocity-condition"]),

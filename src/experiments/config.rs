@@ -147,9 +147,6 @@ pub struct GanSection {
     pub residual_discriminator: bool,
     /// Weight of feature matching in the generator loss (0 = none, the reference).
     pub feature_matching: f64,
-    /// Weight of the teacher's pull in the loss of single-task generators (0 = none,
-    /// the reference; merges are never taught).
-    pub teacher_weight: f64,
     /// Decay of the generator's weight average (0 = none, the reference).
     pub ema_decay: f64,
     /// Fraction of the epochs after which the learning rate decays linearly (1 =
@@ -181,7 +178,6 @@ impl Default for GanSection {
             acceleration_persistence: g.generator.acceleration_persistence,
             residual_discriminator: g.discriminator.residual,
             feature_matching: g.feature_matching,
-            teacher_weight: g.teacher_weight,
             ema_decay: g.ema_decay,
             lr_decay_start: g.lr_decay_start,
             select_every: 0,
@@ -346,7 +342,6 @@ impl ChainConfig {
                 bank_scenes: g.bank_scenes,
                 seed: self.seed,
                 feature_matching: g.feature_matching,
-                teacher_weight: g.teacher_weight,
                 ema_decay: g.ema_decay,
                 lr_decay_start: g.lr_decay_start,
                 selection: SelectionOptions::every(

@@ -64,7 +64,7 @@ pub(crate) fn per_scene_max(values: &Tensor, index: &Tensor, pad: f64) -> Tensor
 /// How far each point of the futures of `windows` `[B, window, 2]` (after `history`
 /// points) lies from the constant-velocity continuation of the last history step →
 /// `[B, window − history, 2]`.
-pub(crate) fn departure_from_constant_velocity(windows: &Tensor, history: i64) -> Tensor {
+fn departure_from_constant_velocity(windows: &Tensor, history: i64) -> Tensor {
     let future = windows.size()[1] - history;
     let last = windows.select(1, history - 1).unsqueeze(1);
     let velocity = &last - windows.select(1, history - 2).unsqueeze(1);

@@ -15,5 +15,4 @@ pub mod sample;
 pub mod scenes;
 pub mod selection;
 pub mod store;
-pub mod teacher;
 pub mod training;

@@ -54,12 +54,6 @@ pub struct GanOptions {
     /// scenes (0: the reference's adversarial loss alone).
     #[serde(default)]
     pub feature_matching: f64,
-    /// Weight of the teacher's pull in the generator loss: the mean squared distance
-    /// between each generated target's future departure from constant velocity and a
-    /// network's prediction of it, fitted on the task's real scenes, for the generated
-    /// history (0: none, the reference). Single-task runs only.
-    #[serde(default)]
-    pub teacher_weight: f64,
     /// Decay of an exponential moving average of the generator's weights, updated
     /// after every generator step (warmed up as `min(decay, (1 + t) / (10 + t))` after
     /// t steps); the generator files then hold the average (default 0.995). 0: no
@@ -89,7 +83,6 @@ impl Default for GanOptions {
             bank_scenes: 2048,
             seed: 1,
             feature_matching: 0.0,
-            teacher_weight: 0.0,
             ema_decay: 0.995,
             lr_decay_start: 1.0,
             selection: None,
@@ -130,16 +123,6 @@ impl GanOptions {
             self.feature_matching.is_finite() && self.feature_matching >= 0.0,
             "the feature-matching weight must be a finite number ≥ 0, not {}",
             self.feature_matching
-        );
-        ensure!(
-            self.teacher_weight.is_finite() && self.teacher_weight >= 0.0,
-            "the teacher weight must be a finite number ≥ 0, not {}",
-            self.teacher_weight
-        );
-        ensure!(
-            self.teacher_weight == 0.0 || self.generator.output == GeneratorOutput::Anchored,
-            "a teacher needs the anchored generator output (--generator-output anchored): \
-             only there are generated windows in known metres"
         );
         ensure!(
             (0.0..=1.0).contains(&self.lr_decay_start),

@@ -56,10 +56,6 @@ pub struct GeneratorCard {
     /// learns real scenes, the yardstick of the epochs' validation TSTR.
     #[serde(default)]
     pub validation_real_rmse_m: Option<f64>,
-    /// `--teacher-weight`: root mean square error of the teacher's future departures
-    /// on held-out real targets, and that of constant velocity (discriminator units).
-    #[serde(default)]
-    pub teacher_rmse: Option<[f64; 2]>,
 }
 
 /// Progress of a GAN run, for resuming.
@@ -78,9 +74,6 @@ pub struct RunState {
     /// Checkpoint selection: the scoring predictor's RMSE when it learns real scenes.
     #[serde(default)]
     pub validation_real_rmse_m: Option<f64>,
-    /// The teacher's held-out fit (see [`GeneratorCard::teacher_rmse`]).
-    #[serde(default)]
-    pub teacher_rmse: Option<[f64; 2]>,
 }
 
 /// Bytes of every variable of `vs`.
@@ -163,7 +156,6 @@ pub fn save(out: &Path, n: &Networks, bank: &ConditionBank, state: &RunState) ->
             .rposition(|e| e.selected)
             .map_or(state.log.len(), |i| i + 1),
         validation_real_rmse_m: state.validation_real_rmse_m,
-        teacher_rmse: state.teacher_rmse,
     };
     crate::atomic::write_file(&out.join(CARD_FILE), &serde_json::to_vec_pretty(&card)?)
 }

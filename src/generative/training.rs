@@ -10,12 +10,11 @@ use super::options::{ConditionSource, GanOptions, ReplayMix};
 use super::scenes::{GanBatchLayout, GanScenes};
 use super::selection;
 use super::store::{self as genstore, GeneratorCard, RunState};
-use super::teacher::Teacher;
 use crate::predictor::checkpoint::TaskRef;
 use crate::predictor::Adam;
 use crate::scenes::Split;
 use crate::store::Task;
-use anyhow::{bail, ensure, Context, Result};
+use anyhow::{bail, ensure, Result};
 use rand::seq::SliceRandom;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -56,7 +55,7 @@ pub struct GanEpoch {
     pub epoch: usize,
     /// Mean discriminator loss.
     pub d_loss: f64,
-    /// Mean generator loss (adversarial plus any feature matching and teacher pull).
+    /// Mean generator loss (adversarial plus any feature matching).
     pub g_loss: f64,
     /// Mean discriminator probability of real scenes.
     pub p_real: f64,
@@ -180,11 +179,6 @@ pub fn train_gan(
         "checkpoint selection scores a generator on the real validation scenes of one \
          task; a merge covers earlier tasks whose scenes are gone, so it cannot be selected"
     );
-    ensure!(
-        replay.is_none() || opts.teacher_weight == 0.0,
-        "the teacher learns the real scenes of one task; a merge covers earlier tasks whose \
-         scenes are gone, so it cannot be taught"
-    );
     let real_val = opts
         .selection
         .map(|_| selection::validation_samples(task))
@@ -212,7 +206,6 @@ pub fn train_gan(
     };
     let mut log: Vec<GanEpoch> = Vec::new();
     let mut real_reference = None;
-    let mut teacher_rmse = None;
     let mut average = (opts.ema_decay > 0.0).then(|| WeightAverage::new(&g_vs, opts));
     if let Some(state) = genstore::resume_state(out, opts, covers, evolution)? {
         genstore::load_last(
@@ -225,7 +218,6 @@ pub fn train_gan(
         )?;
         log = state.log;
         real_reference = state.validation_real_rmse_m;
-        teacher_rmse = state.teacher_rmse;
         if !quiet {
             eprintln!("resuming {} after epoch {}", out.display(), log.len());
         }
@@ -238,23 +230,6 @@ pub fn train_gan(
         }
         real_reference = Some(rmse);
     }
-    let teacher = if opts.teacher_weight > 0.0 {
-        let (teacher, fit) = teacher_for(&scenes, out, teacher_rmse, opts, device)?;
-        if !quiet && teacher_rmse.is_none() {
-            eprintln!(
-                "teacher: held-out departure error {:.4} against {:.4} for constant velocity",
-                fit[0], fit[1]
-            );
-        }
-        teacher_rmse = Some(fit);
-        // Anchored windows are in grid units: lane widths across, half reaches along.
-        let grid_metres = Tensor::from_slice(&[p.lane_width_m as f32, p.reach_m() as f32])
-            .view([1, 2])
-            .to_device(device);
-        Some((teacher, grid_metres))
-    } else {
-        None
-    };
     let n = scenes.len();
     let used = if opts.max_scenes > 0 {
         opts.max_scenes.min(n)
@@ -331,12 +306,6 @@ pub fn train_gan(
                     adversarial + gap.square().sum(Kind::Float) * opts.feature_matching
                 } else {
                     adversarial
-                };
-                let g_loss = match &teacher {
-                    Some((t, grid_metres)) => {
-                        g_loss + t.pull(&fake, &layout, grid_metres) * opts.teacher_weight
-                    }
-                    None => g_loss,
                 };
                 let g_value = g_loss.double_value(&[]);
                 if !g_value.is_finite() {
@@ -433,7 +402,6 @@ pub fn train_gan(
             scene_params: task.manifest.scene_params.clone(),
             log: log.clone(),
             validation_real_rmse_m: real_reference,
-            teacher_rmse,
         };
         let networks = genstore::Networks {
             generator: &g_vs,
@@ -446,31 +414,6 @@ pub fn train_gan(
         genstore::save(out, &networks, &bank, &state)?;
     }
     genstore::read_card(out)
-}
-
-/// The teacher's weights inside a generator directory.
-const TEACHER_FILE: &str = "teacher.safetensors";
-
-/// The teacher of a run into `out`: the one a resumed run fitted (`fitted` holds its
-/// held-out errors), or a new one fitted on `scenes` and saved.
-fn teacher_for(
-    scenes: &GanScenes,
-    out: &Path,
-    fitted: Option<[f64; 2]>,
-    opts: &GanOptions,
-    device: Device,
-) -> Result<(Teacher, [f64; 2])> {
-    let (history, window) = (opts.generator.history, opts.generator.window);
-    let path = out.join(TEACHER_FILE);
-    if let (Some(fit), true) = (fitted, path.exists()) {
-        let mut teacher = Teacher::new(history, window - history, device);
-        teacher.load(&path)?;
-        return Ok((teacher, fit));
-    }
-    let (teacher, fit) = Teacher::fit(scenes, history, window - history, opts.seed, device)?;
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    crate::atomic::write_via(&path, |tmp| teacher.save(tmp))?;
-    Ok((teacher, fit))
 }
 
 /// Scratch directory of the scoring predictor inside a generator directory.

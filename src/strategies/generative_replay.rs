@@ -98,10 +98,9 @@ fn merged(stage: &Stage, evolution: Evolution, k: usize) -> Result<PathBuf> {
         "ltm"
     };
     let dir = stage.gan_root.join(name).join(format!("stage-{}", k + 1));
-    // A merge can be neither selected nor taught: the earlier tasks' real scenes are gone.
+    // A merge cannot be selected: the earlier tasks' validation scenes are gone.
     let opts = GanOptions {
         selection: None,
-        teacher_weight: 0.0,
         ..options(stage.grtp, 100 + k as u64)
     };
     if !finished(&dir, &opts) {

@@ -111,11 +111,6 @@ pub struct GanTrainArgs {
     /// the reference).
     #[arg(long, default_value_t = 0.0)]
     feature_matching: f64,
-    /// Weight of the teacher's pull in the generator loss: a network fitted on the
-    /// task's real scenes predicts each generated target's future from its history, and
-    /// the generated future is pulled toward it (0: none, the reference; single task).
-    #[arg(long, default_value_t = 0.0)]
-    teacher_weight: f64,
     /// Decay of the moving average of the generator's weights that the generator
     /// files hold (0: no average, the trained weights, as the reference).
     #[arg(long, default_value_t = 0.995)]
@@ -240,7 +235,6 @@ fn options(a: &GanTrainArgs) -> GanOptions {
         bank_scenes: a.bank_scenes,
         seed: a.seed,
         feature_matching: a.feature_matching,
-        teacher_weight: a.teacher_weight,
         ema_decay: a.ema_decay,
         lr_decay_start: a.lr_decay_start,
         selection: SelectionOptions::every(a.select_every, a.select_scenes, a.select_epochs),
