@@ -37,7 +37,7 @@ impl Default for SelectionOptions {
         SelectionOptions {
             every: 5,
             scenes: 4096,
-            epochs: 3,
+            epochs: 8,
         }
     }
 }
