@@ -1,9 +1,10 @@
 //! R2GAN, the generative memory (paper § "Generative Replay"): a Gaussian-process prior
 //! ([`gp`]), the condition-driven scene generator ([`generator`]), the regression
 //! discriminator ([`discriminator`]), their training and the LDM / LTM evolution steps
-//! ([`training`], settings in [`options`]), generator directories ([`store`]) with a condition bank ([`bank`]),
-//! sampling generated scenes into a task store ([`sample`]), checkpoint selection by
-//! validation TSTR ([`selection`]) and quality checks ([`quality`]).
+//! ([`training`], settings in [`options`]), generator directories ([`store`]) with a
+//! condition bank ([`bank`]), sampling generated scenes into a task store ([`sample`]),
+//! checkpoint selection by validation TSTR ([`selection`]) and quality checks
+//! ([`quality`]).
 
 pub mod bank;
 pub mod discriminator;

@@ -1,5 +1,5 @@
-//! GAN test helpers: small simulated tasks, small GAN settings and the lock around
-//! libtorch's global random generator.
+//! GAN test helpers: small simulated tasks, small GAN settings and exclusive,
+//! single-threaded use of libtorch.
 
 use grtp::generative::options::GanOptions;
 use grtp::ingest::{ingest, Format, ReaderOptions};
