@@ -285,13 +285,14 @@ fn bad_gan_settings_are_refused_with_exit_2() {
     }
 }
 
-/// Each scene's target's velocity condition, from conditions and row offsets.
-fn target_velocities((conditions, offsets): &(tch::Tensor, Vec<i64>)) -> Vec<[f32; 2]> {
+/// Each scene's target's velocity and acceleration conditions, from conditions and row
+/// offsets.
+fn target_motion((conditions, offsets): &(tch::Tensor, Vec<i64>)) -> Vec<[f32; 3]> {
     let w = CONDITION_WIDTH as usize;
     let c = Vec::<f32>::try_from(conditions.flatten(0, -1)).unwrap();
     offsets[..offsets.len() - 1]
         .iter()
-        .map(|&r| [c[w * r as usize + 2], c[w * r as usize + 3]])
+        .map(|&r| [2, 3, 4].map(|k| c[w * r as usize + k]))
         .collect()
 }
 
@@ -330,8 +331,8 @@ fn largest_anchor_offsets(t: &Task) -> [f64; 2] {
 /// The anchored generator places every vehicle's current point within
 /// `ANCHOR_RESIDUAL` of its grid cell's centre: real scenes of both road kinds (lanes
 /// known, lane changes) sit there too, and so do sampled anchored scenes in metres.
-/// With a velocity condition, every sampled target's mean velocity over its history
-/// (in metres, as written) is one of the condition bank's.
+/// With velocity and acceleration conditions, every sampled target's mean velocity and
+/// acceleration over its history (in metres, as written) are one bank entry's.
 #[test]
 fn real_and_anchored_scenes_sit_on_their_grid_anchors() {
     use grtp::generative::generator::ANCHOR_RESIDUAL;
@@ -355,6 +356,7 @@ fn real_and_anchored_scenes_sit_on_their_grid_anchors() {
                 generator: GeneratorConfig {
                     output: GeneratorOutput::Anchored,
                     velocity_condition: true,
+                    acceleration_condition: true,
                     ..GeneratorConfig::default()
                 },
                 ..small(1)
@@ -374,20 +376,26 @@ fn real_and_anchored_scenes_sit_on_their_grid_anchors() {
                     offsets[a]
                 );
             }
-            let bank = target_velocities(
+            let bank = target_motion(
                 &gen.bank
                     .conditions_of(&(0..gen.bank.len()).collect::<Vec<_>>()),
             );
+            let largest = bank.iter().map(|b| b[2].abs()).fold(0f32, f32::max);
+            assert!(largest > 1e-4, "bank accelerations all ≤ {largest}");
             let s = GanScenes::from_task(&sampled, Split::Train).unwrap();
-            let drawn = target_velocities(&(s.conditions, s.offsets));
+            let drawn = target_motion(&(s.conditions, s.offsets));
             for v in &drawn {
+                // Velocities to 1e-4, accelerations to 0.1 % of the bank's largest.
                 let nearest = bank
                     .iter()
-                    .map(|b| (b[0] - v[0]).abs().max((b[1] - v[1]).abs()))
+                    .map(|b| {
+                        let speed = (b[0] - v[0]).abs().max((b[1] - v[1]).abs()) / 1e-4;
+                        speed.max((b[2] - v[2]).abs() / (1e-3 * largest))
+                    })
                     .fold(f32::INFINITY, f32::min);
                 assert!(
-                    nearest < 1e-4,
-                    "target velocity {v:?} is {nearest} off the bank's"
+                    nearest < 1.0,
+                    "target motion {v:?} is off the bank's ({nearest} tolerances)"
                 );
             }
             assert!(drawn.len() > 100, "{} sampled training scenes", drawn.len());

@@ -140,6 +140,9 @@ pub struct GanSection {
     /// Anchored output only: condition the generator on each vehicle's mean velocity
     /// over the history too.
     pub velocity_condition: bool,
+    /// With the velocity condition only: condition on each vehicle's lengthways
+    /// acceleration over the history too.
+    pub acceleration_condition: bool,
     /// Anchored output only: the future keeps a generator-chosen share of the history's
     /// lengthways acceleration.
     pub acceleration_persistence: bool,
@@ -175,6 +178,7 @@ impl Default for GanSection {
             conditions: ConditionSource::Current,
             output: g.generator.output,
             velocity_condition: g.generator.velocity_condition,
+            acceleration_condition: g.generator.acceleration_condition,
             acceleration_persistence: g.generator.acceleration_persistence,
             residual_discriminator: g.discriminator.residual,
             feature_matching: g.feature_matching,
@@ -327,6 +331,7 @@ impl ChainConfig {
                 generator: GeneratorConfig {
                     output: g.output,
                     velocity_condition: g.velocity_condition,
+                    acceleration_condition: g.acceleration_condition,
                     acceleration_persistence: g.acceleration_persistence,
                     ..GeneratorConfig::default()
                 },

@@ -7,16 +7,17 @@ use anyhow::{ensure, Context, Result};
 use rand::seq::index::sample;
 use rand::SeedableRng;
 use std::path::Path;
-use tch::Tensor;
+use tch::{Device, Kind, Tensor};
 
 /// Scene configurations of one or more tasks.
 #[derive(Debug)]
 pub struct ConditionBank {
     /// Conditions of every row, `[R, CONDITION_WIDTH]`.
     conditions: Tensor,
-    /// False for banks saved before conditions carried velocities (their velocity
-    /// columns read as zero).
-    velocities: bool,
+    /// Leading condition columns that hold values: fewer than [`CONDITION_WIDTH`] for
+    /// banks saved before conditions carried velocities (2) or accelerations (4);
+    /// the missing columns read as zero.
+    columns: i64,
     /// Rows of entry `e`: `offsets[e]..offsets[e + 1]` (the first is the target).
     offsets: Vec<i64>,
     /// Metric extent of each entry's scene, `[E, 2]` (m per normalised unit).
@@ -46,14 +47,31 @@ impl ConditionBank {
             offsets,
             scale: scenes.scale.index_select(0, &Tensor::from_slice(&ids)),
             task: vec![task as i64; picks.len()],
-            velocities: true,
+            columns: CONDITION_WIDTH,
         }
     }
 
-    /// Whether the conditions carry each vehicle's velocity (banks saved before they
-    /// did do not).
-    pub fn has_velocities(&self) -> bool {
-        self.velocities
+    /// Leading condition columns that hold values (see [`CONDITION_WIDTH`]): banks
+    /// saved before conditions carried velocities have 2, before accelerations 4.
+    pub fn columns(&self) -> i64 {
+        self.columns
+    }
+
+    /// An error unless the bank holds the `width` condition columns a generator reads;
+    /// `what` names the bank for the message.
+    pub fn check_columns(&self, width: i64, what: &str) -> Result<()> {
+        ensure!(
+            width <= self.columns,
+            "{what} was saved before conditions carried {}; it cannot drive a generator \
+             with that condition: train without it, or retrain the generator the bank \
+             belongs to",
+            if self.columns < 4 {
+                "velocities"
+            } else {
+                "accelerations"
+            }
+        );
+        Ok(())
     }
 
     /// Number of stored scenes.
@@ -139,7 +157,7 @@ impl ConditionBank {
             offsets,
             scale: Tensor::cat(&scale, 0),
             task,
-            velocities: self.velocities && other.velocities,
+            columns: self.columns.min(other.columns),
         }
     }
 
@@ -147,12 +165,11 @@ impl ConditionBank {
     pub fn save(&self, path: &Path) -> Result<()> {
         let offsets = Tensor::from_slice(&self.offsets);
         let task = Tensor::from_slice(&self.task);
-        let width = if self.velocities { CONDITION_WIDTH } else { 2 };
         Tensor::write_safetensors(
             &[
                 (
                     "conditions",
-                    &self.conditions.narrow(1, 0, width).contiguous(),
+                    &self.conditions.narrow(1, 0, self.columns).contiguous(),
                 ),
                 ("offsets", &offsets),
                 ("scale", &self.scale),
@@ -171,27 +188,26 @@ impl ConditionBank {
         let task = Vec::<i64>::try_from(get("task")?)?;
         let (conditions, scale) = (get("conditions")?, get("scale")?);
         let rows = *offsets.last().unwrap_or(&-1);
-        let velocities = conditions.size() == [rows, CONDITION_WIDTH];
+        let columns = *conditions.size().last().unwrap_or(&0);
         ensure!(
             !offsets.is_empty()
                 && task.len() + 1 == offsets.len()
                 && scale.size() == [task.len() as i64, 2]
-                && (velocities || conditions.size() == [rows, 2]),
+                && conditions.size() == [rows, columns]
+                && [2, 4, CONDITION_WIDTH].contains(&columns),
             "{}: condition bank has inconsistent shapes",
             path.display()
         );
-        let conditions = if velocities {
-            conditions
-        } else {
-            let zeros = conditions.zeros_like();
-            Tensor::cat(&[conditions, zeros], 1)
-        };
+        let missing = Tensor::zeros(
+            [rows, CONDITION_WIDTH - columns],
+            (Kind::Float, Device::Cpu),
+        );
         Ok(ConditionBank {
-            conditions,
+            conditions: Tensor::cat(&[conditions.to_kind(Kind::Float), missing], 1),
             offsets,
             scale,
             task,
-            velocities,
+            columns,
         })
     }
 }
@@ -199,15 +215,16 @@ impl ConditionBank {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use tch::Kind;
 
     #[test]
-    fn banks_saved_without_velocities_still_load_and_say_so() {
+    fn banks_saved_with_fewer_condition_columns_still_load_and_say_so() {
         let dir = tempfile::tempdir().unwrap();
         let bank = ConditionBank {
-            conditions: Tensor::from_slice(&[0f32, 0.5, 0.01, 0.2, 1.0, -0.5, 0.0, 0.3])
-                .view([2, CONDITION_WIDTH]),
-            velocities: true,
+            conditions: Tensor::from_slice(&[
+                0f32, 0.5, 0.01, 0.2, 0.003, 1.0, -0.5, 0.0, 0.3, -0.001,
+            ])
+            .view([2, CONDITION_WIDTH]),
+            columns: CONDITION_WIDTH,
             offsets: vec![0, 2],
             scale: Tensor::from_slice(&[3f32, 40.0]).view([1, 2]),
             task: vec![0],
@@ -215,36 +232,41 @@ mod tests {
         let path = dir.path().join("bank.safetensors");
         bank.save(&path).unwrap();
         let again = ConditionBank::load(&path).unwrap();
-        assert!(again.has_velocities());
+        assert_eq!(again.columns(), CONDITION_WIDTH);
+        assert!(again.check_columns(CONDITION_WIDTH, "bank").is_ok());
         assert_eq!(again.conditions_of(&[0]).0, bank.conditions);
-        // A bank of grid cells alone, as saved before velocities.
-        let cells = bank.conditions.narrow(1, 0, 2).contiguous();
-        let offsets = Tensor::from_slice(&bank.offsets);
-        let task = Tensor::from_slice(&bank.task);
-        Tensor::write_safetensors(
-            &[
-                ("conditions", &cells),
-                ("offsets", &offsets),
-                ("scale", &bank.scale),
-                ("task", &task),
-            ],
-            &path,
-        )
-        .unwrap();
-        let old = ConditionBank::load(&path).unwrap();
-        assert!(!old.has_velocities());
-        let read = old.conditions_of(&[0]).0;
-        assert_eq!(read.narrow(1, 0, 2), cells);
-        assert_eq!(
-            read.narrow(1, 2, 2)
-                .abs()
-                .sum(Kind::Float)
-                .double_value(&[]),
-            0.0
-        );
-        assert!(!old.merged_with(&bank, 4, 1).has_velocities());
-        // Saved again, it stays a bank without velocities.
-        old.save(&path).unwrap();
-        assert!(!ConditionBank::load(&path).unwrap().has_velocities());
+        // Banks of grid cells alone (saved before velocities) and of cells and
+        // velocities (before accelerations).
+        for (columns, lacks) in [(2, "velocities"), (4, "accelerations")] {
+            let stored = bank.conditions.narrow(1, 0, columns).contiguous();
+            let offsets = Tensor::from_slice(&bank.offsets);
+            let task = Tensor::from_slice(&bank.task);
+            Tensor::write_safetensors(
+                &[
+                    ("conditions", &stored),
+                    ("offsets", &offsets),
+                    ("scale", &bank.scale),
+                    ("task", &task),
+                ],
+                &path,
+            )
+            .unwrap();
+            let old = ConditionBank::load(&path).unwrap();
+            assert_eq!(old.columns(), columns);
+            assert!(old.check_columns(columns, "bank").is_ok());
+            let err = old
+                .check_columns(CONDITION_WIDTH, "the old bank")
+                .unwrap_err();
+            let err = err.to_string();
+            assert!(err.contains("the old bank") && err.contains(lacks), "{err}");
+            let read = old.conditions_of(&[0]).0;
+            assert_eq!(read.narrow(1, 0, columns), stored);
+            let rest = read.narrow(1, columns, CONDITION_WIDTH - columns);
+            assert_eq!(rest.abs().sum(Kind::Float).double_value(&[]), 0.0);
+            assert_eq!(old.merged_with(&bank, 4, 1).columns(), columns);
+            // Saved again, it keeps its columns.
+            old.save(&path).unwrap();
+            assert_eq!(ConditionBank::load(&path).unwrap().columns(), columns);
+        }
     }
 }

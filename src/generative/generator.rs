@@ -4,11 +4,11 @@
 //! 41 × 2 window for every vehicle: positions (the reference), a start point and
 //! per-step displacements summed along the window, or displacements around each
 //! vehicle's grid cell at the current step (anchored, in grid units). An anchored
-//! generator can also take each vehicle's mean velocity over the history as a
-//! condition and keep to it exactly.
+//! generator can also take each vehicle's mean velocity over the history, and its
+//! lengthways acceleration, as conditions and keep to them exactly.
 
 use super::gp::GaussianProcess;
-use super::scenes::{GanBatchLayout, CONDITION_WIDTH};
+use super::scenes::{history_acceleration, GanBatchLayout, CONDITION_WIDTH};
 use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
@@ -41,6 +41,12 @@ pub struct GeneratorConfig {
     /// the conditions instead of being learned.
     #[serde(default)]
     pub velocity_condition: bool,
+    /// With a velocity condition only: each vehicle's condition also holds its
+    /// lengthways acceleration over the history, which its window's history is bent
+    /// to match exactly (see `with_acceleration`). Changes of speed then come from the
+    /// conditions too, and with persistence the future continues a real trend.
+    #[serde(default)]
+    pub acceleration_condition: bool,
     /// Anchored only: the future keeps a share of the acceleration of the window's own
     /// history lengthways, a share in [0, 1] the generator chooses per vehicle (see
     /// `with_persistence`). Real traffic keeps much of its acceleration; a generator
@@ -99,6 +105,7 @@ impl Default for GeneratorConfig {
             output: GeneratorOutput::Displacements,
             history: 16,
             velocity_condition: false,
+            acceleration_condition: false,
             acceleration_persistence: false,
         }
     }
@@ -109,13 +116,13 @@ impl GeneratorConfig {
         16
     }
 
-    /// Condition columns the generator reads: the grid cell, and the velocity when
-    /// it has a velocity condition.
+    /// Condition columns the generator reads: the grid cell, then the velocity and
+    /// the acceleration when it has those conditions.
     pub fn condition_width(&self) -> i64 {
-        if self.velocity_condition {
-            CONDITION_WIDTH
-        } else {
-            2
+        match (self.velocity_condition, self.acceleration_condition) {
+            (false, _) => 2,
+            (true, false) => 4,
+            (true, true) => CONDITION_WIDTH,
         }
     }
 }
@@ -284,10 +291,12 @@ impl Generator {
     /// Windows `[R, window, 2]` for the rows' conditions `[R, CONDITION_WIDTH]` (see
     /// [`CONDITION_WIDTH`]), grouped into scenes by `layout`: normalised, in [−1, 1]
     /// for `positions` and a start in [−1, 1] plus at most 40 · [`MAX_STEP`] for
-    /// `displacements`; in grid units for `anchored`. With a velocity condition the
-    /// anchored window is then tilted about its current point by a constant velocity
-    /// so that its mean velocity over the history is the condition's (see
-    /// `with_velocity` for the future). Noise comes from libtorch's generator.
+    /// `displacements`; in grid units for `anchored`. With an acceleration condition
+    /// the anchored history is first bent to the condition's acceleration; with a
+    /// velocity condition the window is then tilted about its current point by a
+    /// constant velocity so that its mean velocity over the history is the
+    /// condition's (see `with_velocity` for the future). Noise comes from libtorch's
+    /// generator.
     pub fn forward(&self, conditions: &Tensor, layout: &GanBatchLayout) -> Tensor {
         let rows = conditions.size()[0];
         let device = conditions.device();
@@ -337,6 +346,9 @@ impl Generator {
             }
             GeneratorOutput::Anchored => {
                 let mut anchored = self.anchored(&out, &cells, layout);
+                if self.config.acceleration_condition {
+                    anchored = self.with_acceleration(&anchored, &conditions.select(1, 4));
+                }
                 if let Some(share) = &persistence {
                     anchored = self.with_persistence(&anchored, share);
                 }
@@ -371,14 +383,35 @@ impl Generator {
     /// unchanged, so the velocity tilt after it still sees the generator's own.
     fn with_persistence(&self, window: &Tensor, share: &Tensor) -> Tensor {
         let (t, last) = (window.size()[0], self.config.history - 1);
-        let k = (last / 3).max(1);
-        let lengthways = window.select(2, 1); // [T, R]
-        let velocity = |a: i64| (lengthways.get(a + k) - lengthways.get(a)) / k as f64;
-        let acceleration = (velocity(last - k) - velocity(0)) / (last - k) as f64; // [R]
+        let acceleration = self.history_acceleration(window); // [R]
         let after =
             (Tensor::arange(t, (Kind::Float, window.device())) - last as f64).clamp_min(0.0);
         let added =
             after.square().unsqueeze(1) * 0.5 * acceleration.unsqueeze(0) * share.view([1, -1]);
+        window + Tensor::stack(&[added.zeros_like(), added], 2)
+    }
+
+    /// The lengthways acceleration `[R]` of the history of `window` `[T, R, 2]`
+    /// (per step², see [`history_acceleration`]).
+    fn history_acceleration(&self, window: &Tensor) -> Tensor {
+        let lengthways = window.select(2, 1); // [T, R]
+        let terms: Vec<Tensor> = history_acceleration(self.config.history as usize - 1)
+            .iter()
+            .map(|&(j, w)| lengthways.get(j as i64) * w)
+            .collect();
+        Tensor::stack(&terms, 0).sum_dim_intlist(0, false, Kind::Float)
+    }
+
+    /// `window` `[T, R, 2]` whose history is bent lengthways to the acceleration
+    /// `acceleration` `[R]` (per step²): `b · s² / 2` at s steps before the current
+    /// point, with `b` the condition's acceleration less the window's own. The current
+    /// point, the velocity there and the future stay as they were.
+    fn with_acceleration(&self, window: &Tensor, acceleration: &Tensor) -> Tensor {
+        let (t, last) = (window.size()[0], self.config.history - 1);
+        let bend = acceleration - self.history_acceleration(window);
+        let before =
+            (Tensor::arange(t, (Kind::Float, window.device())) - last as f64).clamp_max(0.0);
+        let added = before.square().unsqueeze(1) * 0.5 * bend.unsqueeze(0);
         window + Tensor::stack(&[added.zeros_like(), added], 2)
     }
 
@@ -428,17 +461,20 @@ mod tests {
             GeneratorOutput::Displacements,
             GeneratorOutput::Anchored,
         ] {
-            check_output(output, false);
+            check_output(output, false, false);
         }
-        check_output(GeneratorOutput::Anchored, true);
+        check_output(GeneratorOutput::Anchored, true, false);
+        check_output(GeneratorOutput::Anchored, true, true);
     }
 
-    fn check_output(output: GeneratorOutput, velocity_condition: bool) {
+    fn check_output(output: GeneratorOutput, velocity_condition: bool, acceleration: bool) {
         tch::manual_seed(0);
         let vs = nn::VarStore::new(Device::Cpu);
         let config = GeneratorConfig {
             output,
             velocity_condition,
+            acceleration_condition: acceleration,
+            acceleration_persistence: acceleration,
             ..GeneratorConfig::default()
         };
         let g = Generator::new(&vs.root(), config);
@@ -447,7 +483,8 @@ mod tests {
         let velocity =
             Tensor::from_slice(&[0f32, 0.2, 0.03, 0.1, -0.05, 0.3, 0.0, 0.0, 0.01, 0.25])
                 .view([5, 2]);
-        let cond = Tensor::cat(&[&cells, &velocity], 1);
+        let change = Tensor::from_slice(&[0.002f32, -0.001, 0.0, 0.004, -0.003]).view([5, 1]);
+        let cond = Tensor::cat(&[&cells, &velocity, &change], 1);
         let layout = GanBatchLayout::new(&[0, 2, 3, 5], Device::Cpu);
         assert_eq!(layout.pair_first.size(), vec![4]);
         tch::manual_seed(1);
@@ -462,6 +499,11 @@ mod tests {
             let own = (out.select(1, 15) - out.select(1, 0)) / 15.0;
             let off = (own - &velocity).abs().max().double_value(&[]);
             assert!(off < 1e-5, "mean history velocity {off} off its condition");
+        }
+        if acceleration {
+            let own = g.history_acceleration(&out.permute([1, 0, 2]));
+            let off = (own - change.squeeze_dim(1)).abs().max().double_value(&[]);
+            assert!(off < 1e-5, "history acceleration {off} off its condition");
         }
         match output {
             GeneratorOutput::Positions => assert!(largest <= 1.0),
@@ -542,6 +584,35 @@ mod tests {
                 half[1]
             );
         }
+    }
+
+    #[test]
+    fn the_acceleration_bend_reshapes_the_history_alone() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let config = GeneratorConfig {
+            output: GeneratorOutput::Anchored,
+            velocity_condition: true,
+            acceleration_condition: true,
+            ..GeneratorConfig::default()
+        };
+        let g = Generator::new(&vs.root(), config);
+        // A vehicle at constant speed, bent to 0.01 half reaches per step².
+        let t = Tensor::arange(41, (Kind::Float, Device::Cpu));
+        let window = Tensor::stack(&[t.zeros_like(), &t * 0.2], 1).unsqueeze(1);
+        let bent = g.with_acceleration(&window, &Tensor::from_slice(&[0.01f32]));
+        let diff = Vec::<f32>::try_from((&bent - &window).flatten(0, -1)).unwrap();
+        for s in 0..41 {
+            let before = (s as f32 - 15.0).min(0.0);
+            assert!(diff[2 * s].abs() < 1e-6, "step {s}: sideways moved");
+            let want = 0.005 * before * before;
+            assert!(
+                (diff[2 * s + 1] - want).abs() < 1e-5,
+                "step {s}: {}",
+                diff[2 * s + 1]
+            );
+        }
+        let measured = g.history_acceleration(&bent).double_value(&[0]);
+        assert!((measured - 0.01).abs() < 1e-6, "measured {measured}");
     }
 
     #[test]

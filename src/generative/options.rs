@@ -136,6 +136,11 @@ impl GanOptions {
              anchored): only there are windows in the grid units the velocity is given in"
         );
         ensure!(
+            !self.generator.acceleration_condition || self.generator.velocity_condition,
+            "an acceleration condition needs the velocity condition too (--velocity-condition): \
+             the bent history is then tilted back to its mean velocity"
+        );
+        ensure!(
             !self.generator.acceleration_persistence
                 || self.generator.output == GeneratorOutput::Anchored,
             "acceleration persistence needs the anchored generator output (--generator-output \

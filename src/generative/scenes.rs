@@ -1,7 +1,7 @@
 //! Scenes as the GAN sees them: every vehicle's full window relative to the target's
 //! first point, divided by the scene's per-axis extent over all points (values in
-//! [−1, 1]), with each vehicle's condition: its grid cell and its mean velocity over
-//! the history.
+//! [−1, 1]), with each vehicle's condition: its grid cell, its mean velocity over the
+//! history and its lengthways acceleration over the history.
 
 use crate::scenes::Split;
 use crate::store::Task;
@@ -12,11 +12,22 @@ use tch::{Device, Tensor};
 /// position exactly (simulated data) is not blown up.
 pub const MIN_EXTENT_M: f32 = 0.5;
 
-/// Columns of a condition row: the grid cell (lane offset, (cell − mid) / mid) and the
-/// mean velocity over the history (lateral, longitudinal), both in grid units (lane
-/// widths and half reaches; the velocity per step). Generators without a velocity
-/// condition read the first two.
-pub const CONDITION_WIDTH: i64 = 4;
+/// Columns of a condition row: the grid cell (lane offset, (cell − mid) / mid), the
+/// mean velocity over the history (lateral, longitudinal) and the lengthways
+/// acceleration over the history (see [`history_acceleration`]), in grid units (lane
+/// widths and half reaches, per step and per step²). Generators read the first 2
+/// (cell), 4 (and velocity) or all (and acceleration).
+pub const CONDITION_WIDTH: i64 = 5;
+
+/// The lengthways acceleration of a history whose last point is `last` (the current
+/// step), as weights of its points: the change between the mean velocities over its
+/// first and last `last / 3` steps, divided by the steps between their centres. Both
+/// the real conditions and the generator's windows are measured with it.
+pub fn history_acceleration(last: usize) -> [(usize, f64); 4] {
+    let k = (last / 3).max(1);
+    let w = 1.0 / (k * (last - k).max(1)) as f64;
+    [(last, w), (last - k, -w), (k, -w), (0, w)]
+}
 
 /// The GAN view of one or more task splits.
 pub struct GanScenes {
@@ -154,6 +165,7 @@ impl GanScenes {
         let cells = p.cells;
         let steps = (p.history.max(2) - 1) as f32;
         let per_step_unit = [steps * p.lane_width_m as f32, steps * p.reach_m() as f32];
+        let acceleration_weights = history_acceleration(p.history - 1);
         let (mut windows, mut conditions, mut scale) = (Vec::new(), Vec::new(), Vec::new());
         let mut offsets = vec![0i64];
         let mut window = Vec::with_capacity(2 * p.window());
@@ -167,6 +179,11 @@ impl GanScenes {
                 s.window(sc, r, p, &mut window);
                 let (first, current) = (&window[..2], &window[2 * p.history - 2..][..2]);
                 let velocity = [0, 1].map(|a| (current[a] - first[a]) / per_step_unit[a]);
+                let acceleration = acceleration_weights
+                    .iter()
+                    .map(|&(j, w)| w * window[2 * j + 1] as f64)
+                    .sum::<f64>()
+                    / p.reach_m();
                 for xy in window.chunks(2) {
                     let (x, y) = (xy[0] - x0, xy[1] - y0);
                     ex = ex.max(x.abs());
@@ -175,6 +192,7 @@ impl GanScenes {
                 }
                 conditions.extend(s.condition(r, cells));
                 conditions.extend(velocity);
+                conditions.push(acceleration as f32);
             }
             let (ex, ey) = (ex.max(MIN_EXTENT_M), ey.max(MIN_EXTENT_M));
             for xy in windows[start..].chunks_mut(2) {

@@ -262,11 +262,10 @@ pub fn load_generator(dir: &Path, device: Device) -> Result<LoadedGenerator> {
         )
     })?;
     let bank = ConditionBank::load(&dir.join(BANK_FILE))?;
-    anyhow::ensure!(
-        !card.options.generator.velocity_condition || bank.has_velocities(),
-        "{}: the generator takes velocity conditions but its condition bank has none",
-        dir.join(BANK_FILE).display()
-    );
+    bank.check_columns(
+        card.options.generator.condition_width(),
+        &dir.join(BANK_FILE).display().to_string(),
+    )?;
     Ok(LoadedGenerator {
         vs,
         generator,

@@ -169,11 +169,12 @@ pub fn train_gan(
         opts.generator.window - opts.generator.history,
         opts.discriminator.history
     );
-    ensure!(
-        !opts.generator.velocity_condition || replay.is_none_or(|r| r.old_bank.has_velocities()),
-        "the old generator's condition bank was saved before conditions carried velocities; \
-         train the new generator without --velocity-condition, or retrain the old one"
-    );
+    if let Some(r) = replay {
+        r.old_bank.check_columns(
+            opts.generator.condition_width(),
+            "the old generator's condition bank",
+        )?;
+    }
     ensure!(
         replay.is_none() || opts.selection.is_none(),
         "checkpoint selection scores a generator on the real validation scenes of one \

@@ -103,6 +103,10 @@ pub struct GanTrainArgs {
     /// the history (stored in the condition bank), which its window keeps to.
     #[arg(long)]
     velocity_condition: bool,
+    /// With --velocity-condition only: also condition every vehicle on its
+    /// lengthways acceleration over the history, which its history is bent to match.
+    #[arg(long)]
+    acceleration_condition: bool,
     /// Anchored output only: the future keeps a share, chosen by the generator per
     /// vehicle, of the acceleration of the window's own history lengthways.
     #[arg(long)]
@@ -219,6 +223,7 @@ fn options(a: &GanTrainArgs) -> GanOptions {
         generator: GeneratorConfig {
             output: a.generator_output,
             velocity_condition: a.velocity_condition,
+            acceleration_condition: a.acceleration_condition,
             acceleration_persistence: a.acceleration_persistence,
             ..GeneratorConfig::default()
         },
