@@ -359,7 +359,6 @@ fn real_and_anchored_scenes_sit_on_their_grid_anchors() {
                     acceleration_condition: true,
                     ..GeneratorConfig::default()
                 },
-                acceleration_consistency: 1.0,
                 ..small(1)
             };
             let g = dir.path().join("anchored");

@@ -150,8 +150,6 @@ pub struct GanSection {
     pub residual_discriminator: bool,
     /// Weight of feature matching in the generator loss (0 = none, the reference).
     pub feature_matching: f64,
-    /// Weight of the acceleration-consistency term (0 = none).
-    pub acceleration_consistency: f64,
     /// Decay of the generator's weight average (0 = none, the reference).
     pub ema_decay: f64,
     /// Fraction of the epochs after which the learning rate decays linearly (1 =
@@ -184,7 +182,6 @@ impl Default for GanSection {
             acceleration_persistence: g.generator.acceleration_persistence,
             residual_discriminator: g.discriminator.residual,
             feature_matching: g.feature_matching,
-            acceleration_consistency: g.acceleration_consistency,
             ema_decay: g.ema_decay,
             lr_decay_start: g.lr_decay_start,
             select_every: 0,
@@ -350,7 +347,6 @@ impl ChainConfig {
                 bank_scenes: g.bank_scenes,
                 seed: self.seed,
                 feature_matching: g.feature_matching,
-                acceleration_consistency: g.acceleration_consistency,
                 ema_decay: g.ema_decay,
                 lr_decay_start: g.lr_decay_start,
                 selection: SelectionOptions::every(

@@ -298,17 +298,6 @@ impl Generator {
     /// condition's (see `with_velocity` for the future). Noise comes from libtorch's
     /// generator.
     pub fn forward(&self, conditions: &Tensor, layout: &GanBatchLayout) -> Tensor {
-        self.forward_with_bend(conditions, layout).0
-    }
-
-    /// [`Generator::forward`], and with an acceleration condition the bend `[R]` each
-    /// row's history needed: the condition's acceleration less the generator's own
-    /// (per step²), which the acceleration-consistency loss keeps small.
-    pub fn forward_with_bend(
-        &self,
-        conditions: &Tensor,
-        layout: &GanBatchLayout,
-    ) -> (Tensor, Option<Tensor>) {
         let rows = conditions.size()[0];
         let device = conditions.device();
         let (cells, conditions) = (
@@ -350,7 +339,6 @@ impl Generator {
             .1
             .forward(&self.output.0.forward(&Tensor::cat(&[q, interaction], 2)))
             .tanh(); // [T, R, 2]
-        let mut bend = None;
         let windows = match self.config.output {
             GeneratorOutput::Positions => out,
             GeneratorOutput::Displacements => {
@@ -359,9 +347,7 @@ impl Generator {
             GeneratorOutput::Anchored => {
                 let mut anchored = self.anchored(&out, &cells, layout);
                 if self.config.acceleration_condition {
-                    let needed = conditions.select(1, 4) - self.history_acceleration(&anchored);
-                    anchored = self.with_bend(&anchored, &needed);
-                    bend = Some(needed);
+                    anchored = self.with_acceleration(&anchored, &conditions.select(1, 4));
                 }
                 if let Some(share) = &persistence {
                     anchored = self.with_persistence(&anchored, share);
@@ -373,7 +359,7 @@ impl Generator {
                 }
             }
         };
-        (windows.permute([1, 0, 2]).to_kind(Kind::Float), bend)
+        windows.permute([1, 0, 2]).to_kind(Kind::Float)
     }
 
     /// The anchored window `[T, R, 2]` from the tanh output `out` `[T, R, 2]`: the
@@ -416,11 +402,13 @@ impl Generator {
         Tensor::stack(&terms, 0).sum_dim_intlist(0, false, Kind::Float)
     }
 
-    /// `window` `[T, R, 2]` whose history's lengthways acceleration is changed by
-    /// `bend` `[R]` (per step²): `bend · s² / 2` is added at s steps before the current
-    /// point. The current point, the velocity there and the future stay as they were.
-    fn with_bend(&self, window: &Tensor, bend: &Tensor) -> Tensor {
+    /// `window` `[T, R, 2]` whose history is bent lengthways to the acceleration
+    /// `acceleration` `[R]` (per step²): `b · s² / 2` at s steps before the current
+    /// point, with `b` the condition's acceleration less the window's own. The current
+    /// point, the velocity there and the future stay as they were.
+    fn with_acceleration(&self, window: &Tensor, acceleration: &Tensor) -> Tensor {
         let (t, last) = (window.size()[0], self.config.history - 1);
+        let bend = acceleration - self.history_acceleration(window);
         let before =
             (Tensor::arange(t, (Kind::Float, window.device())) - last as f64).clamp_max(0.0);
         let added = before.square().unsqueeze(1) * 0.5 * bend.unsqueeze(0);
@@ -512,16 +500,10 @@ mod tests {
             let off = (own - &velocity).abs().max().double_value(&[]);
             assert!(off < 1e-5, "mean history velocity {off} off its condition");
         }
-        tch::manual_seed(1);
-        let (same_out, bend) = g.forward_with_bend(&cond, &layout);
-        assert_eq!(same_out, out);
-        assert_eq!(bend.is_some(), acceleration);
-        if let Some(bend) = bend {
+        if acceleration {
             let own = g.history_acceleration(&out.permute([1, 0, 2]));
             let off = (own - change.squeeze_dim(1)).abs().max().double_value(&[]);
             assert!(off < 1e-5, "history acceleration {off} off its condition");
-            assert_eq!(bend.size(), vec![5]);
-            assert!(bend.requires_grad(), "the bend carries no gradient");
         }
         match output {
             GeneratorOutput::Positions => assert!(largest <= 1.0),
@@ -614,10 +596,10 @@ mod tests {
             ..GeneratorConfig::default()
         };
         let g = Generator::new(&vs.root(), config);
-        // A vehicle at constant speed, bent by 0.01 half reaches per step².
+        // A vehicle at constant speed, bent to 0.01 half reaches per step².
         let t = Tensor::arange(41, (Kind::Float, Device::Cpu));
         let window = Tensor::stack(&[t.zeros_like(), &t * 0.2], 1).unsqueeze(1);
-        let bent = g.with_bend(&window, &Tensor::from_slice(&[0.01f32]));
+        let bent = g.with_acceleration(&window, &Tensor::from_slice(&[0.01f32]));
         let diff = Vec::<f32>::try_from((&bent - &window).flatten(0, -1)).unwrap();
         for s in 0..41 {
             let before = (s as f32 - 15.0).min(0.0);

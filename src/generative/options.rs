@@ -54,13 +54,6 @@ pub struct GanOptions {
     /// scenes (0: the reference's adversarial loss alone).
     #[serde(default)]
     pub feature_matching: f64,
-    /// With an acceleration condition: weight of the squared bend the generator's
-    /// histories need to reach their conditioned acceleration, relative to the batch's
-    /// mean squared condition, in the generator loss (0: none). The bend makes the
-    /// history exact either way; the term makes the generator's own history, which
-    /// its future continues, carry the real trend too.
-    #[serde(default)]
-    pub acceleration_consistency: f64,
     /// Decay of an exponential moving average of the generator's weights, updated
     /// after every generator step (warmed up as `min(decay, (1 + t) / (10 + t))` after
     /// t steps); the generator files then hold the average (default 0.995). 0: no
@@ -90,7 +83,6 @@ impl Default for GanOptions {
             bank_scenes: 2048,
             seed: 1,
             feature_matching: 0.0,
-            acceleration_consistency: 0.0,
             ema_decay: 0.995,
             lr_decay_start: 1.0,
             selection: None,
@@ -131,11 +123,6 @@ impl GanOptions {
             self.feature_matching.is_finite() && self.feature_matching >= 0.0,
             "the feature-matching weight must be a finite number ≥ 0, not {}",
             self.feature_matching
-        );
-        ensure!(
-            self.acceleration_consistency.is_finite() && self.acceleration_consistency >= 0.0,
-            "the acceleration-consistency weight must be a finite number ≥ 0, not {}",
-            self.acceleration_consistency
         );
         ensure!(
             (0.0..=1.0).contains(&self.lr_decay_start),

@@ -270,13 +270,10 @@ pub fn train_gan(
             // One draw serves the discriminator step and, on generator iterations, the
             // generator step that follows it (scored by the updated discriminator).
             let g_step = i % opts.critic_steps == 0;
-            let (fake, bend) = if g_step {
-                generator.forward_with_bend(&real.conditions, &layout)
+            let fake = if g_step {
+                generator.forward(&real.conditions, &layout)
             } else {
-                (
-                    tch::no_grad(|| generator.forward(&real.conditions, &layout)),
-                    None,
-                )
+                tch::no_grad(|| generator.forward(&real.conditions, &layout))
             };
             let real_logits = discriminator.forward(&real.windows, &layout);
             let fake_logits = discriminator.forward(&fake.detach(), &layout);
@@ -310,15 +307,6 @@ pub fn train_gan(
                     adversarial + gap.square().sum(Kind::Float) * opts.feature_matching
                 } else {
                     adversarial
-                };
-                let g_loss = match &bend {
-                    Some(bend) if opts.acceleration_consistency > 0.0 => {
-                        let scale = real.conditions.select(1, 4).square().mean(Kind::Float);
-                        g_loss
-                            + bend.square().mean(Kind::Float) / (scale + 1e-12)
-                                * opts.acceleration_consistency
-                    }
-                    _ => g_loss,
                 };
                 let g_value = g_loss.double_value(&[]);
                 if !g_value.is_finite() {

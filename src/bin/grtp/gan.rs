@@ -115,10 +115,6 @@ pub struct GanTrainArgs {
     /// the reference).
     #[arg(long, default_value_t = 0.0)]
     feature_matching: f64,
-    /// With --acceleration-condition: weight of the generator's own history
-    /// acceleration's distance from the condition in the generator loss (0: none).
-    #[arg(long, default_value_t = 0.0)]
-    acceleration_consistency: f64,
     /// Decay of the moving average of the generator's weights that the generator
     /// files hold (0: no average, the trained weights, as the reference).
     #[arg(long, default_value_t = 0.995)]
@@ -244,7 +240,6 @@ fn options(a: &GanTrainArgs) -> GanOptions {
         bank_scenes: a.bank_scenes,
         seed: a.seed,
         feature_matching: a.feature_matching,
-        acceleration_consistency: a.acceleration_consistency,
         ema_decay: a.ema_decay,
         lr_decay_start: a.lr_decay_start,
         selection: SelectionOptions::every(a.select_every, a.select_scenes, a.select_epochs),
