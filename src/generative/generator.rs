@@ -554,15 +554,22 @@ mod tests {
         }
     }
 
-    #[test]
-    fn persistence_continues_the_history_acceleration_by_its_share() {
+    /// An anchored generator of `config` (its output replaced by anchored) on the CPU.
+    fn anchored(config: GeneratorConfig) -> Generator {
         let vs = nn::VarStore::new(Device::Cpu);
         let config = GeneratorConfig {
             output: GeneratorOutput::Anchored,
+            ..config
+        };
+        Generator::new(&vs.root(), config)
+    }
+
+    #[test]
+    fn persistence_continues_the_history_acceleration_by_its_share() {
+        let g = anchored(GeneratorConfig {
             acceleration_persistence: true,
             ..GeneratorConfig::default()
-        };
-        let g = Generator::new(&vs.root(), config);
+        });
         // Lengthways 0.01 · t² / 2 (acceleration 0.01 per step²) over the history, then
         // constant speed; sideways a ramp. Shares 0 and 0.5.
         let t = Tensor::arange(41, (Kind::Float, Device::Cpu));
@@ -588,14 +595,11 @@ mod tests {
 
     #[test]
     fn the_acceleration_bend_reshapes_the_history_alone() {
-        let vs = nn::VarStore::new(Device::Cpu);
-        let config = GeneratorConfig {
-            output: GeneratorOutput::Anchored,
+        let g = anchored(GeneratorConfig {
             velocity_condition: true,
             acceleration_condition: true,
             ..GeneratorConfig::default()
-        };
-        let g = Generator::new(&vs.root(), config);
+        });
         // A vehicle at constant speed, bent to 0.01 half reaches per step².
         let t = Tensor::arange(41, (Kind::Float, Device::Cpu));
         let window = Tensor::stack(&[t.zeros_like(), &t * 0.2], 1).unsqueeze(1);
@@ -617,13 +621,10 @@ mod tests {
 
     #[test]
     fn the_velocity_tilt_runs_lengthways_through_the_window_and_sideways_up_to_now() {
-        let vs = nn::VarStore::new(Device::Cpu);
-        let config = GeneratorConfig {
-            output: GeneratorOutput::Anchored,
+        let g = anchored(GeneratorConfig {
             velocity_condition: true,
             ..GeneratorConfig::default()
-        };
-        let g = Generator::new(&vs.root(), config);
+        });
         // A standing vehicle given 0.1 lanes and 0.2 half reaches per step.
         let window = Tensor::zeros([41, 1, 2], (Kind::Float, Device::Cpu));
         let tilted = g.with_velocity(&window, &Tensor::from_slice(&[0.1f32, 0.2]).view([1, 2]));
