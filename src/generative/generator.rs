@@ -382,13 +382,18 @@ impl Generator {
     /// `share · a · s² / 2` at s steps after the current point. The history is
     /// unchanged, so the velocity tilt after it still sees the generator's own.
     fn with_persistence(&self, window: &Tensor, share: &Tensor) -> Tensor {
-        let (t, last) = (window.size()[0], self.config.history - 1);
         let acceleration = self.history_acceleration(window); // [R]
-        let after =
-            (Tensor::arange(t, (Kind::Float, window.device())) - last as f64).clamp_min(0.0);
+        let after = self.steps_from_current(window).clamp_min(0.0);
         let added =
             after.square().unsqueeze(1) * 0.5 * acceleration.unsqueeze(0) * share.view([1, -1]);
-        window + Tensor::stack(&[added.zeros_like(), added], 2)
+        plus_lengthways(window, &added)
+    }
+
+    /// Steps from the current point at each point of `window` `[T, R, 2]`, `[T]`
+    /// (negative in the history).
+    fn steps_from_current(&self, window: &Tensor) -> Tensor {
+        let t = window.size()[0];
+        Tensor::arange(t, (Kind::Float, window.device())) - (self.config.history - 1) as f64
     }
 
     /// The lengthways acceleration `[R]` of the history of `window` `[T, R, 2]`
@@ -407,12 +412,10 @@ impl Generator {
     /// point, with `b` the condition's acceleration less the window's own. The current
     /// point, the velocity there and the future stay as they were.
     fn with_acceleration(&self, window: &Tensor, acceleration: &Tensor) -> Tensor {
-        let (t, last) = (window.size()[0], self.config.history - 1);
         let bend = acceleration - self.history_acceleration(window);
-        let before =
-            (Tensor::arange(t, (Kind::Float, window.device())) - last as f64).clamp_max(0.0);
+        let before = self.steps_from_current(window).clamp_max(0.0);
         let added = before.square().unsqueeze(1) * 0.5 * bend.unsqueeze(0);
-        window + Tensor::stack(&[added.zeros_like(), added], 2)
+        plus_lengthways(window, &added)
     }
 
     /// `window` `[T, R, 2]` tilted about its current point by the constant velocity
@@ -424,12 +427,17 @@ impl Generator {
     /// their history move on sideways by a median 0 of their history rate, and a tilt
     /// through the future made every generated one move on at exactly that rate.
     fn with_velocity(&self, window: &Tensor, velocity: &Tensor) -> Tensor {
-        let (t, last) = (window.size()[0], self.config.history - 1);
+        let last = self.config.history - 1;
         let own = (window.get(last) - window.get(0)) / last as f64;
-        let from_current = Tensor::arange(t, (Kind::Float, window.device())) - last as f64;
+        let from_current = self.steps_from_current(window);
         let tilt = Tensor::stack(&[from_current.clamp_max(0.0), from_current], 1);
         window + tilt.unsqueeze(1) * (velocity - own).unsqueeze(0)
     }
+}
+
+/// `window` `[T, R, 2]` with `added` `[T, R]` added to its lengthways axis.
+fn plus_lengthways(window: &Tensor, added: &Tensor) -> Tensor {
+    window + Tensor::stack(&[added.zeros_like(), added.shallow_clone()], 2)
 }
 
 /// `[lateral, longitudinal]` as a float tensor on `device`, broadcasting over the
