@@ -171,9 +171,16 @@ pub struct GanEvalArgs {
     /// that both predictors can learn from equally many scenes.
     #[arg(long, default_value_t = 0)]
     max_train_scenes: usize,
-    /// MDN epochs of the CKLD fit.
-    #[arg(long, default_value_t = 100)]
+    /// Most MDN epochs of each CKLD fit (early stopping on validation NLL, patience
+    /// 10). The default lets the fits converge (about 160 epochs on the demo tasks);
+    /// 40 leave the validation NLL near -58 where it ends near -160, and every CKLD
+    /// then measures the underfit mixtures, not the traffic.
+    #[arg(long, default_value_t = DivergenceOptions::default().fit.epochs)]
     mdn_epochs: usize,
+    /// Folder of cached MDN fits (default: OUT/mdn); the real task's fit is reused by
+    /// every eval that shares the folder and its settings, as in `grtp divergence`.
+    #[arg(long)]
+    mdn_cache: Option<PathBuf>,
     /// Scenes per task for the MDN fits (0: all).
     #[arg(long, default_value_t = 20000)]
     max_fit_scenes: usize,
@@ -467,7 +474,7 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
     };
     let ckld = divergence::divergence(
         &[&real, &generated],
-        &a.out.join("mdn"),
+        &a.mdn_cache.clone().unwrap_or_else(|| a.out.join("mdn")),
         &ckld_opts,
         device,
         quiet,
