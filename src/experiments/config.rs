@@ -143,9 +143,6 @@ pub struct GanSection {
     /// With the velocity condition only: condition on each vehicle's lengthways
     /// acceleration over the history too.
     pub acceleration_condition: bool,
-    /// With the acceleration condition only: the future drops the generator's own
-    /// history acceleration.
-    pub drop_own_acceleration: bool,
     /// Anchored output only: the future keeps a generator-chosen share of the history's
     /// lengthways acceleration.
     pub acceleration_persistence: bool,
@@ -182,7 +179,6 @@ impl Default for GanSection {
             output: g.generator.output,
             velocity_condition: g.generator.velocity_condition,
             acceleration_condition: g.generator.acceleration_condition,
-            drop_own_acceleration: g.generator.drop_own_acceleration,
             acceleration_persistence: g.generator.acceleration_persistence,
             residual_discriminator: g.discriminator.residual,
             feature_matching: g.feature_matching,
@@ -336,7 +332,6 @@ impl ChainConfig {
                     output: g.output,
                     velocity_condition: g.velocity_condition,
                     acceleration_condition: g.acceleration_condition,
-                    drop_own_acceleration: g.drop_own_acceleration,
                     acceleration_persistence: g.acceleration_persistence,
                     ..GeneratorConfig::default()
                 },

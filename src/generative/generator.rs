@@ -47,13 +47,6 @@ pub struct GeneratorConfig {
     /// conditions too, and with persistence the future continues a real trend.
     #[serde(default)]
     pub acceleration_condition: bool,
-    /// With the acceleration condition only: the future also drops the acceleration
-    /// of the generator's own history, whose continuation it would otherwise carry on
-    /// (see `with_acceleration`). The only trend the future then takes from the
-    /// history is persistence's share of the condition's acceleration, plus what the
-    /// generator adds on its own.
-    #[serde(default)]
-    pub drop_own_acceleration: bool,
     /// Anchored only: the future keeps a share of the acceleration of the window's own
     /// history lengthways, a share in [0, 1] the generator chooses per vehicle (see
     /// `with_persistence`). Real traffic keeps much of its acceleration; a generator
@@ -113,7 +106,6 @@ impl Default for GeneratorConfig {
             history: 16,
             velocity_condition: false,
             acceleration_condition: false,
-            drop_own_acceleration: false,
             acceleration_persistence: false,
         }
     }
@@ -417,22 +409,12 @@ impl Generator {
 
     /// `window` `[T, R, 2]` whose history is bent lengthways to the acceleration
     /// `acceleration` `[R]` (per step²): `b · s² / 2` at s steps before the current
-    /// point, with `b` the condition's acceleration less the window's own `a`. The
-    /// current point and the velocity there stay as they were. So does the future,
-    /// unless the config drops the own acceleration: then `a · s² / 2` is taken off s
-    /// steps after the current point as well, and a future that continued the
-    /// generator's own history at constant acceleration continues at constant speed.
+    /// point, with `b` the condition's acceleration less the window's own. The current
+    /// point, the velocity there and the future stay as they were.
     fn with_acceleration(&self, window: &Tensor, acceleration: &Tensor) -> Tensor {
-        let own = self.history_acceleration(window);
-        let steps = self.steps_from_current(window);
-        let before = steps.clamp_max(0.0).square().unsqueeze(1) * 0.5;
-        let bent = before * (acceleration - &own).unsqueeze(0);
-        let added = if self.config.drop_own_acceleration {
-            let after = steps.clamp_min(0.0).square().unsqueeze(1) * 0.5;
-            bent - after * own.unsqueeze(0)
-        } else {
-            bent
-        };
+        let bend = acceleration - self.history_acceleration(window);
+        let before = self.steps_from_current(window).clamp_max(0.0);
+        let added = before.square().unsqueeze(1) * 0.5 * bend.unsqueeze(0);
         plus_lengthways(window, &added)
     }
 
@@ -487,26 +469,19 @@ mod tests {
             GeneratorOutput::Displacements,
             GeneratorOutput::Anchored,
         ] {
-            check_output(output, false, false, false);
+            check_output(output, false, false);
         }
-        check_output(GeneratorOutput::Anchored, true, false, false);
-        check_output(GeneratorOutput::Anchored, true, true, false);
-        check_output(GeneratorOutput::Anchored, true, true, true);
+        check_output(GeneratorOutput::Anchored, true, false);
+        check_output(GeneratorOutput::Anchored, true, true);
     }
 
-    fn check_output(
-        output: GeneratorOutput,
-        velocity_condition: bool,
-        acceleration: bool,
-        drop_own_acceleration: bool,
-    ) {
+    fn check_output(output: GeneratorOutput, velocity_condition: bool, acceleration: bool) {
         tch::manual_seed(0);
         let vs = nn::VarStore::new(Device::Cpu);
         let config = GeneratorConfig {
             output,
             velocity_condition,
             acceleration_condition: acceleration,
-            drop_own_acceleration,
             acceleration_persistence: acceleration,
             ..GeneratorConfig::default()
         };
@@ -650,35 +625,6 @@ mod tests {
         }
         let measured = g.history_acceleration(&bent).double_value(&[0]);
         assert!((measured - 0.01).abs() < 1e-6, "measured {measured}");
-    }
-
-    #[test]
-    fn dropping_the_own_acceleration_leaves_the_future_at_constant_speed() {
-        let g = anchored(GeneratorConfig {
-            velocity_condition: true,
-            acceleration_condition: true,
-            drop_own_acceleration: true,
-            ..GeneratorConfig::default()
-        });
-        // A vehicle accelerating at 0.02 half reaches per step² over the whole window,
-        // bent to 0.01: its history then accelerates at 0.01 and its future carries on
-        // at its speed at the current point (0.2 + 15 · 0.02 half reaches per step).
-        let t = Tensor::arange(41, (Kind::Float, Device::Cpu));
-        let lengthways = &t * 0.2 + t.square() * 0.01;
-        let window = Tensor::stack(&[t.zeros_like(), lengthways], 1).unsqueeze(1);
-        let bent = g.with_acceleration(&window, &Tensor::from_slice(&[0.01f32]));
-        let y = Vec::<f32>::try_from(bent.select(2, 1).flatten(0, -1)).unwrap();
-        let now = 15;
-        for s in now + 1..41 {
-            let want = y[now] + (0.2 + 0.02 * now as f32) * (s - now) as f32;
-            assert!(
-                (y[s] - want).abs() < 1e-3,
-                "step {s}: {} against {want}",
-                y[s]
-            );
-        }
-        let measured = g.history_acceleration(&bent).double_value(&[0]);
-        assert!((measured - 0.01).abs() < 1e-5, "measured {measured}");
     }
 
     #[test]

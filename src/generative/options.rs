@@ -141,11 +141,6 @@ impl GanOptions {
              the bent history is then tilted back to its mean velocity"
         );
         ensure!(
-            !self.generator.drop_own_acceleration || self.generator.acceleration_condition,
-            "dropping the own acceleration needs the acceleration condition too \
-             (--acceleration-condition): it is the condition's acceleration that replaces it"
-        );
-        ensure!(
             !self.generator.acceleration_persistence
                 || self.generator.output == GeneratorOutput::Anchored,
             "acceleration persistence needs the anchored generator output (--generator-output \

@@ -107,11 +107,6 @@ pub struct GanTrainArgs {
     /// lengthways acceleration over the history, which its history is bent to match.
     #[arg(long)]
     acceleration_condition: bool,
-    /// With --acceleration-condition only: the future drops the generator's own history
-    /// acceleration too, so that it takes its trend from the condition (through
-    /// --acceleration-persistence) rather than from the acceleration the bend replaced.
-    #[arg(long)]
-    drop_own_acceleration: bool,
     /// Anchored output only: the future keeps a share, chosen by the generator per
     /// vehicle, of the acceleration of the window's own history lengthways.
     #[arg(long)]
@@ -236,7 +231,6 @@ fn options(a: &GanTrainArgs) -> GanOptions {
             output: a.generator_output,
             velocity_condition: a.velocity_condition,
             acceleration_condition: a.acceleration_condition,
-            drop_own_acceleration: a.drop_own_acceleration,
             acceleration_persistence: a.acceleration_persistence,
             ..GeneratorConfig::default()
         },
