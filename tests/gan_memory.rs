@@ -146,10 +146,12 @@ fn gan_eval_reports_every_repeat_with_mean_and_spread() {
     let (mut m, s) = (t.manifest, t.scenes);
     store::write_task(&task_dir, &mut m, &s, false).unwrap();
     let out = d.join("eval");
-    let (gen_arg, task_arg, out_arg) = (
+    let cache = d.join("mdn-cache");
+    let (gen_arg, task_arg, out_arg, cache_arg) = (
         gen.display().to_string(),
         task_dir.display().to_string(),
         out.display().to_string(),
+        cache.display().to_string(),
     );
     let eval = |extra: &[&str]| {
         let mut args = vec![
@@ -171,10 +173,26 @@ fn gan_eval_reports_every_repeat_with_mean_and_spread() {
         "200",
         "--repeats",
         "2",
+        "--mdn-cache",
+        &cache_arg,
     ]));
     assert!(text.contains("sd of 2 repeats"), "{text}");
     let q: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("quality.json")).unwrap()).unwrap();
+    // Two epochs cannot trigger early stopping: both fits ran them all, and say so.
+    let fits = &q["mdn_fit_epochs"];
+    assert_eq!(
+        (&fits["real"], &fits["generated"], &fits["most"]),
+        (&2.into(), &2.into(), &2.into())
+    );
+    assert!(
+        text.contains("MDN fit epochs, real / generated (of at most 2"),
+        "{text}"
+    );
+    // The fits went to the shared cache folder, not OUT/mdn.
+    let cached = std::fs::read_dir(&cache).unwrap().count();
+    assert_eq!(cached, 4, "real and generated MDN, weights and card each");
+    assert!(!out.join("mdn").exists());
     let repeats = q["repeats"].as_array().unwrap();
     assert_eq!(repeats.len(), 2);
     let field = |r: &serde_json::Value, k: &str| r[k].as_f64().unwrap();

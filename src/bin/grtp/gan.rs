@@ -479,6 +479,15 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         device,
         quiet,
     )?;
+    // Epochs each MDN fit ran; a fit that ran them all stopped before early stopping.
+    let fit_epochs = [ckld.tasks[0].fit_epochs, ckld.tasks[1].fit_epochs];
+    if fit_epochs.contains(&a.mdn_epochs) {
+        eprintln!(
+            "warning: an MDN fit used all {} epochs without converging; CKLD is not final \
+             (raise --mdn-epochs)",
+            a.mdn_epochs
+        );
+    }
     let checks = quality::scene_checks(&real, &generated);
     let sideways = checks.sideways_shares;
     // By the generated scenes, and the yardstick: by the real training scenes.
@@ -542,6 +551,7 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         "ckld_real_to_generated": ckld.matrix[0][1],
         "ckld_generated_to_real": ckld.matrix[1][0],
         "ckld_standard_error": [ckld.standard_error[0][1], ckld.standard_error[1][0]],
+        "mdn_fit_epochs": { "real": fit_epochs[0], "generated": fit_epochs[1], "most": a.mdn_epochs },
         "distributions": checks.distributions,
         "future_follows_history": {
             "real_test": checks.dependence[0],
@@ -580,6 +590,7 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
          | RMSE at 5 s, trained on real, tested on generated (m: whether generated futures follow from their histories as real ones do) | {real_on_gen:.3} |\n\
          | CKLD(real ‖ generated) | {:.2} ± {:.2} |\n\
          | CKLD(generated ‖ real) | {:.2} ± {:.2} |\n\
+         | MDN fit epochs, real / generated (of at most {}; a fit that used them all had not converged, and its CKLD is not final) | {} / {} |\n\
          | targets moving sideways by more than half a lane, real / generated | {:.1} % / {:.1} % |\n\
          | real test target histories covered (k-NN coverage; density), by generated / by real training scenes | {:.1} % ; {:.2} / {:.1} % ; {:.2} |\n\
          | real test target windows covered (k-NN coverage; density), by generated / by real training scenes | {:.1} % ; {:.2} / {:.1} % ; {:.2} |\n\n\
@@ -597,6 +608,9 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         ckld.standard_error[0][1],
         ckld.matrix[1][0],
         ckld.standard_error[1][0],
+        a.mdn_epochs,
+        fit_epochs[0],
+        fit_epochs[1],
         100.0 * sideways[0],
         100.0 * sideways[1],
         100.0 * hist_cover.coverage,
