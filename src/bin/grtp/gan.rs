@@ -172,10 +172,11 @@ pub struct GanEvalArgs {
     #[arg(long, default_value_t = 0)]
     max_train_scenes: usize,
     /// Most MDN epochs of each CKLD fit (early stopping on validation NLL, patience
-    /// 10). The default lets the fits converge (about 160 epochs on the demo tasks);
-    /// 40 leave the validation NLL near -58 where it ends near -160, and every CKLD
-    /// then measures the underfit mixtures, not the traffic.
-    #[arg(long, default_value_t = DivergenceOptions::default().fit.epochs)]
+    /// 10). The default lets the fits converge: real demo tasks stop after about 160
+    /// epochs, generated ones after 190–280. At 40 the validation NLL is near -58
+    /// where it ends near -160, and CKLD then measures the underfit mixtures, not the
+    /// traffic. The report says how many epochs each fit ran.
+    #[arg(long, default_value_t = 400)]
     mdn_epochs: usize,
     /// Folder of cached MDN fits (default: OUT/mdn); the real task's fit is reused by
     /// every eval that shares the folder and its settings, as in `grtp divergence`.
