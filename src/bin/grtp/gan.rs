@@ -173,7 +173,7 @@ pub struct GanEvalArgs {
     max_train_scenes: usize,
     /// Most MDN epochs of each CKLD fit (early stopping on validation NLL, patience
     /// 10). The default lets the fits converge: real demo tasks stop after about 160
-    /// epochs, generated ones after 190–280. At 40 the validation NLL is near -58
+    /// epochs, generated ones after 130–300. At 40 the validation NLL is near -58
     /// where it ends near -160, and CKLD then measures the underfit mixtures, not the
     /// traffic. The report says how many epochs each fit ran.
     #[arg(long, default_value_t = 400)]
