@@ -340,6 +340,11 @@ pub fn ckld_matrix(
         .unzip()
 }
 
+/// The MDN cache folder of a run that writes into `out` and names none: `out/mdn`.
+pub fn cache_in(out: &Path) -> PathBuf {
+    out.join("mdn")
+}
+
 /// Fits (or reuses from `cache`) one MDN per task and computes the full CKLD matrix.
 pub fn divergence(
     tasks: &[&Task],

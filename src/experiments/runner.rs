@@ -320,7 +320,7 @@ fn ckld_table(
     let refs: Vec<&Task> = tasks.iter().collect();
     let report = divergence::divergence(
         &refs,
-        &dir.join("mdn"),
+        &divergence::cache_in(dir),
         &config.divergence_options(),
         device,
         quiet,

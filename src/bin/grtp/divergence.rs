@@ -109,7 +109,10 @@ pub fn run(a: DivergenceArgs, quiet: bool) -> Result<()> {
         .device
         .f32_device("--precision does not apply to divergence (it runs in f32 / f64)")?;
     let tasks = super::read_tasks(&a.tasks)?;
-    let cache = a.mdn_cache.clone().unwrap_or_else(|| a.out.join("mdn"));
+    let cache = a
+        .mdn_cache
+        .clone()
+        .unwrap_or_else(|| divergence::cache_in(&a.out));
     let started = std::time::Instant::now();
     let refs: Vec<&store::Task> = tasks.iter().collect();
     let report = divergence::divergence(&refs, &cache, &a.options(), device, quiet)?;

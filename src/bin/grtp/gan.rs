@@ -475,7 +475,9 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
     };
     let ckld = divergence::divergence(
         &[&real, &generated],
-        &a.mdn_cache.clone().unwrap_or_else(|| a.out.join("mdn")),
+        &a.mdn_cache
+            .clone()
+            .unwrap_or_else(|| divergence::cache_in(&a.out)),
         &ckld_opts,
         device,
         quiet,
