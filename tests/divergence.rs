@@ -217,8 +217,6 @@ fn halves_of_one_recording_are_closer_than_different_presets() {
         args.extend_from_slice(&[
             "--max-fit-scenes",
             "6000",
-            "--epochs",
-            "60",
             "--conditions",
             "500",
             "--mc-samples",
@@ -232,6 +230,13 @@ fn halves_of_one_recording_are_closer_than_different_presets() {
         serde_json::from_slice(&std::fs::read(out.join("ckld.json")).unwrap()).unwrap();
     let m = |i: usize, j: usize| report["matrix"][i][j].as_f64().unwrap();
     eprintln!("{table}");
+    // Fits that stop early are converged: a 60-epoch cap left dense-b's row at half
+    // resolution (19.7 against 39.2).
+    for t in report["tasks"].as_array().unwrap() {
+        let epochs = t["fit_epochs"].as_u64().unwrap();
+        eprintln!("{} fitted for {epochs} epochs", t["name"]);
+        assert!(epochs < 400, "{} did not converge", t["name"]);
+    }
     for i in 0..3 {
         assert_eq!(m(i, i), 0.0);
     }

@@ -160,7 +160,7 @@ fn gan_eval_reports_every_repeat_with_mean_and_spread() {
         args.extend_from_slice(extra);
         grtp(&args)
     };
-    let text = common::ok(eval(&[
+    let run = eval(&[
         "--n",
         "400",
         "--epochs",
@@ -175,7 +175,9 @@ fn gan_eval_reports_every_repeat_with_mean_and_spread() {
         "2",
         "--mdn-cache",
         &cache_arg,
-    ]));
+    ]);
+    let stderr = String::from_utf8_lossy(&run.stderr).to_string();
+    let text = common::ok(run);
     assert!(text.contains("sd of 2 repeats"), "{text}");
     let q: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("quality.json")).unwrap()).unwrap();
@@ -188,6 +190,11 @@ fn gan_eval_reports_every_repeat_with_mean_and_spread() {
     assert!(
         text.contains("MDN fit epochs, real / generated (of at most 2"),
         "{text}"
+    );
+    assert!(
+        stderr.contains("used all 2 epochs without converging")
+            && stderr.contains("(raise --mdn-epochs)"),
+        "{stderr}"
     );
     // The fits went to the shared cache folder, not OUT/mdn.
     let cached = std::fs::read_dir(&cache).unwrap().count();

@@ -46,18 +46,24 @@ pub struct DivergenceOptions {
 }
 
 impl Default for DivergenceOptions {
-    /// The paper's MDN (20 components, 64-wide tanh layers, Adam 4e-4, batch 4096) with
-    /// epochs, subsets and sample counts sized for a CPU.
+    /// The paper's MDN (20 components, 64-wide tanh layers, Adam 4e-4) with epochs,
+    /// subsets and sample counts sized for a CPU, and two changes that let CKLD tell
+    /// two simulations of one preset from two presets (README, "CKLD's resolution"):
+    /// - σ floor 0.03 normalised units. With 1e-3 the converged mixtures are so sharp
+    ///   that two fits of the same traffic differ by 43–59 nats, as much as two presets.
+    /// - Batch 1024, not the reference's 4096. The reference fits about 100 000 scenes,
+    ///   25 steps per epoch; on a few thousand scenes 4096 leaves one or two steps per
+    ///   epoch, and 400 epochs do not converge.
     fn default() -> Self {
         DivergenceOptions {
             condition: ConditionParams::default(),
             hidden: 64,
             components: 20,
-            min_sigma: 1e-3,
+            min_sigma: 0.03,
             fit: FitOptions {
-                epochs: 200,
+                epochs: 400,
                 patience: 10,
-                batch_size: 4096,
+                batch_size: 1024,
                 learning_rate: 4e-4,
                 head_l2: 0.1,
                 clip_norm: 0.0,
@@ -135,6 +141,30 @@ pub struct CkldReport {
 }
 
 impl CkldReport {
+    /// Names of the tasks whose MDN fit ran every allowed epoch, so early stopping
+    /// never ended it: their rows and columns of the matrix are not final.
+    pub fn unconverged(&self) -> Vec<&str> {
+        self.tasks
+            .iter()
+            .filter(|t| t.fit_epochs >= self.options.fit.epochs)
+            .map(|t| t.name.as_str())
+            .collect()
+    }
+
+    /// A warning naming the [`unconverged`](Self::unconverged) fits and the setting
+    /// (`knob`) that raises their epochs, or None when every fit stopped early.
+    pub fn convergence_warning(&self, knob: &str) -> Option<String> {
+        let names = self.unconverged();
+        (!names.is_empty()).then(|| {
+            format!(
+                "warning: the MDN fits of {} used all {} epochs without converging; their \
+                 CKLD is not final (raise {knob})",
+                names.join(", "),
+                self.options.fit.epochs
+            )
+        })
+    }
+
     /// The matrix as a Markdown table in the layout of the paper's Table I.
     pub fn markdown_table(&self) -> String {
         let mut s = String::from("| p1 \\ p2 |");

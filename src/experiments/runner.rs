@@ -325,6 +325,9 @@ fn ckld_table(
         device,
         quiet,
     )?;
+    if let Some(warning) = report.convergence_warning("[divergence] epochs") {
+        eprintln!("{warning}");
+    }
     divergence::write_report(&report, dir)?;
     Ok(report)
 }

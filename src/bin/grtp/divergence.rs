@@ -39,16 +39,16 @@ pub struct DivergenceArgs {
     #[arg(long, default_value_t = 64)]
     hidden: i64,
     /// Floor added to every σ (normalised units).
-    #[arg(long, default_value_t = 1e-3)]
+    #[arg(long, default_value_t = DivergenceOptions::default().min_sigma)]
     min_sigma: f64,
     /// Most MDN epochs.
-    #[arg(long, default_value_t = 200)]
+    #[arg(long, default_value_t = DivergenceOptions::default().fit.epochs)]
     epochs: usize,
     /// Early stopping: epochs without a better validation NLL.
     #[arg(long, default_value_t = 10)]
     patience: usize,
     /// MDN batch size.
-    #[arg(long, default_value_t = 4096)]
+    #[arg(long, default_value_t = DivergenceOptions::default().fit.batch_size)]
     batch_size: usize,
     /// MDN Adam learning rate.
     #[arg(long = "mdn-lr", default_value_t = 4e-4)]
@@ -118,6 +118,9 @@ pub fn run(a: DivergenceArgs, quiet: bool) -> Result<()> {
     let report = divergence::divergence(&refs, &cache, &a.options(), device, quiet)?;
     let files = divergence::write_report(&report, &a.out)?;
     print!("{}", report.markdown_table());
+    if let Some(warning) = report.convergence_warning("--epochs") {
+        eprintln!("{warning}");
+    }
     println!(
         "MDN fits {:.1} s, CKLD {:.1} s, total {:.1} s → {}",
         report.fit_seconds,

@@ -172,11 +172,11 @@ pub struct GanEvalArgs {
     #[arg(long, default_value_t = 0)]
     max_train_scenes: usize,
     /// Most MDN epochs of each CKLD fit (early stopping on validation NLL, patience
-    /// 10). The default lets the fits converge: real demo tasks stop after about 160
-    /// epochs, generated ones after 130–300. At 40 the validation NLL is near -58
-    /// where it ends near -160, and CKLD then measures the underfit mixtures, not the
-    /// traffic. The report says how many epochs each fit ran.
-    #[arg(long, default_value_t = 400)]
+    /// 10; the other MDN settings are `grtp divergence`'s defaults). The default lets
+    /// the fits converge: real demo tasks fitted on 5000 scenes stop after 200–340
+    /// epochs. Short fits make CKLD measure the underfit mixtures, not the traffic.
+    /// The report says how many epochs each fit ran.
+    #[arg(long, default_value_t = DivergenceOptions::default().fit.epochs)]
     mdn_epochs: usize,
     /// Folder of cached MDN fits (default: OUT/mdn); the real task's fit is reused by
     /// every eval that shares the folder and its settings, as in `grtp divergence`.
@@ -482,14 +482,10 @@ fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         device,
         quiet,
     )?;
-    // Epochs each MDN fit ran; a fit that ran them all stopped before early stopping.
+    // Epochs each MDN fit ran.
     let fit_epochs = [ckld.tasks[0].fit_epochs, ckld.tasks[1].fit_epochs];
-    if fit_epochs.contains(&a.mdn_epochs) {
-        eprintln!(
-            "warning: an MDN fit used all {} epochs without converging; CKLD is not final \
-             (raise --mdn-epochs)",
-            a.mdn_epochs
-        );
+    if let Some(warning) = ckld.convergence_warning("--mdn-epochs") {
+        eprintln!("{warning}");
     }
     let checks = quality::scene_checks(&real, &generated);
     let sideways = checks.sideways_shares;

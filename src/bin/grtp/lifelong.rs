@@ -227,10 +227,10 @@ fn demo_config(tasks: Vec<TaskSpec>, seed: u64, full: bool) -> ChainConfig {
                 bank_scenes: 1024,
                 ..GanSection::default()
             },
+            // Fits run to early stopping (at 60 epochs they were far from converged) on
+            // 5000 scenes, the size CKLD's resolution was measured with.
             DivergenceSection {
-                max_fit_scenes: 3000,
-                epochs: 60,
-                patience: 5,
+                max_fit_scenes: 5000,
                 conditions: 512,
                 mc_samples: 256,
                 ..DivergenceSection::default()
