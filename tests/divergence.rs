@@ -232,10 +232,11 @@ fn halves_of_one_recording_are_closer_than_different_presets() {
     eprintln!("{table}");
     // Fits that stop early are converged: a 60-epoch cap left dense-b's row at half
     // resolution (19.7 against 39.2).
+    let most = report["options"]["fit"]["epochs"].as_u64().unwrap();
     for t in report["tasks"].as_array().unwrap() {
         let epochs = t["fit_epochs"].as_u64().unwrap();
-        eprintln!("{} fitted for {epochs} epochs", t["name"]);
-        assert!(epochs < 400, "{} did not converge", t["name"]);
+        eprintln!("{} fitted for {epochs} of at most {most} epochs", t["name"]);
+        assert!(epochs < most, "{} did not converge", t["name"]);
     }
     for i in 0..3 {
         assert_eq!(m(i, i), 0.0);

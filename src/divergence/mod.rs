@@ -50,10 +50,10 @@ impl Default for DivergenceOptions {
     /// subsets and sample counts sized for a CPU, and two changes that let CKLD tell
     /// two simulations of one preset from two presets (README, "CKLD's resolution"):
     /// - σ floor 0.03 normalised units. With 1e-3 the converged mixtures are so sharp
-    ///   that two fits of the same traffic differ by 43–59 nats, as much as two presets.
+    ///   that two simulations of one preset differ by 33–59 nats, as much as two presets.
     /// - Batch 1024, not the reference's 4096. The reference fits about 100 000 scenes,
-    ///   25 steps per epoch; on a few thousand scenes 4096 leaves one or two steps per
-    ///   epoch, and 400 epochs do not converge.
+    ///   25 steps per epoch; on 5000 scenes 4096 leaves two steps per epoch, and 300
+    ///   epochs did not converge.
     fn default() -> Self {
         DivergenceOptions {
             condition: ConditionParams::default(),

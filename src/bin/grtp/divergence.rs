@@ -24,19 +24,19 @@ pub struct DivergenceArgs {
     #[arg(long)]
     mdn_cache: Option<PathBuf>,
     /// Vehicles in the Laplacian, target included (n_v).
-    #[arg(long, default_value_t = 5)]
+    #[arg(long, default_value_t = ConditionParams::default().vehicles)]
     nv: usize,
     /// Eigenvectors of the largest eigenvalues kept (k).
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = ConditionParams::default().eigenvectors)]
     eigenvectors: usize,
     /// Time decay λ of the Laplacian's distance weights.
-    #[arg(long, default_value_t = 0.9)]
+    #[arg(long, default_value_t = ConditionParams::default().decay)]
     decay: f64,
     /// Gaussian components of each MDN.
-    #[arg(long, default_value_t = 20)]
+    #[arg(long, default_value_t = DivergenceOptions::default().components)]
     components: i64,
     /// Width of the MDN's two tanh layers.
-    #[arg(long, default_value_t = 64)]
+    #[arg(long, default_value_t = DivergenceOptions::default().hidden)]
     hidden: i64,
     /// Floor added to every σ (normalised units).
     #[arg(long, default_value_t = DivergenceOptions::default().min_sigma)]
@@ -45,31 +45,31 @@ pub struct DivergenceArgs {
     #[arg(long, default_value_t = DivergenceOptions::default().fit.epochs)]
     epochs: usize,
     /// Early stopping: epochs without a better validation NLL.
-    #[arg(long, default_value_t = 10)]
+    #[arg(long, default_value_t = DivergenceOptions::default().fit.patience)]
     patience: usize,
     /// MDN batch size.
     #[arg(long, default_value_t = DivergenceOptions::default().fit.batch_size)]
     batch_size: usize,
     /// MDN Adam learning rate.
-    #[arg(long = "mdn-lr", default_value_t = 4e-4)]
+    #[arg(long = "mdn-lr", default_value_t = DivergenceOptions::default().fit.learning_rate)]
     lr: f64,
     /// Weight of the L2-norm penalty on the MDN heads (the reference's 0.1).
-    #[arg(long, default_value_t = 0.1)]
+    #[arg(long, default_value_t = DivergenceOptions::default().fit.head_l2)]
     head_l2: f64,
     /// Global gradient-norm clip of the MDN fit (0: none, as the reference).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = DivergenceOptions::default().fit.clip_norm)]
     clip: f64,
     /// Training and validation scenes per task for the fit (seeded random subsets; 0: all).
-    #[arg(long, default_value_t = 0)]
+    #[arg(long, default_value_t = DivergenceOptions::default().max_fit_scenes)]
     max_fit_scenes: usize,
     /// Test conditions per task the CKLD is averaged over (seeded subset; 0: all).
-    #[arg(long, default_value_t = 4096)]
+    #[arg(long, default_value_t = DivergenceOptions::default().conditions)]
     conditions: usize,
     /// Monte-Carlo samples per condition.
-    #[arg(long, default_value_t = 1024)]
+    #[arg(long, default_value_t = DivergenceOptions::default().mc_samples)]
     mc_samples: i64,
     /// Seed of the MDN initialisation, batch order, subsets and Monte-Carlo draws.
-    #[arg(long, default_value_t = 1)]
+    #[arg(long, default_value_t = DivergenceOptions::default().fit.seed)]
     seed: u64,
     #[command(flatten)]
     device: DeviceArgs,
