@@ -8,7 +8,8 @@
 //! lengthways acceleration, as conditions and keep to them exactly.
 
 use super::gp::GaussianProcess;
-use super::scenes::{history_acceleration, GanBatchLayout, CONDITION_WIDTH};
+use super::kinematics::{with_acceleration, with_persistence, with_velocity};
+use super::scenes::{GanBatchLayout, CONDITION_WIDTH};
 use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
@@ -43,13 +44,13 @@ pub struct GeneratorConfig {
     pub velocity_condition: bool,
     /// With a velocity condition only: each vehicle's condition also holds its
     /// lengthways acceleration over the history, which its window's history is bent
-    /// to match exactly (see `with_acceleration`). Changes of speed then come from the
+    /// to match exactly (see [`with_acceleration`]). Changes of speed then come from the
     /// conditions too, and with persistence the future continues a real trend.
     #[serde(default)]
     pub acceleration_condition: bool,
     /// Anchored only: the future keeps a share of the acceleration of the window's own
     /// history lengthways, a share in [0, 1] the generator chooses per vehicle (see
-    /// `with_persistence`). Real traffic keeps much of its acceleration; a generator
+    /// [`with_persistence`]). Real traffic keeps much of its acceleration; a generator
     /// whose speeds fluctuate about a level makes futures that revert instead.
     #[serde(default)]
     pub acceleration_persistence: bool,
@@ -253,6 +254,8 @@ pub struct Generator {
     /// Head of the per-vehicle acceleration persistence, if enabled.
     persistence: Option<nn::Linear>,
     prior: GaussianProcess,
+    /// Factor on the prior's sample paths (1: as trained).
+    noise_scale: f64,
     config: GeneratorConfig,
 }
 
@@ -279,8 +282,21 @@ impl Generator {
                 .acceleration_persistence
                 .then(|| nn::linear(p / "persistence", c, 1, Default::default())),
             prior: GaussianProcess::new(config.window as usize, 3.0, 1.0, 1.0),
+            noise_scale: 1.0,
             config,
         }
+    }
+
+    /// Scales the prior's sample paths by `scale` from now on (the truncation trick:
+    /// below 1 the generator draws nearer its typical output, trading variety for
+    /// fidelity; 0 makes it deterministic). Training keeps 1.
+    pub fn set_noise_scale(&mut self, scale: f64) {
+        self.noise_scale = scale;
+    }
+
+    /// The factor on the prior's sample paths (see [`Generator::set_noise_scale`]).
+    pub fn noise_scale(&self) -> f64 {
+        self.noise_scale
     }
 
     /// Its widths.
@@ -295,7 +311,7 @@ impl Generator {
     /// the anchored history is first bent to the condition's acceleration; with a
     /// velocity condition the window is then tilted about its current point by a
     /// constant velocity so that its mean velocity over the history is the
-    /// condition's (see `with_velocity` for the future). Noise comes from libtorch's
+    /// condition's (see [`with_velocity`] for the future). Noise comes from libtorch's
     /// generator.
     pub fn forward(&self, conditions: &Tensor, layout: &GanBatchLayout) -> Tensor {
         let rows = conditions.size()[0];
@@ -304,7 +320,7 @@ impl Generator {
             conditions.narrow(1, 0, 2),
             conditions.narrow(1, 0, self.config.condition_width()),
         );
-        let z = self.prior.sample(rows, self.config.paths, device); // [T, R, paths]
+        let z = self.prior.sample(rows, self.config.paths, device) * self.noise_scale; // [T, R, paths]
         let e = self
             .path_embedding
             .1
@@ -345,15 +361,16 @@ impl Generator {
                 out.narrow(0, 0, 1) + summed_steps(&out, &[MAX_STEP, MAX_STEP])
             }
             GeneratorOutput::Anchored => {
+                let history = self.config.history;
                 let mut anchored = self.anchored(&out, &cells, layout);
                 if self.config.acceleration_condition {
-                    anchored = self.with_acceleration(&anchored, &conditions.select(1, 4));
+                    anchored = with_acceleration(&anchored, &conditions.select(1, 4), history);
                 }
                 if let Some(share) = &persistence {
-                    anchored = self.with_persistence(&anchored, share);
+                    anchored = with_persistence(&anchored, share, history);
                 }
                 if self.config.velocity_condition {
-                    self.with_velocity(&anchored, &conditions.narrow(1, 2, 2))
+                    with_velocity(&anchored, &conditions.narrow(1, 2, 2), history)
                 } else {
                     anchored
                 }
@@ -375,69 +392,6 @@ impl Generator {
         let residual = out.narrow(0, 0, 1) * per_axis(&ANCHOR_RESIDUAL, device) * is_neighbour;
         path - current + (conditions.unsqueeze(0) + residual)
     }
-
-    /// `window` `[T, R, 2]` whose future also keeps the share `share` `[R, 1]` of its
-    /// history's lengthways acceleration: the change between the mean velocities of
-    /// the history's first and last thirds, over the steps between their centres, adds
-    /// `share · a · s² / 2` at s steps after the current point. The history is
-    /// unchanged, so the velocity tilt after it still sees the generator's own.
-    fn with_persistence(&self, window: &Tensor, share: &Tensor) -> Tensor {
-        let acceleration = self.history_acceleration(window); // [R]
-        let after = self.steps_from_current(window).clamp_min(0.0);
-        let added =
-            after.square().unsqueeze(1) * 0.5 * acceleration.unsqueeze(0) * share.view([1, -1]);
-        plus_lengthways(window, &added)
-    }
-
-    /// Steps from the current point at each point of `window` `[T, R, 2]`, `[T]`
-    /// (negative in the history).
-    fn steps_from_current(&self, window: &Tensor) -> Tensor {
-        let t = window.size()[0];
-        Tensor::arange(t, (Kind::Float, window.device())) - (self.config.history - 1) as f64
-    }
-
-    /// The lengthways acceleration `[R]` of the history of `window` `[T, R, 2]`
-    /// (per step², see [`history_acceleration`]).
-    fn history_acceleration(&self, window: &Tensor) -> Tensor {
-        let lengthways = window.select(2, 1); // [T, R]
-        let terms: Vec<Tensor> = history_acceleration(self.config.history as usize - 1)
-            .iter()
-            .map(|&(j, w)| lengthways.get(j as i64) * w)
-            .collect();
-        Tensor::stack(&terms, 0).sum_dim_intlist(0, false, Kind::Float)
-    }
-
-    /// `window` `[T, R, 2]` whose history is bent lengthways to the acceleration
-    /// `acceleration` `[R]` (per step²): `b · s² / 2` at s steps before the current
-    /// point, with `b` the condition's acceleration less the window's own. The current
-    /// point, the velocity there and the future stay as they were.
-    fn with_acceleration(&self, window: &Tensor, acceleration: &Tensor) -> Tensor {
-        let bend = acceleration - self.history_acceleration(window);
-        let before = self.steps_from_current(window).clamp_max(0.0);
-        let added = before.square().unsqueeze(1) * 0.5 * bend.unsqueeze(0);
-        plus_lengthways(window, &added)
-    }
-
-    /// `window` `[T, R, 2]` tilted about its current point by the constant velocity
-    /// that makes its mean velocity over the history `velocity` `[R, 2]` (per step).
-    /// Lengthways the tilt runs through the future too (speed persists, so the future
-    /// keeps its speed relative to the history); sideways it stops at the current
-    /// point and the future keeps the generator's own course, because sideways motion
-    /// does not persist: real autobahn targets that moved more than 1 m sideways in
-    /// their history move on sideways by a median 0 of their history rate, and a tilt
-    /// through the future made every generated one move on at exactly that rate.
-    fn with_velocity(&self, window: &Tensor, velocity: &Tensor) -> Tensor {
-        let last = self.config.history - 1;
-        let own = (window.get(last) - window.get(0)) / last as f64;
-        let from_current = self.steps_from_current(window);
-        let tilt = Tensor::stack(&[from_current.clamp_max(0.0), from_current], 1);
-        window + tilt.unsqueeze(1) * (velocity - own).unsqueeze(0)
-    }
-}
-
-/// `window` `[T, R, 2]` with `added` `[T, R]` added to its lengthways axis.
-fn plus_lengthways(window: &Tensor, added: &Tensor) -> Tensor {
-    window + Tensor::stack(&[added.zeros_like(), added.shallow_clone()], 2)
 }
 
 /// `[lateral, longitudinal]` as a float tensor on `device`, broadcasting over the
@@ -459,6 +413,7 @@ fn summed_steps(out: &Tensor, step_bound: &[f64; 2]) -> Tensor {
 
 #[cfg(test)]
 mod tests {
+    use super::super::kinematics::window_acceleration;
     use super::*;
     use tch::Device;
 
@@ -509,7 +464,7 @@ mod tests {
             assert!(off < 1e-5, "mean history velocity {off} off its condition");
         }
         if acceleration {
-            let own = g.history_acceleration(&out.permute([1, 0, 2]));
+            let own = window_acceleration(&out.permute([1, 0, 2]), 16);
             let off = (own - change.squeeze_dim(1)).abs().max().double_value(&[]);
             assert!(off < 1e-5, "history acceleration {off} off its condition");
         }
@@ -562,89 +517,29 @@ mod tests {
         }
     }
 
-    /// An anchored generator of `config` (its output replaced by anchored) on the CPU.
-    fn anchored(config: GeneratorConfig) -> Generator {
+    #[test]
+    fn noise_scale_zero_is_deterministic_and_one_is_as_trained() {
+        tch::manual_seed(0);
         let vs = nn::VarStore::new(Device::Cpu);
         let config = GeneratorConfig {
             output: GeneratorOutput::Anchored,
-            ..config
+            ..GeneratorConfig::default()
         };
-        Generator::new(&vs.root(), config)
-    }
-
-    #[test]
-    fn persistence_continues_the_history_acceleration_by_its_share() {
-        let g = anchored(GeneratorConfig {
-            acceleration_persistence: true,
-            ..GeneratorConfig::default()
-        });
-        // Lengthways 0.01 · t² / 2 (acceleration 0.01 per step²) over the history, then
-        // constant speed; sideways a ramp. Shares 0 and 0.5.
-        let t = Tensor::arange(41, (Kind::Float, Device::Cpu));
-        let hist = t.clamp_max(15.0);
-        let lengthways = hist.square() * 0.005 + (&t - 15.0).clamp_min(0.0) * 0.15;
-        let one = Tensor::stack(&[&t * 0.1, lengthways], 1).unsqueeze(1);
-        let window = Tensor::cat(&[one.shallow_clone(), one.shallow_clone()], 1);
-        let out = g.with_persistence(&window, &Tensor::from_slice(&[0f32, 0.5]).view([2, 1]));
-        let diff = Vec::<Vec<Vec<f32>>>::try_from(out - &window).unwrap();
-        for (s, step) in diff.iter().enumerate() {
-            let after = (s as f32 - 15.0).max(0.0);
-            let [kept, half] = [&step[0], &step[1]];
-            assert!(kept.iter().all(|v| v.abs() < 1e-6), "step {s}: {kept:?}");
-            assert!(half[0].abs() < 1e-6, "sideways untouched: {half:?}");
-            let want = 0.5 * 0.01 * after * after / 2.0;
-            assert!(
-                (half[1] - want).abs() < 1e-4,
-                "step {s}: {} against {want}",
-                half[1]
-            );
-        }
-    }
-
-    #[test]
-    fn the_acceleration_bend_reshapes_the_history_alone() {
-        let g = anchored(GeneratorConfig {
-            velocity_condition: true,
-            acceleration_condition: true,
-            ..GeneratorConfig::default()
-        });
-        // A vehicle at constant speed, bent to 0.01 half reaches per step².
-        let t = Tensor::arange(41, (Kind::Float, Device::Cpu));
-        let window = Tensor::stack(&[t.zeros_like(), &t * 0.2], 1).unsqueeze(1);
-        let bent = g.with_acceleration(&window, &Tensor::from_slice(&[0.01f32]));
-        let diff = Vec::<f32>::try_from((&bent - &window).flatten(0, -1)).unwrap();
-        for s in 0..41 {
-            let before = (s as f32 - 15.0).min(0.0);
-            assert!(diff[2 * s].abs() < 1e-6, "step {s}: sideways moved");
-            let want = 0.005 * before * before;
-            assert!(
-                (diff[2 * s + 1] - want).abs() < 1e-5,
-                "step {s}: {}",
-                diff[2 * s + 1]
-            );
-        }
-        let measured = g.history_acceleration(&bent).double_value(&[0]);
-        assert!((measured - 0.01).abs() < 1e-6, "measured {measured}");
-    }
-
-    #[test]
-    fn the_velocity_tilt_runs_lengthways_through_the_window_and_sideways_up_to_now() {
-        let g = anchored(GeneratorConfig {
-            velocity_condition: true,
-            ..GeneratorConfig::default()
-        });
-        // A standing vehicle given 0.1 lanes and 0.2 half reaches per step.
-        let window = Tensor::zeros([41, 1, 2], (Kind::Float, Device::Cpu));
-        let tilted = g.with_velocity(&window, &Tensor::from_slice(&[0.1f32, 0.2]).view([1, 2]));
-        let xy = Vec::<f32>::try_from(tilted.flatten(0, -1)).unwrap();
-        for t in 0..41 {
-            let from_now = t as f32 - 15.0;
-            let (x, y) = (xy[2 * t], xy[2 * t + 1]);
-            assert!(
-                (x - 0.1 * from_now.min(0.0)).abs() < 1e-5,
-                "step {t}: x {x}"
-            );
-            assert!((y - 0.2 * from_now).abs() < 1e-5, "step {t}: y {y}");
-        }
+        let mut g = Generator::new(&vs.root(), config);
+        let cond = Tensor::from_slice(&[0f32, 0.0, -1.0, 0.5, 1.0, -0.5]).view([3, 2]);
+        let layout = GanBatchLayout::new(&[0, 2, 3], Device::Cpu);
+        let draw = |g: &Generator, seed: i64| {
+            tch::manual_seed(seed);
+            g.forward(&cond, &layout)
+        };
+        let gap = |a: &Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]);
+        let as_trained = draw(&g, 1);
+        assert!(gap(&as_trained, &draw(&g, 2)) > 1e-4, "draws should differ");
+        g.set_noise_scale(0.0);
+        assert_eq!(gap(&draw(&g, 1), &draw(&g, 2)), 0.0);
+        g.set_noise_scale(0.5);
+        assert!(gap(&draw(&g, 1), &as_trained) > 1e-5);
+        g.set_noise_scale(1.0);
+        assert_eq!(gap(&draw(&g, 1), &as_trained), 0.0);
     }
 }

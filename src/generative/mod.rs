@@ -1,6 +1,7 @@
 //! R2GAN, the generative memory (paper § "Generative Replay"): a Gaussian-process prior
-//! ([`gp`]), the condition-driven scene generator ([`generator`]), the regression
-//! discriminator ([`discriminator`]), their training and the LDM / LTM evolution steps
+//! ([`gp`]), the condition-driven scene generator ([`generator`]) and the kinematics
+//! its windows keep ([`kinematics`]), the regression discriminator
+//! ([`discriminator`]), their training and the LDM / LTM evolution steps
 //! ([`training`], settings in [`options`]), generator directories ([`store`]) with a
 //! condition bank ([`bank`]), sampling generated scenes into a task store ([`sample`]),
 //! checkpoint selection by validation TSTR ([`selection`]) and quality checks
@@ -10,6 +11,7 @@ pub mod bank;
 pub mod discriminator;
 pub mod generator;
 pub mod gp;
+pub mod kinematics;
 pub mod options;
 pub mod quality;
 pub mod sample;

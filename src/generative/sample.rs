@@ -68,6 +68,7 @@ pub fn sample_task(
             SampleConditions::Task(t) => format!("task {}", t.manifest.name),
         },
         "seed": seed,
+        "noise_scale": gen.generator.noise_scale(),
     });
     Ok((generated_manifest(name, p, &scenes, reader), scenes))
 }
