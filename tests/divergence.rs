@@ -5,8 +5,9 @@
 mod common;
 
 use common::{grtp, ok};
-use grtp::divergence::ckld_matrix;
 use grtp::divergence::mdn::{self, FitOptions, Mdn, MdnConfig};
+use grtp::divergence::{ckld_matrix, FitScenes, HALF_BLOCKS};
+use grtp::scenes::Split;
 use indicatif::ProgressBar;
 use std::path::Path;
 use tch::nn::VarStore;
@@ -207,9 +208,9 @@ fn halves_of_one_recording_are_closer_than_different_presets() {
         );
     }
     let out = d.join("ckld");
-    let run = |extra: &[&str]| {
+    let run_on = |names: &[&str], extra: &[&str]| {
         let mut args = vec!["divergence", "--out", out.to_str().unwrap(), "-q"];
-        for t in ["dense-a", "dense-b", "autobahn"] {
+        for t in names {
             args.push(Box::leak(
                 tasks.join(t).display().to_string().into_boxed_str(),
             ));
@@ -225,6 +226,7 @@ fn halves_of_one_recording_are_closer_than_different_presets() {
         args.extend_from_slice(extra);
         ok(grtp(&args))
     };
+    let run = |extra: &[&str]| run_on(&["dense-a", "dense-b", "autobahn"], extra);
     let table = run(&[]);
     let report: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("ckld.json")).unwrap()).unwrap();
@@ -265,6 +267,76 @@ fn halves_of_one_recording_are_closer_than_different_presets() {
         .iter()
         .all(|t| t["cached"] == true));
     assert_eq!(again["fit_seconds"], 0.0);
+    // --floor also fits each task's two halves. From us-dense their CKLD is a fraction
+    // of the distance to the autobahn (3.9 / 5.9 against 38.0); from the autobahn,
+    // where normalised by the history's extent both highways look alike, it is still
+    // below the distance to us-dense (8.8 / 9.6 against 12.5).
+    let table = run_on(&["dense-a", "autobahn"], &["--floor"]);
+    eprintln!("{table}");
+    let floored: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("ckld.json")).unwrap()).unwrap();
+    let floor = floored["floor"].as_array().unwrap();
+    assert_eq!(floor.len(), 2);
+    let half_fits: f64 = floor
+        .iter()
+        .map(|f| f["fit_seconds"].as_f64().unwrap())
+        .sum();
+    assert!(half_fits > 0.0);
+    assert_eq!(floored["fit_seconds"].as_f64().unwrap(), half_fits);
+    for (f, bound) in floor.iter().zip([0.5 * m(0, 2), m(2, 0)]) {
+        let epochs = &f["fit_epochs"];
+        assert!(
+            (0..2).all(|h| epochs[h].as_u64().unwrap() < most),
+            "{}: half fits of {epochs} epochs did not converge",
+            f["name"]
+        );
+        for h in 0..2 {
+            let value = f["ckld"][h].as_f64().unwrap();
+            assert!(
+                value > 0.0 && value < bound,
+                "{}: floor {value} against a bound of {bound}",
+                f["name"]
+            );
+        }
+    }
+    assert!(table.contains("Floor: CKLD between MDNs fitted on the two halves"));
+    assert!(std::fs::read_to_string(out.join("ckld.md"))
+        .unwrap()
+        .contains("| autobahn |"));
+}
+
+#[test]
+fn fit_halves_split_each_split_into_alternate_blocks_of_time() {
+    let dir = tempfile::tempdir().unwrap();
+    let task = common::gan::task(dir.path(), "us-dense", "dense");
+    for split in [Split::Train, Split::Val, Split::Test] {
+        let n = task.split_range(split).len();
+        let all = FitScenes::All.scene_ids(&task, split);
+        assert_eq!(all, (0..n as i64).collect::<Vec<_>>());
+        let (a, b) = (
+            FitScenes::FirstHalf.scene_ids(&task, split),
+            FitScenes::SecondHalf.scene_ids(&task, split),
+        );
+        assert!(n >= 2 * HALF_BLOCKS, "{split:?}: only {n} scenes");
+        assert!(
+            a.len().abs_diff(b.len()) <= HALF_BLOCKS,
+            "{} against {}",
+            a.len(),
+            b.len()
+        );
+        let mut both: Vec<i64> = a.iter().chain(&b).copied().collect();
+        both.sort_unstable();
+        assert_eq!(both, all, "{split:?}: the halves must partition the split");
+        // In time order the scenes run in blocks of a twentieth, alternating halves.
+        let start = task.split_range(split).start;
+        let time = |i: i64| task.scenes.time_s[start + i as usize];
+        let mut order = all.clone();
+        order.sort_by(|&x, &y| time(x).total_cmp(&time(y)));
+        let in_first: Vec<bool> = order.iter().map(|i| a.binary_search(i).is_ok()).collect();
+        let switches = in_first.windows(2).filter(|w| w[0] != w[1]).count();
+        assert_eq!(switches, 2 * HALF_BLOCKS - 1, "{split:?}");
+        assert!(in_first[0] && !in_first[n - 1]);
+    }
 }
 
 #[test]

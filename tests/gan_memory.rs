@@ -175,6 +175,7 @@ fn gan_eval_reports_every_repeat_with_mean_and_spread() {
         "2",
         "--mdn-cache",
         &cache_arg,
+        "--floor",
     ]);
     let stderr = String::from_utf8_lossy(&run.stderr).to_string();
     let text = common::ok(run);
@@ -193,12 +194,28 @@ fn gan_eval_reports_every_repeat_with_mean_and_spread() {
     );
     assert!(
         stderr.contains("used all 2 epochs without converging")
+            && stderr.contains("dense (half 2)")
             && stderr.contains("(raise --mdn-epochs)"),
         "{stderr}"
     );
+    // --floor: the CKLD between MDNs of the real task's two halves, in both files.
+    let floor = &q["ckld_floor"];
+    assert_eq!(floor["name"], "dense");
+    for h in 0..2 {
+        assert!(floor["ckld"][h].as_f64().unwrap().is_finite(), "{floor}");
+        assert!(floor["train_conditions"][h].as_u64().unwrap() > 0);
+    }
+    assert!(
+        text.contains("floor: CKLD between halves of the real task"),
+        "{text}"
+    );
+    assert_eq!(q["noise_scale"], 1.0);
     // The fits went to the shared cache folder, not OUT/mdn.
     let cached = std::fs::read_dir(&cache).unwrap().count();
-    assert_eq!(cached, 4, "real and generated MDN, weights and card each");
+    assert_eq!(
+        cached, 8,
+        "real, generated and the real halves' MDNs, weights and card each"
+    );
     assert!(!out.join("mdn").exists());
     let repeats = q["repeats"].as_array().unwrap();
     assert_eq!(repeats.len(), 2);
@@ -297,4 +314,8 @@ fn gan_eval_reports_every_repeat_with_mean_and_spread() {
     let o = eval(&["--repeats", "0"]);
     assert_eq!(o.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&o.stderr).contains("--repeats must be at least 1"));
+    // So is a negative noise scale.
+    let o = eval(&["--noise-scale=-0.5"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("--noise-scale must be"));
 }

@@ -1,11 +1,15 @@
 //! CKLD, the conditional KL divergence between the traffic of two tasks (paper
 //! § "Divergence measurement", Algorithm 1): condition vectors per scene
 //! ([`condition`]), one mixture density network per task ([`mdn`]) and Monte-Carlo KL
-//! between the fitted mixtures ([`gmm`]). `grtp divergence` runs it for N tasks.
+//! between the fitted mixtures ([`gmm`]). `grtp divergence` runs it for N tasks, and
+//! with [`floors`] the CKLD between two halves of each task, its resolution.
 
 pub mod condition;
 pub mod gmm;
+mod halves;
 pub mod mdn;
+
+pub use halves::{floors, FitScenes, FloorEntry, HALF_BLOCKS};
 
 use crate::predictor::checkpoint::TaskRef;
 use crate::predictor::data::Samples;
@@ -86,6 +90,10 @@ pub struct MdnCard {
     pub task: TaskRef,
     /// The settings it was fitted with.
     pub options: DivergenceOptions,
+    /// Which of the task's scenes it was fitted on (fits saved before halves existed
+    /// used all).
+    #[serde(default)]
+    pub scenes: FitScenes,
     /// Its shape.
     pub config: MdnConfig,
     /// Training conditions used.
@@ -138,17 +146,27 @@ pub struct CkldReport {
     pub fit_seconds: f64,
     /// Seconds spent on the Monte-Carlo matrix.
     pub ckld_seconds: f64,
+    /// Each task's floor, when asked for (see [`floors`]).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub floor: Vec<FloorEntry>,
 }
 
 impl CkldReport {
     /// Names of the tasks whose MDN fit ran every allowed epoch, so early stopping
     /// never ended it: their rows and columns of the matrix are not final.
-    pub fn unconverged(&self) -> Vec<&str> {
-        self.tasks
+    pub fn unconverged(&self) -> Vec<String> {
+        let most = self.options.fit.epochs;
+        let tasks = self
+            .tasks
             .iter()
-            .filter(|t| t.fit_epochs >= self.options.fit.epochs)
-            .map(|t| t.name.as_str())
-            .collect()
+            .filter(|t| t.fit_epochs >= most)
+            .map(|t| t.name.clone());
+        let halves = self.floor.iter().flat_map(|f| {
+            (0..2)
+                .filter(move |&h| f.fit_epochs[h] >= most)
+                .map(move |h| format!("{} (half {})", f.name, h + 1))
+        });
+        tasks.chain(halves).collect()
     }
 
     /// A warning naming the [`unconverged`](Self::unconverged) fits and the setting
@@ -184,20 +202,25 @@ impl CkldReport {
             }
             s += "\n";
         }
+        s += &halves::floor_table(&self.floor);
         s
     }
 }
 
-/// Condition and target tensors of one split, of a seeded random subset of at most
-/// `limit` scenes (0 = all).
+/// Condition and target tensors of the `scenes` of one split, of a seeded random
+/// subset of at most `limit` of them (0 = all).
 fn split_data(
     task: &Task,
     split: Split,
+    scenes: FitScenes,
     opts: &DivergenceOptions,
     limit: usize,
     salt: u64,
 ) -> Result<(Tensor, Tensor)> {
     let mut samples = Samples::from_tasks(&[task], split)?;
+    if scenes != FitScenes::All {
+        samples = samples.select(&scenes.scene_ids(task, split));
+    }
     let n = samples.len();
     if limit > 0 && n > limit {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(opts.fit.seed ^ salt);
@@ -235,18 +258,19 @@ fn stem(name: &str) -> String {
         .collect()
 }
 
-/// The MDN of `task`: from `cache` when a fit with the same data and settings is
-/// there, else fitted and written there (atomically). Returns the model, its card and
-/// whether it came from the cache.
+/// The MDN of `scenes` of `task`: from `cache` when a fit with the same data and
+/// settings is there, else fitted and written there (atomically). Returns the model,
+/// its card and whether it came from the cache.
 pub fn task_mdn(
     task: &Task,
+    scenes: FitScenes,
     opts: &DivergenceOptions,
     cache: &Path,
     device: Device,
     bar: &ProgressBar,
 ) -> Result<(Mdn, MdnCard, bool)> {
     let config = mdn_config(task, opts);
-    let stem = stem(&task.manifest.name);
+    let stem = format!("{}{}", stem(&task.manifest.name), scenes.suffix());
     let weights = cache.join(format!("{stem}.safetensors"));
     let card_path = cache.join(format!("{stem}.json"));
     let mut vs = VarStore::new(device);
@@ -254,6 +278,7 @@ pub fn task_mdn(
     if let Ok(text) = std::fs::read_to_string(&card_path) {
         if let Ok(card) = serde_json::from_str::<MdnCard>(&text) {
             let same = card.task == TaskRef::of(task)
+                && card.scenes == scenes
                 && card.config == config
                 && card.options.condition == opts.condition
                 && card.options.fit == opts.fit
@@ -266,13 +291,20 @@ pub fn task_mdn(
         }
     }
     let started = Instant::now();
-    let train = split_data(task, Split::Train, opts, opts.max_fit_scenes, 0x7472)?;
+    let train = split_data(
+        task,
+        Split::Train,
+        scenes,
+        opts,
+        opts.max_fit_scenes,
+        0x7472,
+    )?;
     ensure!(
         train.0.size()[0] > 0,
         "task {} has no training scenes to fit its MDN",
         task.manifest.name
     );
-    let val = split_data(task, Split::Val, opts, opts.max_fit_scenes, 0x7661)?;
+    let val = split_data(task, Split::Val, scenes, opts, opts.max_fit_scenes, 0x7661)?;
     let val_conditions = val.0.size()[0] as usize;
     let val_ref = (val_conditions > 0).then_some((&val.0, &val.1));
     let (fitted, log) = mdn::fit(
@@ -293,6 +325,7 @@ pub fn task_mdn(
         created_by: format!("grtp {}", env!("CARGO_PKG_VERSION")),
         task: TaskRef::of(task),
         options: *opts,
+        scenes,
         config,
         train_conditions: train.0.size()[0] as usize,
         val_conditions,
@@ -370,19 +403,32 @@ pub fn ckld_matrix(
         .unzip()
 }
 
+/// The test-split conditions of `task` its row of the matrix is averaged over.
+fn ckld_conditions(task: &Task, opts: &DivergenceOptions) -> Result<Tensor> {
+    let (x, _) = split_data(
+        task,
+        Split::Test,
+        FitScenes::All,
+        opts,
+        opts.conditions,
+        0x636b,
+    )?;
+    ensure!(
+        x.size()[0] > 0,
+        "task {} has no test scenes to draw CKLD conditions from",
+        task.manifest.name
+    );
+    Ok(x)
+}
+
 /// The MDN cache folder of a run that writes into `out` and names none: `out/mdn`.
 pub fn cache_in(out: &Path) -> PathBuf {
     out.join("mdn")
 }
 
-/// Fits (or reuses from `cache`) one MDN per task and computes the full CKLD matrix.
-pub fn divergence(
-    tasks: &[&Task],
-    cache: &Path,
-    opts: &DivergenceOptions,
-    device: Device,
-    quiet: bool,
-) -> Result<CkldReport> {
+/// Refuses settings no fit can use, tasks of different window shapes and two tasks
+/// of one name (their cached fits would collide).
+fn check(tasks: &[&Task], opts: &DivergenceOptions) -> Result<()> {
     ensure!(!tasks.is_empty(), "no task given");
     opts.condition.validate()?;
     ensure!(opts.mc_samples >= 1, "--mc-samples must be at least 1");
@@ -414,22 +460,29 @@ pub fn divergence(
             q.future
         );
     }
+    Ok(())
+}
+
+/// Fits (or reuses from `cache`) one MDN per task and computes the full CKLD matrix.
+pub fn divergence(
+    tasks: &[&Task],
+    cache: &Path,
+    opts: &DivergenceOptions,
+    device: Device,
+    quiet: bool,
+) -> Result<CkldReport> {
+    check(tasks, opts)?;
     let bar = crate::progress::bar(1, "MDN {prefix} [{bar:30}] epoch {pos}/{len} {msg}", quiet);
     let (mut models, mut entries) = (Vec::new(), Vec::new());
     let mut fit_seconds = 0.0;
     let mut conditions = Vec::new();
     for (i, task) in tasks.iter().enumerate() {
         bar.set_prefix(format!("{}/{} {}", i + 1, tasks.len(), task.manifest.name));
-        let (mdn, card, cached) = task_mdn(task, opts, cache, device, &bar)?;
+        let (mdn, card, cached) = task_mdn(task, FitScenes::All, opts, cache, device, &bar)?;
         if !cached {
             fit_seconds += card.seconds;
         }
-        let (x, _) = split_data(task, Split::Test, opts, opts.conditions, 0x636b)?;
-        ensure!(
-            x.size()[0] > 0,
-            "task {} has no test scenes to draw CKLD conditions from",
-            task.manifest.name
-        );
+        let x = ckld_conditions(task, opts)?;
         entries.push(TaskEntry {
             name: task.manifest.name.clone(),
             tensors_blake3: task.manifest.tensors_blake3.clone(),
@@ -466,6 +519,7 @@ pub fn divergence(
         standard_error,
         fit_seconds,
         ckld_seconds: started.elapsed().as_secs_f64(),
+        floor: Vec::new(),
     })
 }
 

@@ -68,6 +68,11 @@ pub struct DivergenceArgs {
     /// Monte-Carlo samples per condition.
     #[arg(long, default_value_t = DivergenceOptions::default().mc_samples)]
     mc_samples: i64,
+    /// Also fit each task's two halves (alternate twentieths of its scenes in time order)
+    /// and report the CKLD between them: the floor a perfect copy of the task would
+    /// score, so the matrix's resolution. Two more fits per task.
+    #[arg(long)]
+    floor: bool,
     /// Seed of the MDN initialisation, batch order, subsets and Monte-Carlo draws.
     #[arg(long, default_value_t = DivergenceOptions::default().fit.seed)]
     seed: u64,
@@ -115,7 +120,11 @@ pub fn run(a: DivergenceArgs, quiet: bool) -> Result<()> {
         .unwrap_or_else(|| divergence::cache_in(&a.out));
     let started = std::time::Instant::now();
     let refs: Vec<&store::Task> = tasks.iter().collect();
-    let report = divergence::divergence(&refs, &cache, &a.options(), device, quiet)?;
+    let mut report = divergence::divergence(&refs, &cache, &a.options(), device, quiet)?;
+    if a.floor {
+        report.floor = divergence::floors(&refs, &cache, &a.options(), device, quiet)?;
+        report.fit_seconds += report.floor.iter().map(|f| f.fit_seconds).sum::<f64>();
+    }
     let files = divergence::write_report(&report, &a.out)?;
     print!("{}", report.markdown_table());
     if let Some(warning) = report.convergence_warning("--epochs") {

@@ -63,6 +63,11 @@ pub struct GanEvalArgs {
     /// standard deviation: short predictor runs differ by metres from seed to seed.
     #[arg(long, default_value_t = 1)]
     repeats: usize,
+    /// Also fit MDNs on the two halves of the real task and report the CKLD between
+    /// them: about what a perfect generator would score, the floor to judge
+    /// CKLD(real ‖ generated) against (see `grtp divergence --floor`).
+    #[arg(long)]
+    floor: bool,
     /// Seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -143,15 +148,14 @@ pub(super) fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         max_fit_scenes: a.max_fit_scenes,
         ..DivergenceOptions::default()
     };
-    let ckld = divergence::divergence(
-        &[&real, &generated],
-        &a.mdn_cache
-            .clone()
-            .unwrap_or_else(|| divergence::cache_in(&a.out)),
-        &ckld_opts,
-        device,
-        quiet,
-    )?;
+    let cache = a
+        .mdn_cache
+        .clone()
+        .unwrap_or_else(|| divergence::cache_in(&a.out));
+    let mut ckld = divergence::divergence(&[&real, &generated], &cache, &ckld_opts, device, quiet)?;
+    if a.floor {
+        ckld.floor = divergence::floors(&[&real], &cache, &ckld_opts, device, quiet)?;
+    }
     // Epochs each MDN fit ran.
     let fit_epochs = [ckld.tasks[0].fit_epochs, ckld.tasks[1].fit_epochs];
     if let Some(warning) = ckld.convergence_warning("--mdn-epochs") {
@@ -221,6 +225,7 @@ pub(super) fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         "ckld_real_to_generated": ckld.matrix[0][1],
         "ckld_generated_to_real": ckld.matrix[1][0],
         "ckld_standard_error": [ckld.standard_error[0][1], ckld.standard_error[1][0]],
+        "ckld_floor": ckld.floor.first(),
         "mdn_fit_epochs": { "real": fit_epochs[0], "generated": fit_epochs[1], "most": a.mdn_epochs },
         "distributions": checks.distributions,
         "future_follows_history": {
@@ -260,7 +265,7 @@ pub(super) fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
          | RMSE at 5 s, trained and tested on generated (m: how predictable generated scenes are) | {gen_on_gen:.3} |\n\
          | RMSE at 5 s, trained on real, tested on generated (m: whether generated futures follow from their histories as real ones do) | {real_on_gen:.3} |\n\
          | CKLD(real ‖ generated) | {:.2} ± {:.2} |\n\
-         | CKLD(generated ‖ real) | {:.2} ± {:.2} |\n\
+         | CKLD(generated ‖ real) | {:.2} ± {:.2} |\n{}\
          | MDN fit epochs, real / generated (of at most {}; a fit that used them all had not converged, and its CKLD is not final) | {} / {} |\n\
          | targets moving sideways by more than half a lane, real / generated | {:.1} % / {:.1} % |\n\
          | real test target histories covered (k-NN coverage; density), by generated / by real training scenes | {:.1} % ; {:.2} / {:.1} % ; {:.2} |\n\
@@ -280,6 +285,17 @@ pub(super) fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         ckld.standard_error[0][1],
         ckld.matrix[1][0],
         ckld.standard_error[1][0],
+        ckld.floor.first().map_or(String::new(), |f| format!(
+            "| floor: CKLD between halves of the real task, half 1 ‖ half 2 / half 2 ‖ half 1 \
+             (what a perfect generator would score; {} / {} training scenes, {} / {} fit epochs) \
+             | {:.2} / {:.2} |\n",
+            f.train_conditions[0],
+            f.train_conditions[1],
+            f.fit_epochs[0],
+            f.fit_epochs[1],
+            f.ckld[0],
+            f.ckld[1]
+        )),
         a.mdn_epochs,
         fit_epochs[0],
         fit_epochs[1],
