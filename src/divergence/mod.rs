@@ -152,8 +152,9 @@ pub struct CkldReport {
 }
 
 impl CkldReport {
-    /// Names of the tasks whose MDN fit ran every allowed epoch, so early stopping
-    /// never ended it: their rows and columns of the matrix are not final.
+    /// Names of the fits that ran every allowed epoch, so early stopping never ended
+    /// them: tasks, whose rows and columns of the matrix are not final, and halves
+    /// (`NAME (half K)`), whose floor is not.
     pub fn unconverged(&self) -> Vec<String> {
         let most = self.options.fit.epochs;
         let tasks = self
