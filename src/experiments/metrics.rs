@@ -9,17 +9,17 @@ use serde::{Deserialize, Serialize};
 pub struct ChainMetrics {
     /// Mean RMSE over all tasks after the last stage (m).
     pub final_rmse_m: f64,
-    /// Backward transfer: mean over tasks j before the last of E[T][j] − E[j][j] (m);
+    /// Backward transfer: mean over tasks j before the last of `E[T][j]` − `E[j][j]` (m);
     /// positive = the error on old tasks grew (forgetting), negative = it shrank.
     pub bwt_m: Option<f64>,
-    /// Forgetting: mean over tasks j before the last of E[T][j] − min over stages
-    /// j..T−1 of E[i][j] (m); positive = worse than its best before the last stage.
+    /// Forgetting: mean over tasks j before the last of `E[T][j]` − min over stages
+    /// j..T−1 of `E[i][j]` (m); positive = worse than its best before the last stage.
     pub forgetting_m: Option<f64>,
-    /// Forward transfer: mean over tasks j after the first of b[j] − E[j−1][j], with b
+    /// Forward transfer: mean over tasks j after the first of `b[j]` − `E[j−1][j]`, with b
     /// the untrained model's error (m); positive = earlier tasks help on j before it is
     /// seen.
     pub fwt_m: Option<f64>,
-    /// Intransigence: mean over tasks j of E[j][j] − E_JT[j][j] (m); positive = the
+    /// Intransigence: mean over tasks j of `E[j][j]` − `E_JT[j][j]` (m); positive = the
     /// strategy learns each new task worse than joint training does.
     pub intransigence_m: Option<f64>,
 }
