@@ -1,7 +1,7 @@
 //! The two halves of a task, and the CKLD between MDNs fitted on them: the floor a
 //! perfect copy of the task would score, so the resolution of the CKLD matrix.
 
-use super::{check, ckld_conditions, ckld_matrix, task_mdn, DivergenceOptions};
+use super::{check, ckld_conditions, ckld_matrix, task_mdn, CkldReport};
 use crate::scenes::Split;
 use crate::store::Task;
 use anyhow::Result;
@@ -43,9 +43,9 @@ impl FitScenes {
         let s = &task.scenes;
         let mut order: Vec<usize> = range.clone().collect();
         order.sort_by(|&a, &b| {
-            (s.source(a), s.time_s[a])
-                .partial_cmp(&(s.source(b), s.time_s[b]))
-                .unwrap_or(std::cmp::Ordering::Equal)
+            s.source(a)
+                .cmp(&s.source(b))
+                .then(s.time_s[a].total_cmp(&s.time_s[b]))
         });
         let n = order.len();
         let mut ids: Vec<i64> = order
@@ -89,61 +89,67 @@ pub struct FloorEntry {
     pub fit_seconds: f64,
 }
 
-/// Each task's floor: MDNs fitted (or reused from `cache`) on its two halves
-/// ([`FitScenes::FirstHalf`], [`FitScenes::SecondHalf`]) with the settings `opts`,
-/// and the CKLD between them over the test conditions its matrix row uses.
-pub fn floors(
-    tasks: &[&Task],
-    cache: &Path,
-    opts: &DivergenceOptions,
-    device: Device,
-    quiet: bool,
-) -> Result<Vec<FloorEntry>> {
-    check(tasks, opts)?;
-    let bar = crate::progress::bar(1, "MDN {prefix} [{bar:30}] epoch {pos}/{len} {msg}", quiet);
-    let mut entries = Vec::new();
-    for (i, task) in tasks.iter().enumerate() {
-        let (mut models, mut cards, mut fit_seconds) = (Vec::new(), Vec::new(), 0.0);
-        for (h, half) in [FitScenes::FirstHalf, FitScenes::SecondHalf]
-            .into_iter()
-            .enumerate()
-        {
-            bar.set_prefix(format!(
-                "{}/{} {} half {}",
-                i + 1,
-                tasks.len(),
-                task.manifest.name,
-                h + 1
-            ));
-            let (mdn, card, cached) = task_mdn(task, half, opts, cache, device, &bar)?;
-            if !cached {
-                fit_seconds += card.seconds;
+impl CkldReport {
+    /// Adds the floor of each of `tasks`: MDNs fitted (or reused from `cache`) on its
+    /// two halves ([`FitScenes::FirstHalf`], [`FitScenes::SecondHalf`]) with the
+    /// report's own settings, and the CKLD between them over the test conditions its
+    /// matrix row uses. Their fit time is added to the report's.
+    pub fn add_floors(
+        &mut self,
+        tasks: &[&Task],
+        cache: &Path,
+        device: Device,
+        quiet: bool,
+    ) -> Result<()> {
+        let opts = &self.options;
+        check(tasks, opts)?;
+        let bar = crate::progress::bar(1, "MDN {prefix} [{bar:30}] epoch {pos}/{len} {msg}", quiet);
+        let mut entries = Vec::new();
+        for (i, task) in tasks.iter().enumerate() {
+            let (mut models, mut cards, mut fit_seconds) = (Vec::new(), Vec::new(), 0.0);
+            for (h, half) in [FitScenes::FirstHalf, FitScenes::SecondHalf]
+                .into_iter()
+                .enumerate()
+            {
+                bar.set_prefix(format!(
+                    "{}/{} {} half {}",
+                    i + 1,
+                    tasks.len(),
+                    task.manifest.name,
+                    h + 1
+                ));
+                let (mdn, card, cached) = task_mdn(task, half, opts, cache, device, &bar)?;
+                if !cached {
+                    fit_seconds += card.seconds;
+                }
+                models.push(mdn);
+                cards.push(card);
             }
-            models.push(mdn);
-            cards.push(card);
+            let x = ckld_conditions(task, opts)?;
+            let rows = ProgressBar::hidden();
+            let conditions = [x.shallow_clone(), x];
+            let (m, se) = ckld_matrix(
+                &models,
+                &conditions,
+                opts.mc_samples,
+                opts.fit.seed,
+                device,
+                &rows,
+            );
+            entries.push(FloorEntry {
+                name: task.manifest.name.clone(),
+                train_conditions: [cards[0].train_conditions, cards[1].train_conditions],
+                fit_epochs: [cards[0].log.len(), cards[1].log.len()],
+                ckld: [m[0][1], m[1][0]],
+                standard_error: [se[0][1], se[1][0]],
+                fit_seconds,
+            });
         }
-        let x = ckld_conditions(task, opts)?;
-        let rows = ProgressBar::hidden();
-        let conditions = [x.shallow_clone(), x];
-        let (m, se) = ckld_matrix(
-            &models,
-            &conditions,
-            opts.mc_samples,
-            opts.fit.seed,
-            device,
-            &rows,
-        );
-        entries.push(FloorEntry {
-            name: task.manifest.name.clone(),
-            train_conditions: [cards[0].train_conditions, cards[1].train_conditions],
-            fit_epochs: [cards[0].log.len(), cards[1].log.len()],
-            ckld: [m[0][1], m[1][0]],
-            standard_error: [se[0][1], se[1][0]],
-            fit_seconds,
-        });
+        bar.finish_and_clear();
+        self.fit_seconds += entries.iter().map(|f| f.fit_seconds).sum::<f64>();
+        self.floor = entries;
+        Ok(())
     }
-    bar.finish_and_clear();
-    Ok(entries)
 }
 
 /// The floors as a Markdown table with a line on what they are (empty without

@@ -2,14 +2,15 @@
 //! § "Divergence measurement", Algorithm 1): condition vectors per scene
 //! ([`condition`]), one mixture density network per task ([`mdn`]) and Monte-Carlo KL
 //! between the fitted mixtures ([`gmm`]). `grtp divergence` runs it for N tasks, and
-//! with [`floors`] the CKLD between two halves of each task, its resolution.
+//! with [`CkldReport::add_floors`] the CKLD between two halves of each task, its
+//! resolution.
 
 pub mod condition;
 pub mod gmm;
 mod halves;
 pub mod mdn;
 
-pub use halves::{floors, FitScenes, FloorEntry, HALF_BLOCKS};
+pub use halves::{FitScenes, FloorEntry, HALF_BLOCKS};
 
 use crate::predictor::checkpoint::TaskRef;
 use crate::predictor::data::Samples;
@@ -146,7 +147,7 @@ pub struct CkldReport {
     pub fit_seconds: f64,
     /// Seconds spent on the Monte-Carlo matrix.
     pub ckld_seconds: f64,
-    /// Each task's floor, when asked for (see [`floors`]).
+    /// Each task's floor, when asked for (see [`CkldReport::add_floors`]).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub floor: Vec<FloorEntry>,
 }

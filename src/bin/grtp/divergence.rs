@@ -122,8 +122,7 @@ pub fn run(a: DivergenceArgs, quiet: bool) -> Result<()> {
     let refs: Vec<&store::Task> = tasks.iter().collect();
     let mut report = divergence::divergence(&refs, &cache, &a.options(), device, quiet)?;
     if a.floor {
-        report.floor = divergence::floors(&refs, &cache, &a.options(), device, quiet)?;
-        report.fit_seconds += report.floor.iter().map(|f| f.fit_seconds).sum::<f64>();
+        report.add_floors(&refs, &cache, device, quiet)?;
     }
     let files = divergence::write_report(&report, &a.out)?;
     print!("{}", report.markdown_table());

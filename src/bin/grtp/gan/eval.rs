@@ -154,7 +154,7 @@ pub(super) fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
         .unwrap_or_else(|| divergence::cache_in(&a.out));
     let mut ckld = divergence::divergence(&[&real, &generated], &cache, &ckld_opts, device, quiet)?;
     if a.floor {
-        ckld.floor = divergence::floors(&[&real], &cache, &ckld_opts, device, quiet)?;
+        ckld.add_floors(&[&real], &cache, device, quiet)?;
     }
     // Epochs each MDN fit ran.
     let fit_epochs = [ckld.tasks[0].fit_epochs, ckld.tasks[1].fit_epochs];
