@@ -35,13 +35,18 @@ fn checkpoint_selection_publishes_the_best_scored_epoch_and_resumes_exactly() {
     let dir = tempfile::tempdir().unwrap();
     let t = task(dir.path(), "us-dense", "dense");
     let covers = [TaskRef::of(&t)];
+    // 0 scenes: as many as the task's real training split, as `gan eval` draws.
+    let all = SelectionOptions::every(2, 0, 30, 5).unwrap();
+    assert_eq!(all.training_scenes(&t), t.manifest.counts.train as usize);
+    all.check().unwrap();
     let selected = GanOptions {
-        selection: SelectionOptions::every(2, 96, 1),
+        selection: SelectionOptions::every(2, 96, 1, 2),
         ..small(5)
     };
     let a = dir.path().join("a");
     let card = train_gan(&t, None, &covers, &a, &selected, Device::Cpu, true).unwrap();
     // Scored after epochs 2 and 4 and after the last; the best of them is published.
+    assert_eq!(selected.selection.unwrap().training_scenes(&t), 96);
     let scored: Vec<usize> = card
         .log
         .iter()

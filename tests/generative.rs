@@ -260,6 +260,10 @@ fn bad_gan_settings_are_refused_with_exit_2() {
             "checkpoint selection needs",
         ),
         (
+            train(&["--select-every", "2", "--select-patience", "0"]),
+            "a patience ≥ 1",
+        ),
+        (
             vec![
                 "gan",
                 "sample",

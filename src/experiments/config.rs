@@ -158,10 +158,13 @@ pub struct GanSection {
     /// Checkpoint selection of single-task generators by validation TSTR every this
     /// many epochs (0 = off, the reference).
     pub select_every: usize,
-    /// Generated training scenes of the selection's scoring predictor.
+    /// Generated training scenes of the selection's scoring predictor (0 = as many
+    /// as the task has real training scenes).
     pub select_scenes: usize,
-    /// Epochs of the selection's scoring predictor.
+    /// Most epochs of the selection's scoring predictor.
     pub select_epochs: usize,
+    /// Early-stopping patience of the selection's scoring predictor.
+    pub select_patience: usize,
 }
 
 impl Default for GanSection {
@@ -187,6 +190,7 @@ impl Default for GanSection {
             select_every: 0,
             select_scenes: SelectionOptions::default().scenes,
             select_epochs: SelectionOptions::default().epochs,
+            select_patience: SelectionOptions::default().patience,
         }
     }
 }
@@ -353,6 +357,7 @@ impl ChainConfig {
                     g.select_every,
                     g.select_scenes,
                     g.select_epochs,
+                    g.select_patience,
                 ),
             },
             mix: g.mix,

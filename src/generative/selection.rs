@@ -25,11 +25,20 @@ use tch::Device;
 pub struct SelectionOptions {
     /// Score after every this many epochs, and after the last.
     pub every: usize,
-    /// Generated scenes the scoring predictor learns from (its training split).
+    /// Generated scenes the scoring predictor learns from (its training split; 0: as
+    /// many as the task has real training scenes, as `grtp gan eval` draws).
     pub scenes: usize,
-    /// Epochs of the scoring predictor (early stopping on generated validation
-    /// scenes, patience 2).
+    /// Most epochs of the scoring predictor.
     pub epochs: usize,
+    /// Early-stopping patience of the scoring predictor (on generated validation
+    /// scenes).
+    #[serde(default = "default_patience")]
+    pub patience: usize,
+}
+
+/// The scoring predictor's patience of cards written before it could be set.
+fn default_patience() -> usize {
+    2
 }
 
 impl Default for SelectionOptions {
@@ -38,31 +47,52 @@ impl Default for SelectionOptions {
             every: 5,
             scenes: 4096,
             epochs: 8,
+            patience: default_patience(),
         }
     }
 }
 
 impl SelectionOptions {
     /// Selection scoring every `every` epochs, or None (off) when `every` is 0.
-    pub fn every(every: usize, scenes: usize, epochs: usize) -> Option<SelectionOptions> {
+    pub fn every(
+        every: usize,
+        scenes: usize,
+        epochs: usize,
+        patience: usize,
+    ) -> Option<SelectionOptions> {
         (every > 0).then_some(SelectionOptions {
             every,
             scenes,
             epochs,
+            patience,
         })
     }
 
     /// Refuses settings no run can use.
     pub fn check(&self) -> Result<()> {
         ensure!(
-            self.every >= 1 && self.scenes >= 64 && self.epochs >= 1,
-            "checkpoint selection needs scoring every ≥ 1 epochs, ≥ 64 scenes and ≥ 1 \
-             predictor epoch (got every {}, {} scenes, {} epochs)",
+            self.every >= 1
+                && (self.scenes == 0 || self.scenes >= 64)
+                && self.epochs >= 1
+                && self.patience >= 1,
+            "checkpoint selection needs scoring every ≥ 1 epochs, 0 (as many as the task) \
+             or ≥ 64 scenes, ≥ 1 predictor epoch and a patience ≥ 1 (got every {}, {} \
+             scenes, {} epochs, patience {})",
             self.every,
             self.scenes,
-            self.epochs
+            self.epochs,
+            self.patience
         );
         Ok(())
+    }
+
+    /// Training scenes of the scoring predictor on `task`: `scenes`, or with 0 the
+    /// task's real training scene count.
+    pub fn training_scenes(&self, task: &Task) -> usize {
+        match self.scenes {
+            0 => task.manifest.counts.train as usize,
+            n => n,
+        }
     }
 
     /// Whether 1-based `epoch` of `epochs` is scored.
@@ -121,7 +151,7 @@ pub fn validation_tstr(
 ) -> Result<f64> {
     let p = &task.manifest.scene_params;
     // The 7:1:2 split of the samples leaves `opts.scenes` for training.
-    let n = (opts.scenes as f64 / 0.7).ceil() as usize;
+    let n = (opts.training_scenes(task) as f64 / 0.7).ceil() as usize;
     let conditions = SampleConditions::Task(task);
     let scenes = sample_scenes(generator, bank, p, &conditions, n, seed, device)?;
     let name = format!("{}-selection", task.manifest.name);
@@ -134,7 +164,7 @@ pub fn validation_tstr(
 }
 
 /// What the scoring predictor reaches on real scenes: trained on `opts.scenes` of
-/// `task`'s training scenes (early stopping on its validation split, which it is
+/// `task`'s training scenes (0: all) (early stopping on its validation split, which it is
 /// then scored on), the yardstick of [`validation_tstr`].
 pub fn real_reference(
     task: &Task,
@@ -162,7 +192,7 @@ fn scored_predictor(
     if dir.exists() {
         std::fs::remove_dir_all(dir).with_context(|| format!("cannot clear {}", dir.display()))?;
     }
-    let train_opts = scoring_predictor(opts.epochs, 2, max_train, seed);
+    let train_opts = scoring_predictor(opts.epochs, opts.patience, max_train, seed);
     training::train_with(&[train], dir, &train_opts, device, true, &mut Plain)?;
     let (_vs, model, _card) = checkpoint::load_model(dir, device, Precision::F32)?;
     let rate_hz = train.manifest.scene_params.rate_hz;

@@ -128,12 +128,16 @@ pub struct GanTrainArgs {
     /// epoch, as the reference). Single-task runs and the LTM temporary generator only.
     #[arg(long, default_value_t = 0)]
     select_every: usize,
-    /// Checkpoint selection: generated training scenes of the scoring predictor.
+    /// Checkpoint selection: generated training scenes of the scoring predictor (0: as
+    /// many as the task has real training scenes, as `gan eval` draws).
     #[arg(long, default_value_t = SelectionOptions::default().scenes)]
     select_scenes: usize,
-    /// Checkpoint selection: epochs of the scoring predictor.
+    /// Checkpoint selection: most epochs of the scoring predictor.
     #[arg(long, default_value_t = SelectionOptions::default().epochs)]
     select_epochs: usize,
+    /// Checkpoint selection: early-stopping patience of the scoring predictor.
+    #[arg(long, default_value_t = SelectionOptions::default().patience)]
+    select_patience: usize,
     /// Seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -222,7 +226,12 @@ fn options(a: &GanTrainArgs) -> GanOptions {
         feature_matching: a.feature_matching,
         ema_decay: a.ema_decay,
         lr_decay_start: a.lr_decay_start,
-        selection: SelectionOptions::every(a.select_every, a.select_scenes, a.select_epochs),
+        selection: SelectionOptions::every(
+            a.select_every,
+            a.select_scenes,
+            a.select_epochs,
+            a.select_patience,
+        ),
     }
 }
 
