@@ -41,13 +41,17 @@ fn default_patience() -> usize {
     2
 }
 
+/// Scoring as `grtp gan eval` trains its predictors (all scenes, 30 epochs, patience
+/// 5): an 8-epoch predictor on 4096 scenes, the earlier default, never converged and
+/// missed harm that only a long-trained predictor learns (README, "Scoring checkpoints
+/// as `gan eval` does").
 impl Default for SelectionOptions {
     fn default() -> Self {
         SelectionOptions {
             every: 5,
-            scenes: 4096,
-            epochs: 8,
-            patience: default_patience(),
+            scenes: 0,
+            epochs: 30,
+            patience: 5,
         }
     }
 }
