@@ -154,7 +154,7 @@ pub fn validation_tstr(
     device: Device,
 ) -> Result<f64> {
     let p = &task.manifest.scene_params;
-    // The 7:1:2 split of the samples leaves `opts.scenes` for training.
+    // The 7:1:2 split of the samples leaves the scoring predictor's scenes for training.
     let n = (opts.training_scenes(task) as f64 / 0.7).ceil() as usize;
     let conditions = SampleConditions::Task(task);
     let scenes = sample_scenes(generator, bank, p, &conditions, n, seed, device)?;
@@ -168,8 +168,8 @@ pub fn validation_tstr(
 }
 
 /// What the scoring predictor reaches on real scenes: trained on `opts.scenes` of
-/// `task`'s training scenes (0: all) (early stopping on its validation split, which it is
-/// then scored on), the yardstick of [`validation_tstr`].
+/// `task`'s training scenes (0: all), with early stopping on its validation split,
+/// which it is then scored on; the yardstick of [`validation_tstr`].
 pub fn real_reference(
     task: &Task,
     real_val: &Samples,
