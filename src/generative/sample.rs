@@ -20,6 +20,15 @@ pub enum SampleConditions<'a> {
     Task(&'a Task),
 }
 
+/// Share of generated scenes drawn into the training split (then 0.1 validation, 0.2
+/// test), as real tasks split 7:1:2.
+const TRAIN_SHARE: f64 = 0.7;
+
+/// Generated scenes to draw so that the training split holds about `train` of them.
+pub fn scenes_for_training(train: usize) -> usize {
+    (train as f64 / TRAIN_SHARE).ceil() as usize
+}
+
 /// Generated windows `[R, window, 2]` in metres: re-centred on each scene's target's
 /// first point and scaled per axis so that the scene spans its configuration's extent
 /// `[B, 2]` (m), as a real scene spans its own. The discriminator sees scenes only up
@@ -128,7 +137,7 @@ pub fn sample_scenes(
         for s in 0..count {
             let rows = offsets[s] as usize..offsets[s + 1] as usize;
             let draw: f64 = rng.random();
-            let split = if draw < 0.7 {
+            let split = if draw < TRAIN_SHARE {
                 Split::Train
             } else if draw < 0.8 {
                 Split::Val

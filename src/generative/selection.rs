@@ -7,7 +7,7 @@
 
 use super::bank::ConditionBank;
 use super::generator::Generator;
-use super::sample::{generated_manifest, sample_scenes, SampleConditions};
+use super::sample::{generated_manifest, sample_scenes, scenes_for_training, SampleConditions};
 use crate::predictor::data::Samples;
 use crate::predictor::inference::errors;
 use crate::predictor::model::ModelConfig;
@@ -154,8 +154,7 @@ pub fn validation_tstr(
     device: Device,
 ) -> Result<f64> {
     let p = &task.manifest.scene_params;
-    // The 7:1:2 split of the samples leaves the scoring predictor's scenes for training.
-    let n = (opts.training_scenes(task) as f64 / 0.7).ceil() as usize;
+    let n = scenes_for_training(opts.training_scenes(task));
     let conditions = SampleConditions::Task(task);
     let scenes = sample_scenes(generator, bank, p, &conditions, n, seed, device)?;
     let name = format!("{}-selection", task.manifest.name);

@@ -14,7 +14,7 @@ use super::{FineTune, Stage, StageOutcome, Strategy};
 use crate::generative::bank::ConditionBank;
 use crate::generative::generator::Generator;
 use crate::generative::options::{ConditionSource, GanOptions, ReplayMix};
-use crate::generative::sample::{sample_task, SampleConditions};
+use crate::generative::sample::{sample_task, scenes_for_training, SampleConditions};
 use crate::generative::scenes::GanScenes;
 use crate::generative::store::{self as genstore, load_generator, weight_bytes};
 use crate::generative::training::{train_gan, Replay};
@@ -151,7 +151,7 @@ fn generated_task(
         Some(t) => SampleConditions::Task(t),
         None => SampleConditions::Bank,
     };
-    let total = (n as f64 / 0.7).ceil() as usize;
+    let total = scenes_for_training(n);
     let name = format!("{}-replay", stage.task().manifest.name);
     let seed = stage.options().seed ^ 0x6E_7265_706C;
     let (mut manifest, scenes) =

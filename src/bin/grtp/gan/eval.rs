@@ -7,7 +7,7 @@ use clap::Args;
 use grtp::divergence::mdn::FitOptions;
 use grtp::divergence::{self, DivergenceOptions};
 use grtp::generative::quality;
-use grtp::generative::sample::{sample_task, SampleConditions};
+use grtp::generative::sample::{sample_task, scenes_for_training, SampleConditions};
 use grtp::generative::selection::scoring_predictor;
 use grtp::metrics::{AxisErrors, ErrorReport};
 use grtp::predictor::training;
@@ -82,7 +82,7 @@ pub(super) fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
     let gen = load_sampling_generator(&a.gen, &a.noise, device)?;
     let real = store::read_task(&a.task)?;
     let n =
-        a.n.unwrap_or(((real.manifest.counts.train as f64) / 0.7).ceil() as usize);
+        a.n.unwrap_or(scenes_for_training(real.manifest.counts.train as usize));
     ensure!(a.repeats >= 1, "--repeats must be at least 1");
     // Repeat r draws its own scenes and trains both predictors with seed + r; CKLD,
     // the distribution checks and the pictures use the first repeat's scenes.
