@@ -36,11 +36,11 @@ fn checkpoint_selection_publishes_the_best_scored_epoch_and_resumes_exactly() {
     let t = task(dir.path(), "us-dense", "dense");
     let covers = [TaskRef::of(&t)];
     // 0 scenes: as many as the task's real training split, as `gan eval` draws.
-    let all = SelectionOptions::every(2, 0, 30, 5).unwrap();
+    let all = SelectionOptions::every(2, 0, 30, 5, None).unwrap();
     assert_eq!(all.training_scenes(&t), t.manifest.counts.train as usize);
     all.check().unwrap();
     let selected = GanOptions {
-        selection: SelectionOptions::every(2, 96, 1, 2),
+        selection: SelectionOptions::every(2, 96, 1, 2, None),
         ..small(5)
     };
     let a = dir.path().join("a");
@@ -126,6 +126,58 @@ fn checkpoint_selection_publishes_the_best_scored_epoch_and_resumes_exactly() {
     let old = load_generator(&a, Device::Cpu).unwrap();
     let err = refused_merge(&t, &old, &dir.path().join("merge"), &selected);
     assert!(err.contains("cannot be selected"), "{err}");
+}
+
+#[test]
+fn ckld_selection_keeps_the_most_realistic_epoch_within_the_tstr_bar() {
+    let _torch = exclusive_torch();
+    let dir = tempfile::tempdir().unwrap();
+    let t = task(dir.path(), "us-dense", "dense");
+    let covers = [TaskRef::of(&t)];
+    // A bar so wide that every epoch passes it: the choice is by CKLD alone (the
+    // fallback to TSTR is a unit test of the ranking).
+    let ckld = GanOptions {
+        selection: SelectionOptions::every(1, 96, 1, 2, Some(10.0)),
+        ..small(2)
+    };
+    let a = dir.path().join("a");
+    let card = train_gan(&t, None, &covers, &a, &ckld, Device::Cpu, true).unwrap();
+    let scores: Vec<(usize, f64, f64)> = card
+        .log
+        .iter()
+        .map(|e| {
+            (
+                e.epoch,
+                e.validation_rmse_m.unwrap(),
+                e.validation_ckld.expect("every scored epoch has a CKLD"),
+            )
+        })
+        .collect();
+    assert!(
+        scores.iter().all(|s| s.1.is_finite() && s.2.is_finite()),
+        "{scores:?}"
+    );
+    let real = card.validation_real_rmse_m.unwrap();
+    assert!(
+        scores.iter().all(|s| s.1 <= 11.0 * real),
+        "{scores:?} {real}"
+    );
+    let lowest = scores.iter().min_by(|x, y| x.2.total_cmp(&y.2)).unwrap();
+    assert_eq!(card.selected_epoch, lowest.0, "{scores:?}");
+    // The real scenes' MDN is fitted once and kept for a resumed run.
+    let real_fit = a.join("selection-mdn").join("dense.safetensors");
+    assert!(real_fit.exists(), "{}", real_fit.display());
+    // The MDN fits leave training alone.
+    let plain = dir.path().join("plain");
+    train_gan(&t, None, &covers, &plain, &small(2), Device::Cpu, true).unwrap();
+    assert_eq!(
+        weights(&a.join("checkpoint").join("generator.safetensors")),
+        weights(&plain.join("checkpoint").join("generator.safetensors"))
+    );
+    // A negative bar is refused.
+    let bad = SelectionOptions::every(1, 96, 1, 2, Some(-0.1)).unwrap();
+    let err = format!("{:#}", bad.check().unwrap_err());
+    assert!(err.contains("share ≥ 0"), "{err}");
 }
 
 #[test]

@@ -125,7 +125,7 @@ impl CkldReport {
                 models.push(mdn);
                 cards.push(card);
             }
-            let x = ckld_conditions(task, opts)?;
+            let x = ckld_conditions(task, Split::Test, opts)?;
             let rows = ProgressBar::hidden();
             let conditions = [x.shallow_clone(), x];
             let (m, se) = ckld_matrix(

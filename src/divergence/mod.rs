@@ -344,7 +344,7 @@ pub fn task_mdn(
 /// Row `i` of the matrix: CKLD(p_i ‖ p_j) for every j, with standard errors, averaged
 /// over the conditions `x` of task i. Draws are seeded by `seed` and `i` only.
 fn ckld_row(
-    models: &[Mdn],
+    models: &[&Mdn],
     i: usize,
     x: &Tensor,
     samples: i64,
@@ -394,33 +394,44 @@ pub fn ckld_matrix(
     device: Device,
     bar: &ProgressBar,
 ) -> (Vec<Vec<f64>>, Vec<Vec<f64>>) {
+    let models: Vec<&Mdn> = models.iter().collect();
     conditions
         .iter()
         .enumerate()
         .map(|(i, x)| {
-            let row = ckld_row(models, i, x, mc_samples, seed, device);
+            let row = ckld_row(&models, i, x, mc_samples, seed, device);
             bar.inc(1);
             row
         })
         .unzip()
 }
 
-/// The test-split conditions of `task` its row of the matrix is averaged over.
-fn ckld_conditions(task: &Task, opts: &DivergenceOptions) -> Result<Tensor> {
-    let (x, _) = split_data(
-        task,
-        Split::Test,
-        FitScenes::All,
-        opts,
-        opts.conditions,
-        0x636b,
-    )?;
+/// The conditions of `task`'s `split` (at most `opts.conditions`) a CKLD from `task`
+/// is averaged over: the test split for the matrix.
+fn ckld_conditions(task: &Task, split: Split, opts: &DivergenceOptions) -> Result<Tensor> {
+    let (x, _) = split_data(task, split, FitScenes::All, opts, opts.conditions, 0x636b)?;
     ensure!(
         x.size()[0] > 0,
-        "task {} has no test scenes to draw CKLD conditions from",
-        task.manifest.name
+        "task {} has no {} scenes to draw CKLD conditions from",
+        task.manifest.name,
+        split.name()
     );
     Ok(x)
+}
+
+/// CKLD(p ‖ q) of two MDNs fitted with `opts`, averaged over the conditions of
+/// `task`'s `split` (the task `p` models), and its Monte-Carlo standard error.
+pub fn ckld_on_split(
+    p: &Mdn,
+    q: &Mdn,
+    task: &Task,
+    split: Split,
+    opts: &DivergenceOptions,
+    device: Device,
+) -> Result<(f64, f64)> {
+    let x = ckld_conditions(task, split, opts)?;
+    let (row, se) = ckld_row(&[p, q], 0, &x, opts.mc_samples, opts.fit.seed, device);
+    Ok((row[1], se[1]))
 }
 
 /// The MDN cache folder of a run that writes into `out` and names none: `out/mdn`.
@@ -484,7 +495,7 @@ pub fn divergence(
         if !cached {
             fit_seconds += card.seconds;
         }
-        let x = ckld_conditions(task, opts)?;
+        let x = ckld_conditions(task, Split::Test, opts)?;
         entries.push(TaskEntry {
             name: task.manifest.name.clone(),
             tensors_blake3: task.manifest.tensors_blake3.clone(),

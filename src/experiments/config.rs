@@ -165,6 +165,9 @@ pub struct GanSection {
     pub select_epochs: usize,
     /// Early-stopping patience of the selection's scoring predictor.
     pub select_patience: usize,
+    /// Selection also by CKLD: of the epochs whose TSTR is at most (1 + this) times
+    /// the real reference, the one of lowest CKLD (unset = TSTR alone).
+    pub select_ckld_within: Option<f64>,
 }
 
 impl Default for GanSection {
@@ -191,6 +194,7 @@ impl Default for GanSection {
             select_scenes: SelectionOptions::default().scenes,
             select_epochs: SelectionOptions::default().epochs,
             select_patience: SelectionOptions::default().patience,
+            select_ckld_within: SelectionOptions::default().ckld_within,
         }
     }
 }
@@ -358,6 +362,7 @@ impl ChainConfig {
                     g.select_scenes,
                     g.select_epochs,
                     g.select_patience,
+                    g.select_ckld_within,
                 ),
             },
             mix: g.mix,

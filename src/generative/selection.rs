@@ -3,11 +3,15 @@
 //! the generator files hold the epoch that scored best. GAN losses say little about
 //! how useful a generator is as a memory, and that usefulness varies widely from
 //! epoch to epoch, so this measures it directly, as `grtp gan eval` does (which
-//! scores on the test split instead).
+//! scores on the test split instead). TSTR rewards wild but unbiased futures, so
+//! selection can also score CKLD(real ‖ generated) on the validation conditions and
+//! keep the most realistic of the epochs that are good enough by TSTR.
 
 use super::bank::ConditionBank;
 use super::generator::Generator;
 use super::sample::{generated_manifest, sample_scenes, scenes_for_training, SampleConditions};
+use crate::divergence::mdn::Mdn;
+use crate::divergence::{self, DivergenceOptions, FitScenes};
 use crate::predictor::data::Samples;
 use crate::predictor::inference::errors;
 use crate::predictor::model::ModelConfig;
@@ -16,6 +20,7 @@ use crate::predictor::{checkpoint, Precision};
 use crate::scenes::Split;
 use crate::store::Task;
 use anyhow::{ensure, Context, Result};
+use indicatif::ProgressBar;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use tch::Device;
@@ -34,6 +39,11 @@ pub struct SelectionOptions {
     /// scenes).
     #[serde(default = "default_patience")]
     pub patience: usize,
+    /// Also score each epoch's CKLD(real validation ‖ generated) and keep, of the
+    /// epochs whose TSTR is at most (1 + this) times the real reference, the one of
+    /// lowest CKLD (when none is, the one of lowest TSTR). None: TSTR alone.
+    #[serde(default)]
+    pub ckld_within: Option<f64>,
 }
 
 /// The scoring predictor's patience of cards written before it could be set.
@@ -52,7 +62,37 @@ impl Default for SelectionOptions {
             scenes: 0,
             epochs: 30,
             patience: 5,
+            ckld_within: None,
         }
+    }
+}
+
+/// Where a scored epoch ranks (see [`SelectionOptions::rank`]): epochs good enough by
+/// TSTR first, by CKLD, then the others by TSTR.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Rank {
+    /// Whether the epoch failed the TSTR bar (or has no CKLD), so it ranks by TSTR
+    /// after every epoch that passed.
+    fallback: bool,
+    /// Its CKLD (passed) or TSTR RMSE (fallback).
+    value: f64,
+}
+
+impl Rank {
+    /// Whether `self` ranks strictly before `other`.
+    /// A NaN score ranks last.
+    pub fn before(&self, other: &Rank) -> bool {
+        let value = |r: &Rank| {
+            if r.value.is_nan() {
+                f64::INFINITY
+            } else {
+                r.value
+            }
+        };
+        self.fallback
+            .cmp(&other.fallback)
+            .then(value(self).total_cmp(&value(other)))
+            .is_lt()
     }
 }
 
@@ -63,12 +103,14 @@ impl SelectionOptions {
         scenes: usize,
         epochs: usize,
         patience: usize,
+        ckld_within: Option<f64>,
     ) -> Option<SelectionOptions> {
         (every > 0).then_some(SelectionOptions {
             every,
             scenes,
             epochs,
             patience,
+            ckld_within,
         })
     }
 
@@ -87,7 +129,34 @@ impl SelectionOptions {
             self.epochs,
             self.patience
         );
+        if let Some(w) = self.ckld_within {
+            ensure!(
+                w.is_finite() && w >= 0.0,
+                "the TSTR bar of CKLD selection must be a share ≥ 0 of the real \
+                 reference (0.15: within 15 %), got {w}"
+            );
+        }
         Ok(())
+    }
+
+    /// The rank of an epoch that scored `rmse_m` TSTR and `ckld` CKLD when the scoring
+    /// predictor reaches `real_rmse_m` trained on real scenes: by TSTR alone, or with
+    /// [`ckld_within`](Self::ckld_within) first the epochs within the bar, by CKLD.
+    pub fn rank(&self, rmse_m: f64, ckld: Option<f64>, real_rmse_m: f64) -> Rank {
+        match (self.ckld_within, ckld) {
+            (Some(w), Some(c)) if rmse_m <= (1.0 + w) * real_rmse_m => Rank {
+                fallback: false,
+                value: c,
+            },
+            (Some(_), _) => Rank {
+                fallback: true,
+                value: rmse_m,
+            },
+            (None, _) => Rank {
+                fallback: false,
+                value: rmse_m,
+            },
+        }
     }
 
     /// Training scenes of the scoring predictor on `task`: `scenes`, or with 0 the
@@ -138,21 +207,34 @@ pub fn validation_samples(task: &Task) -> Result<Samples> {
     Ok(val)
 }
 
-/// Train-on-generated / test-on-real RMSE (m) at the last horizon: a fresh predictor
-/// learns scenes that `generator` draws for configurations of `task`'s training
-/// scenes and is scored on `real_val`. `dir` is the predictor's scratch directory
-/// (replaced). Same seed, same score.
+/// The scores of one epoch's generator.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpochScore {
+    /// Train-on-generated / test-on-real RMSE (m) at the last horizon.
+    pub rmse_m: f64,
+    /// CKLD(real validation ‖ generated), when asked for.
+    pub ckld: Option<f64>,
+}
+
+/// Scores `generator` on `task`: a fresh predictor learns scenes that it draws for
+/// configurations of `task`'s training scenes and is scored on `real_val` (TSTR);
+/// with `real_mdn` ([`real_mdn`]) an MDN fitted on the same scenes gives
+/// CKLD(real ‖ generated) over the real validation conditions. `dir` is the
+/// predictor's scratch directory (replaced), `mdn_cache` that of the MDN fits. Same
+/// seed, same scores.
 #[allow(clippy::too_many_arguments)]
-pub fn validation_tstr(
+pub fn score_epoch(
     generator: &Generator,
     bank: &ConditionBank,
     task: &Task,
     real_val: &Samples,
+    real_mdn: Option<&Mdn>,
     opts: &SelectionOptions,
     seed: u64,
     dir: &Path,
+    mdn_cache: &Path,
     device: Device,
-) -> Result<f64> {
+) -> Result<EpochScore> {
     let p = &task.manifest.scene_params;
     let n = scenes_for_training(opts.training_scenes(task));
     let conditions = SampleConditions::Task(task);
@@ -163,12 +245,45 @@ pub fn validation_tstr(
         manifest: generated_manifest(&name, p, &scenes, reader),
         scenes,
     };
-    scored_predictor(&generated, 0, real_val, opts, seed, dir, device)
+    let rmse_m = scored_predictor(&generated, 0, real_val, opts, seed, dir, device)?;
+    let ckld = match real_mdn {
+        Some(real) => {
+            let d = selection_divergence();
+            let hidden = ProgressBar::hidden();
+            let (fitted, _, _) =
+                divergence::task_mdn(&generated, FitScenes::All, &d, mdn_cache, device, &hidden)?;
+            Some(divergence::ckld_on_split(real, &fitted, task, Split::Val, &d, device)?.0)
+        }
+        None => None,
+    };
+    Ok(EpochScore { rmse_m, ckld })
 }
+
+/// The MDN of `task`'s real scenes that CKLD selection compares generators with,
+/// from `mdn_cache` when fitted there before.
+pub fn real_mdn(task: &Task, mdn_cache: &Path, device: Device) -> Result<Mdn> {
+    let hidden = ProgressBar::hidden();
+    let d = selection_divergence();
+    Ok(divergence::task_mdn(task, FitScenes::All, &d, mdn_cache, device, &hidden)?.0)
+}
+
+/// The CKLD settings of selection: `grtp divergence`'s defaults on at most
+/// [`SELECTION_FIT_SCENES`] scenes per fit.
+fn selection_divergence() -> DivergenceOptions {
+    DivergenceOptions {
+        max_fit_scenes: SELECTION_FIT_SCENES,
+        ..DivergenceOptions::default()
+    }
+}
+
+/// Training (and as many validation) scenes of each MDN fit of CKLD selection, as
+/// the README's `gan eval --max-fit-scenes 5000` runs: a fit of 5000 autobahn scenes
+/// takes 1–2 min on one thread.
+pub const SELECTION_FIT_SCENES: usize = 5000;
 
 /// What the scoring predictor reaches on real scenes: trained on `opts.scenes` of
 /// `task`'s training scenes (0: all), with early stopping on its validation split,
-/// which it is then scored on; the yardstick of [`validation_tstr`].
+/// which it is then scored on; the yardstick of [`score_epoch`].
 pub fn real_reference(
     task: &Task,
     real_val: &Samples,

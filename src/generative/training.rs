@@ -8,7 +8,7 @@ use super::discriminator::Discriminator;
 use super::generator::Generator;
 use super::options::{ConditionSource, GanOptions, ReplayMix};
 use super::scenes::{GanBatchLayout, GanScenes};
-use super::selection;
+use super::selection::{self, SelectionOptions};
 use super::store::{self as genstore, GeneratorCard, RunState};
 use crate::predictor::checkpoint::TaskRef;
 use crate::predictor::Adam;
@@ -74,6 +74,10 @@ pub struct GanEpoch {
     /// Validation TSTR RMSE at the last horizon (m) when this epoch was scored.
     #[serde(default)]
     pub validation_rmse_m: Option<f64>,
+    /// CKLD(real validation ‖ generated) when this epoch was scored with
+    /// `ckld_within`.
+    #[serde(default)]
+    pub validation_ckld: Option<f64>,
     /// Seconds the scoring took (0 when not scored).
     #[serde(default)]
     pub validation_seconds: f64,
@@ -231,6 +235,21 @@ pub fn train_gan(
         }
         real_reference = Some(rmse);
     }
+    let real_mdn = match &opts.selection {
+        Some(sel) if sel.ckld_within.is_some() => {
+            if !quiet {
+                eprintln!(
+                    "checkpoint selection: fitting (or loading) the real scenes' MDN for CKLD"
+                );
+            }
+            Some(selection::real_mdn(
+                task,
+                &out.join(SELECTION_MDN_DIR),
+                device,
+            )?)
+        }
+        _ => None,
+    };
     let n = scenes.len();
     let used = if opts.max_scenes > 0 {
         opts.max_scenes.min(n)
@@ -348,6 +367,7 @@ pub fn train_gan(
             seconds,
             scenes_per_s: seen as f64 / seconds,
             validation_rmse_m: None,
+            validation_ckld: None,
             validation_seconds: 0.0,
             selected: false,
         };
@@ -373,19 +393,35 @@ pub fn train_gan(
                 let scoring = std::time::Instant::now();
                 let published = average.as_ref().map_or(&generator, |a| &a.generator);
                 let dir = out.join(SELECTION_DIR);
-                let rmse = selection::validation_tstr(
-                    published, &bank, task, val, sel, opts.seed, &dir, device,
+                let score = selection::score_epoch(
+                    published,
+                    &bank,
+                    task,
+                    val,
+                    real_mdn.as_ref(),
+                    sel,
+                    opts.seed,
+                    &dir,
+                    &out.join(SELECTION_MDN_DIR),
+                    device,
                 )?;
-                e.validation_rmse_m = Some(rmse);
+                e.validation_rmse_m = Some(score.rmse_m);
+                e.validation_ckld = score.ckld;
                 e.validation_seconds = scoring.elapsed().as_secs_f64();
             }
         }
-        e.selected = selects(&log, &e, opts.selection.is_some());
+        let rule = opts
+            .selection
+            .as_ref()
+            .map(|sel| (sel, real_reference.unwrap_or(f64::NAN)));
+        e.selected = selects(&log, &e, rule);
         if !quiet {
             let scored = e.validation_rmse_m.map_or(String::new(), |r| {
                 format!(
-                    ", validation TSTR {r:.3} m (real {:.3} m){}",
+                    ", validation TSTR {r:.3} m (real {:.3} m){}{}",
                     real_reference.unwrap_or(f64::NAN),
+                    e.validation_ckld
+                        .map_or(String::new(), |c| format!(", CKLD {c:.1}")),
                     if e.selected { ", selected" } else { "" }
                 )
             });
@@ -420,18 +456,26 @@ pub fn train_gan(
 /// Scratch directory of the scoring predictor inside a generator directory.
 const SELECTION_DIR: &str = "selection-predictor";
 
+/// MDN fits of CKLD selection inside a generator directory (the real one is reused
+/// when a run resumes).
+const SELECTION_MDN_DIR: &str = "selection-mdn";
+
 /// Whether epoch `e` (after `log`) becomes the published generator: always without
-/// selection; with it, when it scores better than every earlier scored epoch, or
-/// while no epoch has been scored yet.
-fn selects(log: &[GanEpoch], e: &GanEpoch, selection: bool) -> bool {
-    let best = log
-        .iter()
-        .filter_map(|l| l.validation_rmse_m)
-        .fold(f64::INFINITY, f64::min);
-    match e.validation_rmse_m {
-        _ if !selection => true,
-        Some(r) => r < best || !best.is_finite(),
-        None => !best.is_finite(),
+/// selection; with it (its options and the real reference's RMSE), when it ranks
+/// before every earlier scored epoch, or while no epoch has been scored yet.
+fn selects(log: &[GanEpoch], e: &GanEpoch, selection: Option<(&SelectionOptions, f64)>) -> bool {
+    let Some((sel, real)) = selection else {
+        return true;
+    };
+    let rank = |l: &GanEpoch| {
+        l.validation_rmse_m
+            .map(|r| sel.rank(r, l.validation_ckld, real))
+    };
+    let mut earlier = log.iter().filter_map(rank).peekable();
+    match rank(e) {
+        _ if earlier.peek().is_none() => true,
+        Some(r) => earlier.all(|b| r.before(&b)),
+        None => false,
     }
 }
 
@@ -502,6 +546,10 @@ mod tests {
     use super::*;
 
     fn epoch(validation_rmse_m: Option<f64>) -> GanEpoch {
+        scored(validation_rmse_m, None)
+    }
+
+    fn scored(validation_rmse_m: Option<f64>, validation_ckld: Option<f64>) -> GanEpoch {
         GanEpoch {
             epoch: 1,
             d_loss: 0.5,
@@ -513,6 +561,7 @@ mod tests {
             seconds: 1.0,
             scenes_per_s: 1.0,
             validation_rmse_m,
+            validation_ckld,
             validation_seconds: 0.0,
             selected: false,
         }
@@ -521,23 +570,84 @@ mod tests {
     #[test]
     fn selection_publishes_unscored_epochs_until_the_first_score_then_only_the_best() {
         let log = |scores: &[Option<f64>]| scores.iter().map(|&r| epoch(r)).collect::<Vec<_>>();
+        let tstr = SelectionOptions::default();
+        let on = Some((&tstr, 7.0));
         // Without selection every epoch is published.
-        assert!(selects(&log(&[Some(1.0)]), &epoch(Some(2.0)), false));
-        assert!(selects(&log(&[]), &epoch(None), false));
+        assert!(selects(&log(&[Some(1.0)]), &epoch(Some(2.0)), None));
+        assert!(selects(&log(&[]), &epoch(None), None));
         // With it: unscored epochs until the first score, then only improvements.
-        assert!(selects(&log(&[None, None]), &epoch(None), true));
-        assert!(selects(&log(&[None]), &epoch(Some(9.0)), true));
-        assert!(!selects(&log(&[Some(3.0), None]), &epoch(None), true));
+        assert!(selects(&log(&[None, None]), &epoch(None), on));
+        assert!(selects(&log(&[None]), &epoch(Some(9.0)), on));
+        assert!(!selects(&log(&[Some(3.0), None]), &epoch(None), on));
         assert!(!selects(
             &log(&[Some(3.0), Some(2.0)]),
             &epoch(Some(2.5)),
-            true
+            on
         ));
-        assert!(!selects(&log(&[Some(2.0)]), &epoch(Some(2.0)), true));
+        assert!(!selects(&log(&[Some(2.0)]), &epoch(Some(2.0)), on));
         assert!(selects(
             &log(&[Some(3.0), Some(2.0)]),
             &epoch(Some(1.5)),
-            true
+            on
+        ));
+        // A failed (NaN) score ranks last.
+        assert!(selects(&log(&[Some(f64::NAN)]), &epoch(Some(9.0)), on));
+        assert!(!selects(&log(&[Some(9.0)]), &epoch(Some(f64::NAN)), on));
+    }
+
+    #[test]
+    fn ckld_selection_keeps_the_most_realistic_epoch_within_the_tstr_bar() {
+        let ckld = SelectionOptions {
+            ckld_within: Some(0.15),
+            ..SelectionOptions::default()
+        };
+        // Real reference 6 m: the bar is 6.9 m.
+        let on = Some((&ckld, 6.0));
+        let log = |scores: &[(f64, f64)]| {
+            scores
+                .iter()
+                .map(|&(r, c)| scored(Some(r), Some(c)))
+                .collect::<Vec<_>>()
+        };
+        // Within the bar, lower CKLD wins even with a worse TSTR.
+        assert!(selects(
+            &log(&[(6.2, 50.0)]),
+            &scored(Some(6.8), Some(20.0)),
+            on
+        ));
+        assert!(!selects(
+            &log(&[(6.8, 20.0)]),
+            &scored(Some(6.0), Some(30.0)),
+            on
+        ));
+        // Past the bar, CKLD does not count: any epoch within it ranks first ...
+        assert!(!selects(
+            &log(&[(6.8, 90.0)]),
+            &scored(Some(7.0), Some(5.0)),
+            on
+        ));
+        assert!(selects(
+            &log(&[(7.5, 5.0)]),
+            &scored(Some(6.9), Some(90.0)),
+            on
+        ));
+        // ... and among those past it, lower TSTR wins.
+        assert!(selects(
+            &log(&[(8.0, 5.0)]),
+            &scored(Some(7.5), Some(90.0)),
+            on
+        ));
+        assert!(!selects(
+            &log(&[(7.5, 90.0)]),
+            &scored(Some(8.0), Some(5.0)),
+            on
+        ));
+        // Without a CKLD bar the same log selects by TSTR.
+        let tstr = SelectionOptions::default();
+        assert!(!selects(
+            &log(&[(6.2, 50.0)]),
+            &scored(Some(6.8), Some(20.0)),
+            Some((&tstr, 6.0))
         ));
     }
 }

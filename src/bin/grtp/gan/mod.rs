@@ -138,6 +138,12 @@ pub struct GanTrainArgs {
     /// Checkpoint selection: early-stopping patience of the scoring predictor.
     #[arg(long, default_value_t = SelectionOptions::default().patience)]
     select_patience: usize,
+    /// Checkpoint selection: also score each epoch's CKLD(real validation ‖ generated)
+    /// and keep, of the epochs whose TSTR is at most (1 + F) times the real reference,
+    /// the most realistic (lowest CKLD; the lowest TSTR when none is). About 1–2 min
+    /// more per scoring (README, "Selecting for realism").
+    #[arg(long, value_name = "F")]
+    select_ckld_within: Option<f64>,
     /// Seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
@@ -231,6 +237,7 @@ fn options(a: &GanTrainArgs) -> GanOptions {
             a.select_scenes,
             a.select_epochs,
             a.select_patience,
+            a.select_ckld_within,
         ),
     }
 }
