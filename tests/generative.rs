@@ -264,6 +264,14 @@ fn bad_gan_settings_are_refused_with_exit_2() {
             "a patience ≥ 1",
         ),
         (
+            train(&["--select-ckld-within", "0.15"]),
+            "turn selection on with --select-every",
+        ),
+        (
+            train(&["--select-every", "2", "--select-ckld-within=-1"]),
+            "a share ≥ 0",
+        ),
+        (
             vec![
                 "gan",
                 "sample",

@@ -293,6 +293,11 @@ impl ChainConfig {
         for s in &self.strategies {
             ensure!(seen.insert(*s), "strategy {} is listed twice", s.name());
         }
+        ensure!(
+            self.gan.select_ckld_within.is_none() || self.gan.select_every > 0,
+            "[gan] select_ckld_within weighs CKLD in checkpoint selection; turn selection on \
+             with select_every"
+        );
         ModelConfig::preset(&self.predictor.preset)?;
         let p = &self.predictor;
         ensure!(
@@ -461,5 +466,21 @@ mod tests {
             GanOptions::default().critic_steps
         );
         assert!(c.divergence.enabled);
+    }
+
+    #[test]
+    fn ckld_selection_needs_selection_on_and_reaches_the_gan_options() {
+        let task = "[[task]]\nname = \"a\"\nstore = \"a\"\n";
+        let off: ChainConfig =
+            toml::from_str(&format!("{task}[gan]\nselect_ckld_within = 0.15\n")).unwrap();
+        let err = format!("{:#}", off.validate().unwrap_err());
+        assert!(err.contains("select_every"), "{err}");
+        let on: ChainConfig = toml::from_str(&format!(
+            "{task}[gan]\nselect_every = 5\nselect_ckld_within = 0.15\n"
+        ))
+        .unwrap();
+        on.validate().unwrap();
+        let selection = on.grtp().gan.selection.unwrap();
+        assert_eq!(selection.ckld_within, Some(0.15));
     }
 }

@@ -256,6 +256,9 @@ fn run_train(a: GanTrainArgs, quiet: bool) -> Result<()> {
         .device
         .f32_device("--precision does not apply to GAN training (always f32)")?;
     let task = store::read_task(&a.task)?;
+    if a.select_ckld_within.is_some() && a.select_every == 0 {
+        bail!("--select-ckld-within weighs CKLD in checkpoint selection; turn selection on with --select-every N");
+    }
     let opts = options(&a);
     let old: Option<LoadedGenerator> = a
         .merge_with
