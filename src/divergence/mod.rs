@@ -247,11 +247,12 @@ fn mdn_config(task: &Task, opts: &DivergenceOptions) -> MdnConfig {
     }
 }
 
-/// File-name stem of a task's MDN in the cache.
+/// File-name stem of a task's MDN in the cache: ASCII letters, digits, `-` and `_`
+/// (anything else becomes `_`, so no stem contains the `.` of a half-fit suffix).
 fn stem(name: &str) -> String {
     name.chars()
         .map(|c| {
-            if c.is_ascii_alphanumeric() || "-_.".contains(c) {
+            if c.is_ascii_alphanumeric() || "-_".contains(c) {
                 c
             } else {
                 '_'
@@ -553,4 +554,19 @@ pub fn write_report(report: &CkldReport, out: &Path) -> Result<Vec<PathBuf>> {
     let labels: Vec<String> = report.tasks.iter().map(|t| t.name.clone()).collect();
     crate::report::heatmap::heatmap(&labels, &report.matrix, "CKLD(p1 ‖ p2), nats", &png)?;
     Ok(vec![json, md, png])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_task_named_like_a_half_fit_gets_its_own_cache_files() {
+        let of = |name: &str, scenes: FitScenes| format!("{}{}", stem(name), scenes.suffix());
+        assert_ne!(
+            of("a.half-1", FitScenes::All),
+            of("a", FitScenes::FirstHalf)
+        );
+        assert_eq!(of("us 101/i-80", FitScenes::All), "us_101_i-80");
+    }
 }

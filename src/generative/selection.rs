@@ -79,8 +79,7 @@ pub struct Rank {
 }
 
 impl Rank {
-    /// Whether `self` ranks strictly before `other`.
-    /// A NaN score ranks last.
+    /// Whether `self` ranks strictly before `other` (a NaN score ranks last).
     pub fn before(&self, other: &Rank) -> bool {
         let value = |r: &Rank| {
             if r.value.is_nan() {
