@@ -411,14 +411,16 @@ pub fn draw_examples(real: &Task, generated: &Task, count: usize, out: &Path) ->
                     ("sans-serif", 14),
                 )
                 .margin(6)
-                .x_label_area_size(24)
-                .y_label_area_size(36)
+                .x_label_area_size(34)
+                .y_label_area_size(50)
                 .build_cartesian_2d(x0 - 1.0..x1 + 1.0, y0 - 2.0..y1 + 2.0)
                 .map_err(|e| err(&e))?;
             chart
                 .configure_mesh()
                 .x_desc("lateral (m)")
                 .y_desc("longitudinal (m)")
+                .x_label_formatter(&|v| format!("{v:.0}"))
+                .y_label_formatter(&|v| format!("{v:.0}"))
                 .label_style(("sans-serif", 11))
                 .draw()
                 .map_err(|e| err(&e))?;

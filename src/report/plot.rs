@@ -120,14 +120,16 @@ pub fn predictions(
             let mut chart = ChartBuilder::on(panel)
                 .caption(caption, ("sans-serif", 16))
                 .margin(8)
-                .x_label_area_size(28)
-                .y_label_area_size(40)
+                .x_label_area_size(36)
+                .y_label_area_size(54)
                 .build_cartesian_2d(x0 - 1.0..x1 + 1.0, y0 - pad..y1 + pad)
                 .map_err(|e| anyhow!("cannot draw: {e}"))?;
             chart
                 .configure_mesh()
                 .x_desc("lateral (m)")
                 .y_desc("longitudinal (m)")
+                .x_label_formatter(&|v| format!("{v:.0}"))
+                .y_label_formatter(&|v| format!("{v:.0}"))
                 .label_style(("sans-serif", 12))
                 .draw()
                 .map_err(|e| anyhow!("cannot draw: {e}"))?;
