@@ -157,6 +157,9 @@ fn ckld_selection_keeps_the_most_realistic_epoch_within_the_tstr_bar() {
         scores.iter().all(|s| s.1.is_finite() && s.2.is_finite()),
         "{scores:?}"
     );
+    // Each epoch's generated scenes get their own MDN fit (a cached fit of an earlier
+    // draw would repeat its CKLD).
+    assert_ne!(scores[0].2, scores[1].2, "{scores:?}");
     let real = card.validation_real_rmse_m.unwrap();
     assert!(
         scores.iter().all(|s| s.1 <= 11.0 * real),

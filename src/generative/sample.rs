@@ -79,7 +79,7 @@ pub fn sample_task(
         "seed": seed,
         "noise_scale": gen.generator.noise_scale(),
     });
-    Ok((generated_manifest(name, p, &scenes, reader), scenes))
+    Ok((generated_manifest(name, p, &scenes, reader)?, scenes))
 }
 
 /// The scenes of [`sample_task`], drawn from a generator network and its condition
@@ -178,15 +178,17 @@ pub fn sample_scenes(
 }
 
 /// The manifest of generated `scenes` (grouped by split) named `name`; `reader`
-/// records how they were made.
+/// records how they were made. It carries the BLAKE3 of the scenes' tensors, as a
+/// stored task's does, so caches keyed by the task (MDN fits) tell two draws apart
+/// before they are written.
 pub fn generated_manifest(
     name: &str,
     p: &SceneParams,
     scenes: &SceneSet,
     reader: serde_json::Value,
-) -> Manifest {
+) -> Result<Manifest> {
     let count = |k: u8| scenes.split.iter().filter(|&&s| s == k).count() as u64;
-    Manifest {
+    Ok(Manifest {
         store_version: store::STORE_VERSION,
         name: name.to_string(),
         created_by: format!("grtp {}", env!("CARGO_PKG_VERSION")),
@@ -201,8 +203,8 @@ pub fn generated_manifest(
         },
         summary: Summary::of(scenes, p),
         tensor_layout: store::tensor_layout(),
-        tensors_blake3: String::new(),
-    }
+        tensors_blake3: store::blake3_hex(&store::encode_scenes(scenes)?),
+    })
 }
 
 #[cfg(test)]

@@ -241,7 +241,7 @@ pub fn score_epoch(
     let name = format!("{}-selection", task.manifest.name);
     let reader = serde_json::json!({ "selection_of": task.manifest.name, "seed": seed });
     let generated = Task {
-        manifest: generated_manifest(&name, p, &scenes, reader),
+        manifest: generated_manifest(&name, p, &scenes, reader)?,
         scenes,
     };
     let rmse_m = scored_predictor(&generated, 0, real_val, opts, seed, dir, device)?;
