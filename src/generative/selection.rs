@@ -276,8 +276,8 @@ fn selection_divergence() -> DivergenceOptions {
 }
 
 /// Training (and as many validation) scenes of each MDN fit of CKLD selection, as
-/// the README's `gan eval --max-fit-scenes 5000` runs: a fit of 5000 autobahn scenes
-/// takes 1–2 min on one thread.
+/// the README's `gan eval --max-fit-scenes 5000` runs: a fit of 5000 generated
+/// autobahn scenes took about 3 min on one thread.
 pub const SELECTION_FIT_SCENES: usize = 5000;
 
 /// What the scoring predictor reaches on real scenes: trained on `opts.scenes` of

@@ -140,7 +140,7 @@ pub struct GanTrainArgs {
     select_patience: usize,
     /// Checkpoint selection: also score each epoch's CKLD(real validation ‖ generated)
     /// and keep, of the epochs whose TSTR is at most (1 + F) times the real reference,
-    /// the most realistic (lowest CKLD; the lowest TSTR when none is). About 1–2 min
+    /// the most realistic (lowest CKLD; the lowest TSTR when none is). About 3 min
     /// more per scoring (README, "Selecting for realism").
     #[arg(long, value_name = "F")]
     select_ckld_within: Option<f64>,
