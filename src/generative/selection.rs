@@ -217,7 +217,7 @@ pub struct EpochScore {
 
 /// Scores `generator` on `task`: a fresh predictor learns scenes that it draws for
 /// configurations of `task`'s training scenes and is scored on `real_val` (TSTR);
-/// with `real_mdn` ([`real_mdn`]) an MDN fitted on the same scenes gives
+/// with `real_mdn` ([`selection_mdn`] of `task`) an MDN fitted on the same scenes gives
 /// CKLD(real ‖ generated) over the real validation conditions. `dir` is the
 /// predictor's scratch directory (replaced), `mdn_cache` that of the MDN fits. Same
 /// seed, same scores.
@@ -247,10 +247,8 @@ pub fn score_epoch(
     let rmse_m = scored_predictor(&generated, 0, real_val, opts, seed, dir, device)?;
     let ckld = match real_mdn {
         Some(real) => {
+            let fitted = selection_mdn(&generated, mdn_cache, device)?;
             let d = selection_divergence();
-            let hidden = ProgressBar::hidden();
-            let (fitted, _, _) =
-                divergence::task_mdn(&generated, FitScenes::All, &d, mdn_cache, device, &hidden)?;
             Some(divergence::ckld_on_split(real, &fitted, task, Split::Val, &d, device)?.0)
         }
         None => None,
@@ -258,9 +256,10 @@ pub fn score_epoch(
     Ok(EpochScore { rmse_m, ckld })
 }
 
-/// The MDN of `task`'s real scenes that CKLD selection compares generators with,
-/// from `mdn_cache` when fitted there before.
-pub fn real_mdn(task: &Task, mdn_cache: &Path, device: Device) -> Result<Mdn> {
+/// The MDN of `task`'s scenes with selection's CKLD settings, from `mdn_cache` when
+/// fitted there before: of the real task once per run (the one CKLD selection compares
+/// generators with), and of each scoring's generated scenes.
+pub fn selection_mdn(task: &Task, mdn_cache: &Path, device: Device) -> Result<Mdn> {
     let hidden = ProgressBar::hidden();
     let d = selection_divergence();
     Ok(divergence::task_mdn(task, FitScenes::All, &d, mdn_cache, device, &hidden)?.0)

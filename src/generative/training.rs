@@ -242,7 +242,7 @@ pub fn train_gan(
                     "checkpoint selection: fitting (or loading) the real scenes' MDN for CKLD"
                 );
             }
-            Some(selection::real_mdn(
+            Some(selection::selection_mdn(
                 task,
                 &out.join(SELECTION_MDN_DIR),
                 device,
