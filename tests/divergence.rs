@@ -282,12 +282,7 @@ fn halves_of_one_recording_are_closer_than_different_presets() {
         .map(|f| f["fit_seconds"].as_f64().unwrap())
         .sum();
     assert!(half_fits > 0.0);
-    // Equal up to JSON's float parsing (serde_json's default parse can miss the last bit).
-    let total = floored["fit_seconds"].as_f64().unwrap();
-    assert!(
-        (total - half_fits).abs() <= 1e-9 * half_fits,
-        "{total} vs {half_fits}"
-    );
+    assert_eq!(floored["fit_seconds"].as_f64().unwrap(), half_fits);
     for (f, bound) in floor.iter().zip([0.5 * m(0, 2), m(2, 0)]) {
         let epochs = &f["fit_epochs"];
         assert!(

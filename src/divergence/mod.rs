@@ -569,4 +569,15 @@ mod tests {
         );
         assert_eq!(of("us 101/i-80", FitScenes::All), "us_101_i-80");
     }
+
+    #[test]
+    fn report_seconds_read_back_from_json_to_the_last_bit() {
+        // 247.45054777299998 is a sum of fit times that serde_json's default float
+        // parse read back one bit off; reports, cards and resume states compare
+        // what they read with what they computed.
+        for x in [247.450_547_772_999_98_f64, 0.1 + 0.2, 1.0 / 3.0, 6.02e23] {
+            let back: f64 = serde_json::from_str(&serde_json::to_string(&x).unwrap()).unwrap();
+            assert_eq!(back.to_bits(), x.to_bits(), "{x}");
+        }
+    }
 }
