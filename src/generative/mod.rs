@@ -2,7 +2,7 @@
 //! ([`gp`]), the condition-driven scene generator ([`generator`]) and the kinematics
 //! its windows keep ([`kinematics`]), the regression discriminator
 //! ([`discriminator`]), their training and the LDM / LTM evolution steps
-//! ([`training`], settings in [`options`]), generator directories ([`store`]) with a
+//! ([`training`], settings in [`options`], the replay mix in [`replay`]), generator directories ([`store`]) with a
 //! condition bank ([`bank`]), sampling generated scenes into a task store ([`sample`]),
 //! checkpoint selection by validation TSTR ([`selection`]) and quality checks
 //! ([`quality`]).
@@ -14,6 +14,7 @@ pub mod gp;
 pub mod kinematics;
 pub mod options;
 pub mod quality;
+pub mod replay;
 pub mod sample;
 pub mod scenes;
 pub mod selection;

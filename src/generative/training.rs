@@ -6,7 +6,8 @@
 use super::bank::ConditionBank;
 use super::discriminator::Discriminator;
 use super::generator::Generator;
-use super::options::{ConditionSource, GanOptions, ReplayMix};
+use super::options::GanOptions;
+use super::replay::{real_side, Replay};
 use super::scenes::{GanBatchLayout, GanScenes};
 use super::selection::{self, SelectionOptions};
 use super::store::{self as genstore, GeneratorCard, RunState};
@@ -16,37 +17,11 @@ use crate::scenes::Split;
 use crate::store::Task;
 use anyhow::{bail, ensure, Result};
 use rand::seq::SliceRandom;
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 use tch::{nn::VarStore, Device, Kind, Tensor};
-
-/// The memory a merge replays from.
-pub struct Replay<'a> {
-    /// The long-term generator of the tasks before this one.
-    pub old: &'a Generator,
-    /// Its condition bank.
-    pub old_bank: &'a ConditionBank,
-    /// Tasks it has learned.
-    pub old_tasks: usize,
-    /// The temporary generator of the new task (LTM); None for LDM (real scenes).
-    pub temporary: Option<&'a Generator>,
-    /// Replay share rule.
-    pub mix: ReplayMix,
-    /// Conditions of the replayed scenes.
-    pub conditions: ConditionSource,
-}
-
-impl Replay<'_> {
-    /// Share of each batch taken by the old generator.
-    pub fn old_share(&self) -> f64 {
-        match self.mix {
-            ReplayMix::Paper => 0.5,
-            ReplayMix::Balanced => self.old_tasks as f64 / (self.old_tasks + 1) as f64,
-        }
-    }
-}
 
 /// One epoch of GAN training.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -130,20 +105,6 @@ pub fn bce(logits: &Tensor, real: bool) -> Tensor {
         logits.zeros_like()
     };
     logits.binary_cross_entropy_with_logits::<Tensor>(&target, None, None, tch::Reduction::Mean)
-}
-
-/// The "real" side of one batch: windows, conditions and layout.
-struct RealSide {
-    windows: Tensor,
-    conditions: Tensor,
-    offsets: Vec<i64>,
-}
-
-fn concat_offsets(a: &[i64], b: &[i64]) -> Vec<i64> {
-    let last = *a.last().unwrap_or(&0);
-    let mut out = a.to_vec();
-    out.extend(b[1..].iter().map(|o| o + last));
-    out
 }
 
 /// Trains a generator on the training split of `task` (alone, or merged with `replay`)
@@ -476,68 +437,6 @@ fn selects(log: &[GanEpoch], e: &GanEpoch, selection: Option<(&SelectionOptions,
         _ if earlier.peek().is_none() => true,
         Some(r) => earlier.all(|b| r.before(&b)),
         None => false,
-    }
-}
-
-/// The real side of a batch of current-task scenes `ids`: as they are (one task), or
-/// with a share replaced by old-generator scenes and, for LTM, the rest by the
-/// temporary generator's.
-fn real_side(
-    scenes: &GanScenes,
-    ids: &[i64],
-    replay: Option<&Replay>,
-    rng: &mut ChaCha8Rng,
-    device: Device,
-) -> RealSide {
-    let batch = scenes.batch(ids, device);
-    let Some(r) = replay else {
-        return RealSide {
-            windows: batch.windows,
-            conditions: batch.conditions,
-            offsets: batch.offsets,
-        };
-    };
-    let n_old = (ids.len() as f64 * r.old_share()).round() as usize;
-    let n_old = n_old.clamp(1, ids.len() - 1);
-    // Old-generator scenes: conditions of the first n_old current scenes, or of
-    // scenes drawn from the old generator's bank.
-    let (old_cond, old_offsets) = match r.conditions {
-        ConditionSource::Current => {
-            let rows = batch.offsets[n_old];
-            (
-                batch.conditions.narrow(0, 0, rows),
-                batch.offsets[..=n_old].to_vec(),
-            )
-        }
-        ConditionSource::Bank => {
-            let picks: Vec<usize> = (0..n_old)
-                .map(|_| rng.random_range(0..r.old_bank.len()))
-                .collect();
-            let (c, o) = r.old_bank.conditions_of(&picks);
-            (c.to_device(device), o)
-        }
-    };
-    let old_layout = GanBatchLayout::new(&old_offsets, device);
-    let old_windows = tch::no_grad(|| r.old.forward(&old_cond, &old_layout));
-    // New-task side: the remaining current scenes, real or from the temporary generator.
-    let first_new = batch.offsets[n_old];
-    let rows_new = batch.offsets[ids.len()] - first_new;
-    let new_cond = batch.conditions.narrow(0, first_new, rows_new);
-    let new_offsets: Vec<i64> = batch.offsets[n_old..]
-        .iter()
-        .map(|o| o - first_new)
-        .collect();
-    let new_windows = match r.temporary {
-        Some(t) => {
-            let layout = GanBatchLayout::new(&new_offsets, device);
-            tch::no_grad(|| t.forward(&new_cond, &layout))
-        }
-        None => batch.windows.narrow(0, first_new, rows_new),
-    };
-    RealSide {
-        windows: Tensor::cat(&[old_windows, new_windows], 0),
-        conditions: Tensor::cat(&[old_cond, new_cond], 0),
-        offsets: concat_offsets(&old_offsets, &new_offsets),
     }
 }
 
