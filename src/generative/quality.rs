@@ -373,10 +373,12 @@ pub fn draw_examples(real: &Task, generated: &Task, count: usize, out: &Path) ->
         root.fill(&WHITE).map_err(|e| err(&e))?;
         let rows = root.split_evenly((2, count));
         for (k, panel) in rows.iter().enumerate() {
+            // The generated task's name repeats the real one's, so its row says only
+            // "generated" (a longer caption runs over the next panel).
             let (task, split, label) = if k < count {
-                (real, Split::Test, "real")
+                (real, Split::Test, format!("real {}", real.manifest.name))
             } else {
-                (generated, Split::Train, "generated")
+                (generated, Split::Train, "generated".to_string())
             };
             let range = task.split_range(split);
             if range.is_empty() {
@@ -403,11 +405,7 @@ pub fn draw_examples(real: &Task, generated: &Task, count: usize, out: &Path) ->
             }
             let mut chart = ChartBuilder::on(panel)
                 .caption(
-                    format!(
-                        "{label} {} #{sc} ({} veh.)",
-                        task.manifest.name,
-                        paths.len()
-                    ),
+                    format!("{label} #{sc} ({} veh.)", paths.len()),
                     ("sans-serif", 14),
                 )
                 .margin(6)
