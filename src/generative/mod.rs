@@ -2,10 +2,10 @@
 //! ([`gp`]), the condition-driven scene generator ([`generator`]) and the kinematics
 //! its windows keep ([`kinematics`]), the regression discriminator
 //! ([`discriminator`]), their training and the LDM / LTM evolution steps
-//! ([`training`], settings in [`options`], the replay mix in [`replay`]), generator directories ([`store`]) with a
-//! condition bank ([`bank`]), sampling generated scenes into a task store ([`sample`]),
-//! checkpoint selection by validation TSTR ([`selection`]) and quality checks
-//! ([`quality`]).
+//! ([`training`], settings in [`options`], the replay mix in [`replay`]), generator
+//! directories ([`store`]) with a condition bank ([`bank`]), sampling generated scenes
+//! into a task store ([`sample`]), checkpoint selection by validation TSTR and CKLD
+//! ([`selection`]) and quality checks ([`quality`]).
 
 pub mod bank;
 pub mod discriminator;
