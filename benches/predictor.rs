@@ -39,7 +39,7 @@ fn train_rate(
             .map(|_| rng.random_range(0..train.len() as i64))
             .collect();
         let b = train.batch(&ids, Device::Cpu);
-        let loss = (model.forward(&b.hist, &b.nbrs, &b.owner) - &b.fut)
+        let loss = (model.forward(&b) - &b.fut)
             .square()
             .sum_dim_intlist([2i64].as_slice(), false, Kind::Float)
             .mean(Kind::Float);
@@ -66,11 +66,11 @@ fn train_rate(
 /// Scenes/s predicting 16 batches of `CHUNK` scenes.
 fn infer_rate(model: &TaskModel, batches: &[Batch]) -> f64 {
     tch::no_grad(|| {
-        let _ = model.forward(&batches[0].hist, &batches[0].nbrs, &batches[0].owner);
+        let _ = model.forward(&batches[0]);
         let t = Instant::now();
         for k in 0..16 {
             let b = &batches[k % batches.len()];
-            let _ = model.forward(&b.hist, &b.nbrs, &b.owner);
+            let _ = model.forward(b);
         }
         (16 * CHUNK) as f64 / t.elapsed().as_secs_f64()
     })
@@ -84,7 +84,8 @@ fn main() -> anyhow::Result<()> {
     tch::set_num_threads(threads as i32);
     let dir = tempfile::tempdir()?;
     let task = us_dense_task(3.0, dir.path())?;
-    let train = Samples::from_tasks(&[&task], Split::Train)?;
+    let norm = ModelConfig::preset("small")?.normalisation;
+    let train = Samples::from_tasks(&[&task], Split::Train, norm)?;
     let per_scene = train.nbr_offsets.last().copied().unwrap_or(0) as f64 / train.len() as f64;
     println!("task: {} training scenes, {per_scene:.2} neighbours per scene, {threads} threads, {rounds} rounds", train.len());
 

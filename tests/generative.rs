@@ -122,9 +122,12 @@ fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
     // Compared before any JSON round trip (which may change a float's last bit).
     assert_eq!(m2.summary, m.summary, "same seed, same samples");
     assert_eq!(s2.track_xy, s.track_xy, "same seed, same samples");
-    let samples =
-        grtp::predictor::data::Samples::from_tasks(&[&generated], grtp::scenes::Split::Train)
-            .unwrap();
+    let samples = grtp::predictor::data::Samples::from_tasks(
+        &[&generated],
+        grtp::scenes::Split::Train,
+        grtp::predictor::data::Normalisation::Metric,
+    )
+    .unwrap();
     assert_eq!(samples.len() as u64, generated.manifest.counts.train);
     // Scaled by real extents: windows span metres, not the generator's [−1, 1].
     let p95 = generated.manifest.summary.speed_mps.p95;

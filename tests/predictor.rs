@@ -5,27 +5,18 @@ mod common;
 
 use common::weights;
 
-use grtp::ingest::{ingest, Format, ReaderOptions};
 use grtp::predictor::checkpoint;
-use grtp::predictor::model::{ModelConfig, Pooling, TaskModel};
+use grtp::predictor::data::Batch;
+use grtp::predictor::model::{Architecture, ModelConfig, Pooling, TaskModel};
 use grtp::predictor::training::{train, TrainOptions};
 use grtp::predictor::Adam;
-use grtp::scenes::SceneParams;
 use grtp::store::{self, Task};
 use std::path::Path;
 use tch::nn::{OptimizerConfig, VarStore};
 use tch::{Device, Kind, Tensor};
 
 fn task(dir: &Path, minutes: f64) -> Task {
-    let sim = grtp::sim::simulate("us-dense", minutes, 3, &dir.join("raw"), false).unwrap();
-    let reader = ReaderOptions {
-        format: Format::Ngsim,
-        location: None,
-        csv: None,
-    };
-    let (manifest, scenes) =
-        ingest(&sim.files, &reader, &SceneParams::default(), "dense", true).unwrap();
-    Task { manifest, scenes }
+    common::simulated_us_dense(dir, minutes, 3, "dense")
 }
 
 fn options(epochs: usize) -> TrainOptions {
@@ -42,14 +33,35 @@ fn options(epochs: usize) -> TrainOptions {
     }
 }
 
+/// A batch of `hist` `[B, 16, 2]` and neighbours `nbrs` of scenes `owner` in grid
+/// cells `cells` (as `cell · 3 + lane row`).
+fn batch(hist: &Tensor, nbrs: &Tensor, owner: &[i64], cells: &[i64]) -> Batch {
+    let b = hist.size()[0];
+    Batch {
+        hist: hist.shallow_clone(),
+        fut: Tensor::zeros([b, 25, 2], (Kind::Float, Device::Cpu)),
+        scale: Tensor::ones([b, 2], (Kind::Float, Device::Cpu)),
+        nbrs: nbrs.shallow_clone(),
+        owner: Tensor::from_slice(owner),
+        cells: Tensor::from_slice(cells),
+    }
+}
+
 #[test]
-fn forward_shapes_and_pooling() {
+fn forward_shapes_pooling_and_social_grids() {
     tch::manual_seed(0);
-    for pooling in [Pooling::Mean, Pooling::Max] {
+    let variants = [
+        (Architecture::Grtp, Pooling::Mean),
+        (Architecture::Grtp, Pooling::Max),
+        (Architecture::CsLstm, Pooling::Mean),
+        (Architecture::SLstm, Pooling::Mean),
+    ];
+    for (architecture, pooling) in variants {
         let vs = VarStore::new(Device::Cpu);
         let model = TaskModel::new(
             &vs.root(),
             ModelConfig {
+                architecture,
                 pooling,
                 ..ModelConfig::preset("small").unwrap()
             },
@@ -57,24 +69,40 @@ fn forward_shapes_and_pooling() {
         let hist = Tensor::randn([3, 16, 2], (Kind::Float, Device::Cpu));
         // Scene 0 has two neighbours, scene 1 none, scene 2 one.
         let nbrs = Tensor::randn([3, 16, 2], (Kind::Float, Device::Cpu));
-        let owner = Tensor::from_slice(&[0i64, 0, 2]);
-        let out = model.forward(&hist, &nbrs, &owner);
+        let (owner, cells) = ([0i64, 0, 2], [3 * 6, 3 * 7 + 2, 3 * 12]);
+        let out = model.forward(&batch(&hist, &nbrs, &owner, &cells));
         assert_eq!(out.size(), vec![3, 25, 2]);
         // A scene's prediction does not depend on other scenes' neighbours.
-        let alone = model.forward(
+        let alone = model.forward(&batch(
             &hist.narrow(0, 1, 1),
             &nbrs.narrow(0, 0, 0),
-            &Tensor::from_slice::<i64>(&[]),
-        );
+            &[],
+            &[],
+        ));
         let diff = (out.narrow(0, 1, 1) - alone).abs().max().double_value(&[]);
-        assert!(diff < 1e-5, "{pooling:?}: {diff}");
+        assert!(diff < 1e-5, "{architecture:?} {pooling:?}: {diff}");
         // Neighbour order within a scene does not matter.
-        let swapped = model.forward(
+        let order = Tensor::from_slice(&[1i64, 0, 2]);
+        let swapped = model.forward(&batch(
             &hist,
-            &nbrs.index_select(0, &Tensor::from_slice(&[1i64, 0, 2])),
+            &nbrs.index_select(0, &order),
             &owner,
-        );
-        assert!((out - swapped).abs().max().double_value(&[]) < 1e-5);
+            &[cells[1], cells[0], cells[2]],
+        ));
+        assert!((&out - swapped).abs().max().double_value(&[]) < 1e-5);
+        // The grid models see where a neighbour is; the task model does not.
+        let moved = model.forward(&batch(
+            &hist,
+            &nbrs,
+            &owner,
+            &[3 * 6, 3 * 7 + 2, 3 * 11 + 1],
+        ));
+        let moved = (&out - moved).abs().max().double_value(&[]);
+        if architecture == Architecture::Grtp {
+            assert!(moved < 1e-6, "{moved}");
+        } else {
+            assert!(moved > 1e-6, "{architecture:?} ignores the grid cell");
+        }
     }
 }
 

@@ -1,12 +1,41 @@
-//! Constant-velocity Kalman filter: the CV baseline of the CS-LSTM paper.
+//! Constant-velocity baselines: plain two-point extrapolation, and the Kalman filter
+//! of the CS-LSTM paper's CV row.
 //!
-//! State `(x, y, vx, vy)` in the scene frame, a constant-velocity motion model driven
-//! by white (piecewise constant) acceleration noise, and position measurements. The
-//! filter starts from the first two history points, runs over the rest of the history,
-//! then extrapolates the filtered state without updates.
+//! The filter's state is `(x, y, vx, vy)` in the scene frame, with a constant-velocity
+//! motion model driven by white (piecewise constant) acceleration noise and position
+//! measurements. It starts from the first two history points, runs over the rest of
+//! the history, then extrapolates the filtered state without updates.
 
 use nalgebra::{Matrix2, Matrix2x4, Matrix4, Vector2, Vector4};
 use serde::{Deserialize, Serialize};
+
+/// Which constant-velocity extrapolation a baseline uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum CvVariant {
+    /// The velocity of the last [`PLAIN_WINDOW_S`] of history, extrapolated from the
+    /// last point.
+    Plain,
+    /// The constant-velocity Kalman filter over the whole history ([`CvParams`]).
+    #[default]
+    Kalman,
+}
+
+impl CvVariant {
+    /// Both variants, plain first.
+    pub const ALL: [CvVariant; 2] = [CvVariant::Plain, CvVariant::Kalman];
+
+    /// Name as written in tables and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            CvVariant::Plain => "cv-plain",
+            CvVariant::Kalman => "cv-kalman",
+        }
+    }
+}
+
+/// History span (s) whose end points give the plain variant's velocity.
+pub const PLAIN_WINDOW_S: f64 = 0.4;
 
 /// Noise levels of the constant-velocity filter.
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
@@ -18,19 +47,19 @@ pub struct CvParams {
 }
 
 impl Default for CvParams {
-    /// `accel_noise` 1.5 m/s²: highway accelerations and braking mostly stay within
-    /// ±2 m/s² (an RMS near 1–1.5 m/s² when lane changes are included), so 1.5 tracks
-    /// speed changes within the 3 s history while still averaging out jitter.
-    /// `position_noise` 0.4 m: the order of the residual error of smoothed NGSIM
-    /// positions and of a lateral position within a lane. Only the ratio
-    /// `accel_noise / position_noise` changes predictions (the initial covariance
-    /// scales with the measurement noise); on the simulated us-dense task, whose
-    /// positions are nearly noise-free, larger ratios do better, but recorded data
-    /// are noisier.
+    /// Only the ratio `accel_noise / position_noise` changes predictions (the initial
+    /// covariance scales with the measurement noise). Recorded positions on the 5 Hz
+    /// scene grid are smooth (NGSIM's are smoothed, CommonRoad's resampled), so the
+    /// measurement noise is centimetres, `position_noise` 0.03 m, and `accel_noise`
+    /// 10 m/s² lets the velocity follow the last second of history. Tuned on the
+    /// validation splits of the real US-101 subset, the I-80 pairs and the CommonRoad
+    /// scenes (ratios 1.5/0.4 … 10/0.01; see docs/experiments.md): ratios of 130–400 do
+    /// best there, and the earlier 1.5/0.4 lagged behind plain two-point extrapolation
+    /// (US-101 validation RMSE at 5 s 8.90 m against 8.07 m; now 7.84 m).
     fn default() -> CvParams {
         CvParams {
-            accel_noise: 1.5,
-            position_noise: 0.4,
+            accel_noise: 10.0,
+            position_noise: 0.03,
         }
     }
 }
@@ -139,16 +168,90 @@ impl CvFilter {
     }
 }
 
+/// Appends `future` positions, `dt` seconds apart, after the last of `history` to `out`
+/// (interleaved x, y) at the velocity between the last point and the one
+/// [`PLAIN_WINDOW_S`] before it (the oldest point when the history is shorter; zero
+/// velocity for a single point).
+pub(crate) fn plain_into(history: &[(f32, f32)], future: usize, dt: f64, out: &mut Vec<f32>) {
+    let Some(&(x1, y1)) = history.last() else {
+        out.extend(std::iter::repeat_n(0.0, 2 * future));
+        return;
+    };
+    let steps = ((PLAIN_WINDOW_S / dt).round() as usize).clamp(1, history.len().max(2) - 1);
+    let (vx, vy) = match history.len().checked_sub(1 + steps) {
+        Some(i) => {
+            let (x0, y0) = history[i];
+            let span = steps as f64 * dt;
+            (f64::from(x1 - x0) / span, f64::from(y1 - y0) / span)
+        }
+        None => (0.0, 0.0),
+    };
+    for k in 1..=future {
+        let t = k as f64 * dt;
+        out.push((f64::from(x1) + vx * t) as f32);
+        out.push((f64::from(y1) + vy * t) as f32);
+    }
+}
+
+/// A constant-velocity extrapolator for one step length.
+#[derive(Debug, Clone)]
+pub(crate) enum Extrapolator {
+    /// [`CvVariant::Plain`] with steps of this length (s).
+    Plain(f64),
+    /// [`CvVariant::Kalman`].
+    Kalman(Box<CvFilter>),
+}
+
+impl Extrapolator {
+    /// `variant` for steps of `dt` seconds (`params` serve the Kalman filter).
+    pub(crate) fn new(variant: CvVariant, dt: f64, params: &CvParams) -> Extrapolator {
+        match variant {
+            CvVariant::Plain => Extrapolator::Plain(dt),
+            CvVariant::Kalman => Extrapolator::Kalman(Box::new(CvFilter::new(dt, params))),
+        }
+    }
+
+    /// Appends `future` extrapolated positions after `history` to `out` (x, y).
+    pub(crate) fn predict_into(&self, history: &[(f32, f32)], future: usize, out: &mut Vec<f32>) {
+        match self {
+            Extrapolator::Plain(dt) => plain_into(history, future, *dt, out),
+            Extrapolator::Kalman(f) => f.predict_into(history, future, out),
+        }
+    }
+}
+
+/// The Kalman extrapolation as a linear map. The filter's gains do not depend on the
+/// measurements, so its `k`-th predicted position along either axis is
+/// `Σ_j w[k · history + j] · h_j` over the `history` points `h_j` along that axis;
+/// returns `w` (`future × history`, row-major), found by filtering unit impulses.
+pub fn kalman_weights(history: usize, future: usize, dt: f64, params: &CvParams) -> Vec<f32> {
+    let filter = CvFilter::new(dt, params);
+    let mut w = vec![0f32; future * history];
+    let mut out = Vec::with_capacity(2 * future);
+    for j in 0..history {
+        let impulse: Vec<(f32, f32)> = (0..history)
+            .map(|i| (if i == j { 1.0 } else { 0.0 }, 0.0))
+            .collect();
+        out.clear();
+        filter.predict_into(&impulse, future, &mut out);
+        for k in 0..future {
+            w[k * history + j] = out[2 * k];
+        }
+    }
+    w
+}
+
 /// Predicts `future` positions, `dt` seconds apart, after the last of `history`
-/// (oldest first, in metres), with the constant-velocity Kalman filter.
+/// (oldest first, in metres), with `variant` (`params` serve the Kalman filter).
 pub fn predict(
     history: &[(f32, f32)],
     future: usize,
     dt: f64,
+    variant: CvVariant,
     params: &CvParams,
 ) -> Vec<(f32, f32)> {
     let mut out = Vec::with_capacity(2 * future);
-    CvFilter::new(dt, params).predict_into(history, future, &mut out);
+    Extrapolator::new(variant, dt, params).predict_into(history, future, &mut out);
     out.chunks_exact(2).map(|c| (c[0], c[1])).collect()
 }
 
@@ -191,7 +294,7 @@ mod tests {
     #[test]
     fn exact_constant_velocity_is_extrapolated_exactly() {
         let (hist, fut) = windows(0.0);
-        let pred = predict(&hist, 25, DT, &CvParams::default());
+        let pred = predict(&hist, 25, DT, CvVariant::Kalman, &CvParams::default());
         assert_eq!(pred.len(), 25);
         for (p, t) in pred.iter().zip(&fut) {
             assert!(dist(*p, *t) < 1e-3, "{p:?} vs {t:?}");
@@ -201,7 +304,7 @@ mod tests {
     #[test]
     fn constant_acceleration_error_grows_with_horizon() {
         let (hist, fut) = windows(1.0);
-        let pred = predict(&hist, 25, DT, &CvParams::default());
+        let pred = predict(&hist, 25, DT, CvVariant::Kalman, &CvParams::default());
         let err: Vec<f64> = pred.iter().zip(&fut).map(|(p, t)| dist(*p, *t)).collect();
         assert!(err.windows(2).all(|w| w[1] > w[0]), "{err:?}");
         // CV ignores the 1 m/s² acceleration: at least the ½·a·t² = 12.5 m drift of
@@ -213,7 +316,11 @@ mod tests {
     fn filter_beats_two_point_extrapolation_on_noisy_history() {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
         let noise = Normal::new(0.0, 0.3).unwrap();
-        let params = CvParams::default();
+        // A filter that knows its measurements are this noisy.
+        let params = CvParams {
+            accel_noise: 1.5,
+            position_noise: 0.3,
+        };
         let (mut kf, mut naive) = (0.0, 0.0);
         for _ in 0..200 {
             let (vx, vy) = (rng.random::<f64>() - 0.5, 10.0 + 20.0 * rng.random::<f64>());
@@ -228,7 +335,10 @@ mod tests {
                 })
                 .collect();
             let truth = at(40.0 * DT);
-            kf += dist(predict(&hist, 25, DT, &params)[24], truth);
+            kf += dist(
+                predict(&hist, 25, DT, CvVariant::Kalman, &params)[24],
+                truth,
+            );
             let (a, b) = (hist[14], hist[15]);
             let extrapolated = (b.0 + 25.0 * (b.0 - a.0), b.1 + 25.0 * (b.1 - a.1));
             naive += dist(extrapolated, truth);
@@ -241,23 +351,73 @@ mod tests {
     }
 
     #[test]
+    fn plain_extrapolates_the_last_two_fifths_of_a_second() {
+        // At 5 Hz the velocity spans the last 2 steps: (16 − 13) m / 0.4 s = 7.5 m/s
+        // along y and (1.0 − 0.2) m / 0.4 s = 2 m/s along x, from the last point.
+        let hist = [
+            (9.0, -50.0),
+            (0.0, 10.0),
+            (0.2, 13.0),
+            (0.5, 14.5),
+            (1.0, 16.0),
+        ];
+        let pred = predict(&hist, 3, DT, CvVariant::Plain, &CvParams::default());
+        let want = [(1.4, 17.5), (1.8, 19.0), (2.2, 20.5)];
+        for (p, w) in pred.iter().zip(want) {
+            assert!(
+                (p.0 - w.0).abs() < 1e-5 && (p.1 - w.1).abs() < 1e-5,
+                "{p:?} vs {w:?}"
+            );
+        }
+        // At 10 Hz, four steps; with two points only, their difference.
+        let pred = predict(&hist, 1, 0.1, CvVariant::Plain, &CvParams::default());
+        assert!(
+            (pred[0].1 - (16.0 + 66.0 / 0.4 * 0.1)).abs() < 1e-4,
+            "{pred:?}"
+        );
+        let pred = predict(&hist[3..], 1, 0.1, CvVariant::Plain, &CvParams::default());
+        assert!((pred[0].1 - 17.5).abs() < 1e-5, "{pred:?}");
+    }
+
+    #[test]
+    fn kalman_weights_reproduce_the_filter() {
+        let (hist, _) = windows(0.7);
+        let p = CvParams::default();
+        let pred = predict(&hist, 25, DT, CvVariant::Kalman, &p);
+        let w = kalman_weights(16, 25, DT, &p);
+        for (k, q) in pred.iter().enumerate() {
+            let lin = |axis: fn(&(f32, f32)) -> f32| -> f32 {
+                (0..16).map(|j| w[k * 16 + j] * axis(&hist[j])).sum()
+            };
+            let (x, y) = (lin(|p| p.0), lin(|p| p.1));
+            assert!(
+                (x - q.0).abs() < 1e-3 && (y - q.1).abs() < 2e-3,
+                "{k}: {x} {y} vs {q:?}"
+            );
+        }
+    }
+
+    #[test]
     fn short_histories_do_not_panic() {
         let p = CvParams::default();
-        assert_eq!(predict(&[], 3, DT, &p), vec![(0.0, 0.0); 3]);
-        assert_eq!(predict(&[(1.0, 2.0)], 2, DT, &p), vec![(1.0, 2.0); 2]);
-        let two = predict(&[(0.0, 0.0), (0.0, 1.0)], 2, DT, &p);
-        assert!((two[1].1 - 3.0).abs() < 1e-5, "{two:?}");
+        for v in CvVariant::ALL {
+            assert_eq!(predict(&[], 3, DT, v, &p), vec![(0.0, 0.0); 3]);
+            assert_eq!(predict(&[(1.0, 2.0)], 2, DT, v, &p), vec![(1.0, 2.0); 2]);
+            let two = predict(&[(0.0, 0.0), (0.0, 1.0)], 2, DT, v, &p);
+            assert!((two[1].1 - 3.0).abs() < 1e-5, "{v:?}: {two:?}");
+        }
     }
 
     #[test]
     fn only_the_noise_ratio_matters() {
         let (hist, _) = windows(0.7);
-        let a = predict(&hist, 25, DT, &CvParams::default());
+        let a = predict(&hist, 25, DT, CvVariant::Kalman, &CvParams::default());
+        let d = CvParams::default();
         let twice = CvParams {
-            accel_noise: 3.0,
-            position_noise: 0.8,
+            accel_noise: 2.0 * d.accel_noise,
+            position_noise: 2.0 * d.position_noise,
         };
-        let b = predict(&hist, 25, DT, &twice);
+        let b = predict(&hist, 25, DT, CvVariant::Kalman, &twice);
         assert!(a
             .iter()
             .zip(&b)
@@ -268,7 +428,7 @@ mod tests {
         };
         assert!(
             dist(
-                predict(&hist, 25, DT, &smoother)[24],
+                predict(&hist, 25, DT, CvVariant::Kalman, &smoother)[24],
                 (f64::from(a[24].0), f64::from(a[24].1))
             ) > 0.1
         );

@@ -2,7 +2,7 @@
 
 mod cv;
 
-pub use cv::{predict, CvParams};
+pub use cv::{kalman_weights, predict, CvParams, CvVariant, PLAIN_WINDOW_S};
 
 use crate::metrics::{ErrorReport, HorizonErrors};
 use crate::scenes::{SceneSet, Split};
@@ -17,16 +17,21 @@ const CHUNK: usize = 4096;
 /// Most worker threads used by [`evaluate`].
 const MAX_THREADS: usize = 2;
 
-/// Evaluates the constant-velocity Kalman filter on the target vehicle of every scene
-/// of `split`: filters its history, predicts its future and compares with the
-/// recorded one. Errors when the split has no scene.
-pub fn evaluate(task: &Task, split: Split, params: &CvParams) -> Result<ErrorReport> {
+/// Evaluates constant-velocity `variant` on the target vehicle of every scene of
+/// `split`: extrapolates its history (Kalman: with `params`), and compares with the
+/// recorded future. Errors when the split has no scene.
+pub fn evaluate(
+    task: &Task,
+    split: Split,
+    variant: CvVariant,
+    params: &CvParams,
+) -> Result<ErrorReport> {
     let range = task.split_range(split);
     if range.is_empty() {
         bail!("task {} has no {} scenes", task.manifest.name, split.name());
     }
     let sp = &task.manifest.scene_params;
-    let filter = cv::CvFilter::new(1.0 / sp.rate_hz, params);
+    let filter = cv::Extrapolator::new(variant, 1.0 / sp.rate_hz, params);
     let chunks: Vec<Range<usize>> = range
         .clone()
         .step_by(CHUNK)
@@ -75,7 +80,7 @@ struct Window<'a> {
     scenes: &'a SceneSet,
     history: usize,
     future: usize,
-    filter: &'a cv::CvFilter,
+    filter: &'a cv::Extrapolator,
 }
 
 impl Window<'_> {
@@ -130,7 +135,7 @@ mod tests {
     #[test]
     fn cv_errors_on_a_simulated_task_are_plausible() {
         let task = simulated_task();
-        let r = evaluate(task, Split::Test, &CvParams::default()).unwrap();
+        let r = evaluate(task, Split::Test, CvVariant::Kalman, &CvParams::default()).unwrap();
         eprintln!("{}", r.markdown_table());
         assert_eq!(r.scenes, task.manifest.counts.test);
         assert_eq!(r.horizons_s, vec![1.0, 2.0, 3.0, 4.0, 5.0]);
@@ -139,7 +144,7 @@ mod tests {
         assert!(r.ade_m > 0.0 && r.ade_m < r.fde_m);
         // Deterministic, and the same as the public single-scene predictor.
         assert_eq!(
-            evaluate(task, Split::Test, &CvParams::default()).unwrap(),
+            evaluate(task, Split::Test, CvVariant::Kalman, &CvParams::default()).unwrap(),
             r
         );
         let s = task.split_range(Split::Test).start;
@@ -147,7 +152,7 @@ mod tests {
             .map(|j| task.scenes.position(s, task.scenes.rows(s).start, j, 16))
             .collect();
         let mut one = HorizonErrors::new(25);
-        let pred: Vec<f32> = predict(&hist, 25, 0.2, &CvParams::default())
+        let pred: Vec<f32> = predict(&hist, 25, 0.2, CvVariant::Kalman, &CvParams::default())
             .into_iter()
             .flat_map(|(x, y)| [x, y])
             .collect();
@@ -166,7 +171,7 @@ mod tests {
         };
         task1.scenes.scene_offsets.truncate(s + 2);
         assert_eq!(
-            evaluate(&task1, Split::Test, &CvParams::default()).unwrap(),
+            evaluate(&task1, Split::Test, CvVariant::Kalman, &CvParams::default()).unwrap(),
             one.report(5.0)
         );
     }
@@ -177,7 +182,7 @@ mod tests {
         task.manifest.name = "empty-val".into();
         task.manifest.counts.train += task.manifest.counts.val;
         task.manifest.counts.val = 0;
-        let e = evaluate(&task, Split::Val, &CvParams::default()).unwrap_err();
+        let e = evaluate(&task, Split::Val, CvVariant::Plain, &CvParams::default()).unwrap_err();
         assert_eq!(e.to_string(), "task empty-val has no val scenes");
     }
 }

@@ -13,7 +13,7 @@ pub mod mdn;
 pub use halves::{FitScenes, FloorEntry, HALF_BLOCKS};
 
 use crate::predictor::checkpoint::TaskRef;
-use crate::predictor::data::Samples;
+use crate::predictor::data::{Normalisation, Samples};
 use crate::scenes::Split;
 use crate::store::Task;
 use anyhow::{ensure, Context, Result};
@@ -219,7 +219,7 @@ fn split_data(
     limit: usize,
     salt: u64,
 ) -> Result<(Tensor, Tensor)> {
-    let mut samples = Samples::from_tasks(&[task], split)?;
+    let mut samples = Samples::from_tasks(&[task], split, Normalisation::Scene)?;
     if scenes != FitScenes::All {
         samples = samples.select(&scenes.scene_ids(task, split));
     }

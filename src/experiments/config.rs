@@ -7,7 +7,8 @@ use crate::generative::generator::{GeneratorConfig, GeneratorOutput};
 use crate::generative::options::{ConditionSource, GanOptions, ReplayMix};
 use crate::generative::selection::SelectionOptions;
 use crate::ingest::{Format, ReaderOptions};
-use crate::predictor::model::ModelConfig;
+use crate::predictor::data::Normalisation;
+use crate::predictor::model::{ModelConfig, Output};
 use crate::predictor::training::TrainOptions;
 use crate::scenes::SceneParams;
 use crate::strategies::{GrtpSettings, Strategy, StrategySettings};
@@ -84,6 +85,10 @@ pub struct TaskSpec {
 pub struct PredictorSection {
     /// Model preset: small or large.
     pub preset: String,
+    /// Input scaling and loss weighting: metric or scene (the reference's).
+    pub normalisation: Normalisation,
+    /// Decoder output: cv-residual or positions (the reference's).
+    pub output: Output,
     /// Most epochs per stage.
     pub epochs: usize,
     /// Scenes per batch.
@@ -104,6 +109,8 @@ impl Default for PredictorSection {
     fn default() -> Self {
         PredictorSection {
             preset: "small".into(),
+            normalisation: Normalisation::Metric,
+            output: Output::CvResidual,
             epochs: 8,
             batch_size: 128,
             learning_rate: 1e-3,
@@ -324,7 +331,11 @@ impl ChainConfig {
     pub fn train_options(&self) -> Result<TrainOptions> {
         let p = &self.predictor;
         Ok(TrainOptions {
-            model: ModelConfig::preset(&p.preset)?,
+            model: ModelConfig {
+                normalisation: p.normalisation,
+                output: p.output,
+                ..ModelConfig::preset(&p.preset)?
+            },
             epochs: p.epochs,
             batch_size: p.batch_size,
             learning_rate: p.learning_rate,
@@ -449,9 +460,14 @@ mod tests {
         assert_eq!(c.strategies, Strategy::ALL.to_vec());
         assert_eq!(c.tasks[0].vehicles, Some([4, 5]));
         assert!(c.tasks.iter().all(|t| t.reader().is_ok()));
+        // The paper's chain keeps the reference's per-scene normalisation and output.
         assert_eq!(
             c.train_options().unwrap().model,
-            ModelConfig::preset("large").unwrap()
+            ModelConfig {
+                normalisation: Normalisation::Scene,
+                output: Output::Positions,
+                ..ModelConfig::preset("large").unwrap()
+            }
         );
     }
 
@@ -466,6 +482,11 @@ mod tests {
             GanOptions::default().critic_steps
         );
         assert!(c.divergence.enabled);
+        // A chain's predictor is `grtp train`'s default model.
+        assert_eq!(
+            c.train_options().unwrap().model,
+            ModelConfig::preset("small").unwrap()
+        );
     }
 
     #[test]

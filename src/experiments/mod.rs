@@ -1,7 +1,9 @@
 //! Experiments: the lifelong chain run (`grtp lifelong`, `grtp demo`) from a TOML
 //! chain config ([`config`]), its runner ([`runner`]) and the continual-learning
-//! metrics ([`metrics`]); [`write_report`] writes what a run reports.
+//! metrics ([`metrics`]); [`write_report`] writes what a run reports. [`compare`] is
+//! the paper's Table II (`grtp compare`).
 
+pub mod compare;
 pub mod config;
 pub mod metrics;
 pub mod runner;

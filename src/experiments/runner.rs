@@ -109,7 +109,7 @@ pub fn run(
     };
     let tests: Vec<Samples> = tasks
         .iter()
-        .map(|t| Samples::from_tasks(&[t], Split::Test))
+        .map(|t| Samples::from_tasks(&[t], Split::Test, train.model.normalisation))
         .collect::<Result<_>>()?;
     for (t, s) in tasks.iter().zip(&tests) {
         if s.is_empty() {

@@ -5,7 +5,7 @@
 //! Train-on-generated / test-on-real RMSE and CKLD(real ‖ generated) are assembled by
 //! `grtp gan eval` from the predictor and divergence modules.
 
-use crate::predictor::data::Samples;
+use crate::predictor::data::{Normalisation, Samples};
 use crate::scenes::Split;
 use crate::store::Task;
 use anyhow::{anyhow, ensure, Result};
@@ -313,7 +313,7 @@ impl RealBalls {
 }
 
 /// Coverage of the real test scenes of `real` by the training scenes of each task of
-/// `by`, as the predictor sees them (normalised per scene), with k = 5: of the target
+/// `by`, normalised per scene (as the reference predictor sees them), with k = 5: of the target
 /// histories (the predictor's input) and of the target's whole window. At most
 /// `max_scenes` of each side take part (a seeded sample); the real side is prepared
 /// once for all of `by`.
@@ -324,7 +324,7 @@ pub fn target_coverage(
     seed: u64,
 ) -> Result<Vec<[Coverage; 2]>> {
     let points = |task: &Task, split: Split, salt: u64| -> Result<(Tensor, Tensor)> {
-        let s = Samples::from_tasks(&[task], split)?;
+        let s = Samples::from_tasks(&[task], split, Normalisation::Scene)?;
         let mut ids: Vec<i64> = (0..s.len() as i64).collect();
         ids.shuffle(&mut ChaCha8Rng::seed_from_u64(seed ^ salt));
         ids.truncate(max_scenes);

@@ -173,6 +173,11 @@ impl SelectionOptions {
     }
 }
 
+/// The model of the predictors that score generators: the `small` task model.
+fn scoring_model() -> ModelConfig {
+    ModelConfig::preset("small").expect("the small preset exists")
+}
+
 /// The settings of the predictors that score generators (here and in `grtp gan
 /// eval`): the `small` model, Adam 1e-3 halved after every epoch without progress.
 pub fn scoring_predictor(
@@ -182,7 +187,7 @@ pub fn scoring_predictor(
     seed: u64,
 ) -> TrainOptions {
     TrainOptions {
-        model: ModelConfig::preset("small").expect("the small preset exists"),
+        model: scoring_model(),
         epochs,
         batch_size: 128,
         learning_rate: 1e-3,
@@ -196,7 +201,7 @@ pub fn scoring_predictor(
 
 /// The real validation scenes of `task`, as the predictor sees them.
 pub fn validation_samples(task: &Task) -> Result<Samples> {
-    let val = Samples::from_tasks(&[task], Split::Val)?;
+    let val = Samples::from_tasks(&[task], Split::Val, scoring_model().normalisation)?;
     ensure!(
         !val.is_empty(),
         "task {} has no validation scenes, which checkpoint selection scores on \

@@ -23,7 +23,7 @@ pub fn predict_samples(
         for chunk in ids.chunks(batch_size.max(1)) {
             let b = samples.batch(chunk, device);
             let scale = b.scale.unsqueeze(1);
-            preds.push((model.forward(&b.hist, &b.nbrs, &b.owner) * &scale).to_device(Device::Cpu));
+            preds.push((model.forward(&b) * &scale).to_device(Device::Cpu));
             truths.push((&b.fut * &scale).to_device(Device::Cpu));
         }
     });
@@ -55,7 +55,7 @@ pub fn errors(
 
 /// Test-split errors of `model` on `task`, in metres.
 pub fn evaluate(model: &TaskModel, task: &Task, device: Device) -> Result<ErrorReport> {
-    let samples = Samples::from_tasks(&[task], Split::Test)?;
+    let samples = Samples::from_tasks(&[task], Split::Test, model.config.normalisation)?;
     ensure!(
         !samples.is_empty(),
         "task {} has no test scenes",
@@ -68,7 +68,7 @@ pub fn evaluate(model: &TaskModel, task: &Task, device: Device) -> Result<ErrorR
 /// and `truth` `[S, future, 2]` in metres in each scene's frame, and `scene` `[S]`, the
 /// scene indices within the task.
 pub fn predict(model: &TaskModel, task: &Task, device: Device, out: &Path) -> Result<usize> {
-    let samples = Samples::from_tasks(&[task], Split::Test)?;
+    let samples = Samples::from_tasks(&[task], Split::Test, model.config.normalisation)?;
     ensure!(
         !samples.is_empty(),
         "task {} has no test scenes",

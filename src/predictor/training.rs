@@ -8,7 +8,7 @@ use super::inference::errors;
 use super::model::{ModelConfig, TaskModel};
 use super::Adam;
 use crate::metrics::ErrorReport;
-use crate::scenes::Split;
+use crate::scenes::{SceneParams, Split};
 use crate::store::Task;
 use anyhow::{bail, ensure, Result};
 use rand::seq::SliceRandom;
@@ -86,9 +86,10 @@ pub struct Plain;
 
 impl Regime for Plain {}
 
-/// Mean squared Euclidean error of `model` on `b`, per scene, in normalised units.
+/// Mean squared Euclidean error of `model` on `b`, per scene, in the units of the
+/// model's [`crate::predictor::data::Normalisation`].
 pub fn scene_losses(model: &TaskModel, b: &Batch) -> Tensor {
-    let pred = model.forward(&b.hist, &b.nbrs, &b.owner);
+    let pred = model.forward(b);
     (pred - &b.fut)
         .square()
         .sum_dim_intlist([2i64].as_slice(), false, tch::Kind::Float)
@@ -97,6 +98,27 @@ pub fn scene_losses(model: &TaskModel, b: &Batch) -> Tensor {
 
 fn loss(model: &TaskModel, b: &Batch) -> Tensor {
     scene_losses(model, b).mean(tch::Kind::Float)
+}
+
+/// Refuses a model whose window or grid does not fit the task's scenes.
+pub fn check_shapes(model: &ModelConfig, p: &SceneParams) -> Result<()> {
+    ensure!(
+        model.history == p.history as i64
+            && model.future == p.future as i64
+            && model.grid_cells == p.cells as i64
+            && model.rate_hz == p.rate_hz,
+        "the model takes {}+{} points per window at {} Hz and a {}-cell grid, the task has \
+         {}+{} at {} Hz and {}",
+        model.history,
+        model.future,
+        model.rate_hz,
+        model.grid_cells,
+        p.history,
+        p.future,
+        p.rate_hz,
+        p.cells
+    );
+    Ok(())
 }
 
 fn mean(v: &[f64]) -> f64 {
@@ -131,20 +153,21 @@ pub fn train_with(
         opts.batch_size >= 1 && opts.epochs >= 1,
         "--batch-size and --epochs must be at least 1"
     );
+    let norm = opts.model.normalisation;
     let train = if opts.max_train_scenes > 0 {
         let parts = tasks
             .iter()
             .enumerate()
             .map(|(i, t)| {
-                let all = Samples::from_tasks(&[t], Split::Train)?;
+                let all = Samples::from_tasks(&[t], Split::Train, norm)?;
                 Ok(all.subset(opts.max_train_scenes, opts.seed ^ i as u64))
             })
             .collect::<Result<Vec<_>>>()?;
-        Samples::concat(&parts).ok_or_else(|| anyhow::anyhow!("no task given"))?
+        Samples::concat(&parts)?.ok_or_else(|| anyhow::anyhow!("no task given"))?
     } else {
-        Samples::from_tasks(tasks, Split::Train)?
+        Samples::from_tasks(tasks, Split::Train, norm)?
     };
-    let val = Samples::from_tasks(tasks, Split::Val)?;
+    let val = Samples::from_tasks(tasks, Split::Val, norm)?;
     let names = tasks
         .iter()
         .map(|t| t.manifest.name.as_str())
@@ -155,6 +178,7 @@ pub fn train_with(
         !val.is_empty(),
         "task(s) {names} have no validation scenes (needed for early stopping)"
     );
+    check_shapes(&opts.model, &tasks[0].manifest.scene_params)?;
     let data: Vec<TaskRef> = tasks.iter().map(|t| TaskRef::of(t)).collect();
 
     tch::manual_seed(opts.seed as i64);

@@ -127,17 +127,8 @@ pub fn chain_figure(r: &LifelongResults, out: &Path) -> Result<()> {
         root.fill(&WHITE).map_err(|e| err(&e))?;
         let (legend, body) = root.split_vertically(40);
         let style = |px: u32| TextStyle::from(("sans-serif", px).into_font());
-        let mut x = 10;
-        for (k, st) in r.strategies.iter().enumerate() {
-            let colour = Palette99::pick(k).to_rgba();
-            legend
-                .draw(&Rectangle::new([(x, 14), (x + 14, 26)], colour.filled()))
-                .map_err(|e| err(&e))?;
-            legend
-                .draw(&Text::new(st.name.clone(), (x + 18, 13), style(13)))
-                .map_err(|e| err(&e))?;
-            x += 26 + 8 * st.name.len() as i32;
-        }
+        let names: Vec<&str> = r.strategies.iter().map(|s| s.name.as_str()).collect();
+        super::legend(&legend, &names).map_err(|e| err(&e))?;
         let panels = body.split_evenly((rows, cols));
         for (j, (task, area)) in r.tasks.iter().zip(panels.iter()).enumerate() {
             let top = r
@@ -163,7 +154,6 @@ pub fn chain_figure(r: &LifelongResults, out: &Path) -> Result<()> {
                 .draw()
                 .map_err(|e| err(&e))?;
             for (k, st) in r.strategies.iter().enumerate() {
-                let colour = Palette99::pick(k).to_rgba();
                 let points: Vec<(f64, f64)> = st
                     .error_matrix_m
                     .iter()
@@ -171,16 +161,7 @@ pub fn chain_figure(r: &LifelongResults, out: &Path) -> Result<()> {
                     .skip(j)
                     .map(|(i, row)| ((i + 1) as f64, row[j].min(top)))
                     .collect();
-                chart
-                    .draw_series(LineSeries::new(points.clone(), colour.stroke_width(2)))
-                    .map_err(|e| err(&e))?;
-                chart
-                    .draw_series(
-                        points
-                            .into_iter()
-                            .map(|p| Circle::new(p, 3, colour.filled())),
-                    )
-                    .map_err(|e| err(&e))?;
+                super::dotted_line(&mut chart, points, k).map_err(|e| err(&e))?;
             }
         }
         root.present()

@@ -1,6 +1,6 @@
 //! `grtp plot`: predicted vs. true trajectories of a few test scenes.
 
-use crate::baseline::{self, CvParams};
+use crate::baseline::{self, CvParams, CvVariant};
 use crate::predictor::data::Samples;
 use crate::predictor::model::TaskModel;
 use crate::scenes::Split;
@@ -36,7 +36,7 @@ pub fn predictions(
     out: &Path,
 ) -> Result<Vec<PlottedScene>> {
     super::register_font();
-    let samples = Samples::from_tasks(&[task], Split::Test)?;
+    let samples = Samples::from_tasks(&[task], Split::Test, model.config.normalisation)?;
     ensure!(
         !samples.is_empty(),
         "task {} has no test scenes",
@@ -47,9 +47,7 @@ pub fn predictions(
         .map(|i| (i * samples.len() / count) as i64)
         .collect();
     let batch = samples.batch(&picks, device);
-    let pred = tch::no_grad(|| {
-        model.forward(&batch.hist, &batch.nbrs, &batch.owner) * batch.scale.unsqueeze(1)
-    });
+    let pred = tch::no_grad(|| model.forward(&batch) * batch.scale.unsqueeze(1));
     let pred = Vec::<f32>::try_from(pred.to_device(Device::Cpu).flatten(0, -1))?;
     let p = &task.manifest.scene_params;
     let first = task.split_range(Split::Test).start;
@@ -86,6 +84,7 @@ pub fn predictions(
                 &hist,
                 p.future,
                 1.0 / p.rate_hz,
+                CvVariant::default(),
                 &CvParams::default(),
             ));
             let fde = |path: &[(f32, f32)]| {

@@ -141,7 +141,7 @@ pub(super) fn run(stage: &Stage) -> Result<StageOutcome> {
     let model_dir = stage.fit(&[stage.task()], &mut regime)?;
     // Consolidate this task: add its Fisher, anchor at the trained weights.
     let (vs, model, _) = load_model(&model_dir, stage.device, Precision::F32)?;
-    let samples = Samples::from_tasks(&[stage.task()], Split::Train)?;
+    let samples = Samples::from_tasks(&[stage.task()], Split::Train, model.config.normalisation)?;
     let new = fisher(
         &model,
         &vs,

@@ -249,7 +249,8 @@ pub fn run_stage(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
         Strategy::Jt => {
             let seen: Vec<&Task> = stage.tasks[..=stage.index].iter().collect();
             let model = stage.fit(&seen, &mut Plain)?;
-            let bytes = Samples::from_tasks(&seen, Split::Train)?.bytes();
+            let norm = stage.train.model.normalisation;
+            let bytes = Samples::from_tasks(&seen, Split::Train, norm)?.bytes();
             Ok(StageOutcome {
                 model,
                 memory_bytes: bytes,

@@ -6,7 +6,7 @@
 
 use super::{load_weights, Stage, StageOutcome, Strategy};
 use crate::predictor::checkpoint::load_model;
-use crate::predictor::data::{Batch, Samples};
+use crate::predictor::data::{Batch, Normalisation, Samples};
 use crate::predictor::inference::predict_samples;
 use crate::predictor::model::TaskModel;
 use crate::predictor::training::{scene_losses, Regime};
@@ -83,7 +83,7 @@ impl Reservoir {
     }
 
     /// The buffered scenes as one sample set, in item order.
-    fn samples(&self, train: &[Samples]) -> Option<Samples> {
+    fn samples(&self, train: &[Samples]) -> Result<Option<Samples>> {
         let parts: Vec<Samples> = (0..train.len())
             .filter_map(|t| {
                 let ids: Vec<i64> = self
@@ -189,7 +189,7 @@ impl Regime for Rehearsal {
                     .as_ref()
                     .expect("DER++ keeps outputs")
                     .index_select(0, &idx);
-                let logits = (model.forward(&b.hist, &b.nbrs, &b.owner) - stored)
+                let logits = (model.forward(&b) - stored)
                     .square()
                     .sum_dim_intlist([2i64].as_slice(), false, Kind::Float)
                     .mean(Kind::Float);
@@ -229,16 +229,16 @@ fn read_outputs(dir: &Path, device: Device) -> Result<Tensor> {
     Ok(file.get("outputs")?.to_device(device))
 }
 
-fn train_samples(tasks: &[Task], upto: usize) -> Result<Vec<Samples>> {
+fn train_samples(tasks: &[Task], upto: usize, norm: Normalisation) -> Result<Vec<Samples>> {
     tasks[..=upto]
         .iter()
-        .map(|t| Samples::from_tasks(&[t], Split::Train))
+        .map(|t| Samples::from_tasks(&[t], Split::Train, norm))
         .collect()
 }
 
 pub(super) fn run(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
     let with_outputs = strategy == Strategy::DerPp;
-    let train = train_samples(stage.tasks, stage.index)?;
+    let train = train_samples(stage.tasks, stage.index, stage.train.model.normalisation)?;
     let (reservoir, outputs) = match stage.previous() {
         Some(p) => {
             let r = read_reservoir(&p)?;
@@ -255,7 +255,7 @@ pub(super) fn run(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
     let mut regime = Rehearsal {
         strategy,
         from: stage.previous().map(|p| p.join("model")),
-        buffer: reservoir.samples(&train),
+        buffer: reservoir.samples(&train)?,
         outputs,
         batch_size: stage.train.batch_size,
         alpha: settings.der_alpha,

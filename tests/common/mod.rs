@@ -29,6 +29,31 @@ pub fn real_data(test: &str) -> Option<PathBuf> {
     None
 }
 
+/// A task ingested from `minutes` of the us-dense simulator with `seed`, whose raw
+/// files go under `dir/raw`.
+pub fn simulated_us_dense(
+    dir: &std::path::Path,
+    minutes: f64,
+    seed: u64,
+    name: &str,
+) -> grtp::store::Task {
+    let sim = grtp::sim::simulate("us-dense", minutes, seed, &dir.join("raw"), false).unwrap();
+    let reader = grtp::ingest::ReaderOptions {
+        format: grtp::ingest::Format::Ngsim,
+        location: None,
+        csv: None,
+    };
+    let (manifest, scenes) = grtp::ingest::ingest(
+        &sim.files,
+        &reader,
+        &grtp::scenes::SceneParams::default(),
+        name,
+        true,
+    )
+    .unwrap();
+    grtp::store::Task { manifest, scenes }
+}
+
 /// Runs the grtp binary with `args`.
 pub fn grtp(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_grtp"))

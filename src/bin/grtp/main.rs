@@ -2,10 +2,13 @@
 
 use anyhow::{bail, Context, Result};
 use clap::{Args, Parser, Subcommand};
+use grtp::baseline::CvVariant;
 use grtp::data::columns::{ColumnMap, CsvOptions, Units};
 use grtp::data::CoordFrame;
+use grtp::experiments::compare::{self, Contender};
 use grtp::ingest::{ingest, Format, ReaderOptions};
-use grtp::predictor::model::{ModelConfig, Pooling};
+use grtp::predictor::data::Normalisation;
+use grtp::predictor::model::{Architecture, ModelConfig, Output, Pooling};
 use grtp::predictor::training::TrainOptions;
 use grtp::predictor::{self, DeviceChoice, Precision};
 use grtp::scenes::SceneParams;
@@ -42,6 +45,8 @@ enum Command {
     Lifelong(lifelong::LifelongArgs),
     /// Train the task model on the training splits of one or more tasks.
     Train(Box<TrainArgs>),
+    /// Table II: train and test CV, S-LSTM, CS-LSTM and the task model on tasks.
+    Compare(Box<CompareArgs>),
     /// Test-split RMSE (m) at 1–5 s, ADE and FDE of a trained model on a task.
     Evaluate(EvaluateArgs),
     /// Write a trained model's test-split predictions (safetensors, metres).
@@ -64,7 +69,8 @@ enum Command {
 
 #[derive(Subcommand)]
 enum BaselineCommand {
-    /// Constant-velocity Kalman filter (the CV baseline of the CS-LSTM paper).
+    /// Constant velocity: plain two-point extrapolation or the Kalman filter (the CV
+    /// baseline of the CS-LSTM paper).
     Cv(BaselineArgs),
 }
 
@@ -89,12 +95,32 @@ struct TrainArgs {
     /// Model directory to write (resumed when it holds an unfinished run).
     #[arg(long)]
     out: PathBuf,
+    /// Predictor: the GRTP task model, or the CS-LSTM / S-LSTM baselines.
+    #[arg(long, value_enum, default_value = "grtp")]
+    architecture: Architecture,
     /// Model size: small (32/64/32/128) or large (64/256/64/256).
     #[arg(long, default_value = "small")]
     preset: String,
-    /// Neighbour pooling.
+    #[command(flatten)]
+    training: TrainingFlags,
+    #[command(flatten)]
+    device: DeviceArgs,
+}
+
+/// Training settings shared by `train` and `compare`.
+#[derive(Args)]
+struct TrainingFlags {
+    /// Neighbour pooling of the task model.
     #[arg(long, value_enum, default_value = "mean")]
     pooling: Pooling,
+    /// Input scaling, and so the loss's weighting: metric (errors weighted as the RMSE
+    /// does) or scene (per-scene max-abs, the reference's).
+    #[arg(long, value_enum, default_value = "metric")]
+    normalisation: Normalisation,
+    /// What the decoder outputs: cv-residual (corrections to the Kalman CV
+    /// extrapolation) or positions (the reference's).
+    #[arg(long, value_enum, default_value = "cv-residual")]
+    output: Output,
     /// Most epochs.
     #[arg(long, default_value_t = 20)]
     epochs: usize,
@@ -119,6 +145,48 @@ struct TrainArgs {
     /// Training scenes used per task (a fixed seeded subset; 0: all).
     #[arg(long, default_value_t = 0)]
     max_train_scenes: usize,
+}
+
+impl TrainingFlags {
+    /// The training options of `model` (whose pooling and normalisation these set).
+    fn options(&self, model: ModelConfig) -> TrainOptions {
+        TrainOptions {
+            model: ModelConfig {
+                pooling: self.pooling,
+                normalisation: self.normalisation,
+                output: self.output,
+                ..model
+            },
+            epochs: self.epochs,
+            batch_size: self.batch_size,
+            learning_rate: self.lr,
+            lr_decay: self.lr_decay,
+            clip_norm: self.clip,
+            patience: self.patience,
+            seed: self.seed,
+            max_train_scenes: self.max_train_scenes,
+        }
+    }
+}
+
+#[derive(Args)]
+struct CompareArgs {
+    /// Task directories (repeat): each contender trains and is tested on each.
+    #[arg(long = "task", required = true)]
+    tasks: Vec<PathBuf>,
+    /// Output directory: table2.md, table2.json, rmse_by_horizon.png, models/.
+    #[arg(long)]
+    out: PathBuf,
+    /// Contenders, comma-separated.
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "cv-plain,cv-kalman,s-lstm,cs-lstm,grtp-small,grtp-large"
+    )]
+    models: Vec<Contender>,
+    #[command(flatten)]
+    training: TrainingFlags,
     #[command(flatten)]
     device: DeviceArgs,
 }
@@ -204,6 +272,10 @@ struct BaselineArgs {
     /// Task directory.
     #[arg(long)]
     task: PathBuf,
+    /// plain: velocity of the last 0.4 s extrapolated; kalman: constant-velocity
+    /// Kalman filter over the whole history.
+    #[arg(long, value_enum, default_value_t)]
+    variant: CvVariant,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -355,6 +427,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Demo(a) => lifelong::run_demo(a, cli.quiet),
         Command::Lifelong(a) => lifelong::run(a, cli.quiet),
         Command::Train(a) => run_train(*a, cli.quiet),
+        Command::Compare(a) => run_compare(*a, cli.quiet),
         Command::Evaluate(a) => {
             let (device, _vs, model, task) = a.on.load()?;
             let report = predictor::inference::evaluate(&model, &task, device)?;
@@ -385,8 +458,12 @@ fn run(cli: Cli) -> Result<()> {
             which: BaselineCommand::Cv(a),
         } => {
             let task = store::read_task(&a.task)?;
-            let report =
-                grtp::baseline::evaluate(&task, grtp::scenes::Split::Test, &Default::default())?;
+            let report = grtp::baseline::evaluate(
+                &task,
+                grtp::scenes::Split::Test,
+                a.variant,
+                &Default::default(),
+            )?;
             print_report(&report, a.json)
         }
     }
@@ -406,21 +483,10 @@ fn run_train(a: TrainArgs, quiet: bool) -> Result<()> {
         .device
         .f32_device("--precision applies to inference only; training is always f32")?;
     let tasks = read_tasks(&a.tasks)?;
-    let model = ModelConfig {
-        pooling: a.pooling,
+    let opts = a.training.options(ModelConfig {
+        architecture: a.architecture,
         ..ModelConfig::preset(&a.preset)?
-    };
-    let opts = TrainOptions {
-        model,
-        epochs: a.epochs,
-        batch_size: a.batch_size,
-        learning_rate: a.lr,
-        lr_decay: a.lr_decay,
-        clip_norm: a.clip,
-        patience: a.patience,
-        seed: a.seed,
-        max_train_scenes: a.max_train_scenes,
-    };
+    });
     let card = predictor::training::train(&tasks, &a.out, &opts, device, quiet)?;
     let v = card.validation.as_ref();
     println!(
@@ -431,6 +497,21 @@ fn run_train(a: TrainArgs, quiet: bool) -> Result<()> {
         v.and_then(|r| r.rmse_m.last().copied()).unwrap_or(f64::NAN),
         a.out.display()
     );
+    Ok(())
+}
+
+fn run_compare(a: CompareArgs, quiet: bool) -> Result<()> {
+    let device = a
+        .device
+        .f32_device("--precision applies to inference only; compare evaluates in f32")?;
+    let tasks = read_tasks(&a.tasks)?;
+    let opts = a.training.options(ModelConfig::preset("small")?);
+    let table = compare::run(&tasks, &a.models, &opts, &a.out, device, quiet)?;
+    let files = compare::write(&table, &a.out)?;
+    print!("{}", table.markdown());
+    for f in files {
+        println!("→ {}", f.display());
+    }
     Ok(())
 }
 

@@ -195,6 +195,7 @@ pub(super) fn run_eval(a: GanEvalArgs, quiet: bool) -> Result<()> {
     let cv = at5(&grtp::baseline::evaluate(
         &real,
         grtp::scenes::Split::Test,
+        Default::default(),
         &Default::default(),
     )?);
     let report = serde_json::json!({

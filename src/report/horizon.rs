@@ -1,0 +1,76 @@
+//! RMSE against prediction horizon, one panel per task and one line per model (the
+//! figure beside `grtp compare`'s Table II).
+
+use crate::metrics::ErrorReport;
+use anyhow::{anyhow, Result};
+use plotters::prelude::*;
+use std::path::Path;
+
+/// One panel: a title and the named error reports drawn in it.
+pub struct Panel {
+    /// Caption (the task).
+    pub title: String,
+    /// Line label (the model) and its errors.
+    pub lines: Vec<(String, ErrorReport)>,
+}
+
+/// Draws `panels` into the PNG `out`, with a legend of the first panel's line labels
+/// (colours follow the line order, the same in every panel).
+pub fn figure(panels: &[Panel], out: &Path) -> Result<()> {
+    super::register_font();
+    let n = panels.len().max(1);
+    let cols = n.min(3);
+    let rows = n.div_ceil(cols);
+    let size = ((cols * 420) as u32, (rows * 320 + 40) as u32);
+    let err = |e: &dyn std::fmt::Display| anyhow!("cannot draw {}: {e}", out.display());
+    let labels: Vec<&str> = panels
+        .first()
+        .map(|p| p.lines.iter().map(|l| l.0.as_str()).collect())
+        .unwrap_or_default();
+    crate::atomic::write_via(out, |tmp| {
+        let root = BitMapBackend::new(tmp, size).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| err(&e))?;
+        let (legend, body) = root.split_vertically(40);
+        let style = |px: u32| TextStyle::from(("sans-serif", px).into_font());
+        super::legend(&legend, &labels).map_err(|e| err(&e))?;
+        let areas = body.split_evenly((rows, cols));
+        for (panel, area) in panels.iter().zip(areas.iter()) {
+            let reach = panel
+                .lines
+                .iter()
+                .flat_map(|l| l.1.horizons_s.iter().copied())
+                .fold(1f64, f64::max);
+            let top = panel
+                .lines
+                .iter()
+                .flat_map(|l| l.1.rmse_m.iter().copied())
+                .filter(|v| v.is_finite())
+                .fold(0f64, f64::max)
+                * 1.1;
+            let mut chart = ChartBuilder::on(area)
+                .caption(&panel.title, style(14))
+                .margin(8)
+                .x_label_area_size(32)
+                .y_label_area_size(48)
+                .build_cartesian_2d(0f64..reach + 0.2, 0f64..top.max(1e-3))
+                .map_err(|e| err(&e))?;
+            chart
+                .configure_mesh()
+                .x_desc("horizon (s)")
+                .y_desc("RMSE (m)")
+                .draw()
+                .map_err(|e| err(&e))?;
+            for (k, (_, report)) in panel.lines.iter().enumerate() {
+                let points = report
+                    .horizons_s
+                    .iter()
+                    .copied()
+                    .zip(report.rmse_m.iter().copied())
+                    .collect();
+                super::dotted_line(&mut chart, points, k).map_err(|e| err(&e))?;
+            }
+        }
+        root.present()
+            .map_err(|e| anyhow!("cannot write {}: {e}", tmp.display()))
+    })
+}
