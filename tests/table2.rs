@@ -43,6 +43,22 @@ fn us101(real: &Path) -> Task {
     Task { manifest, scenes }
 }
 
+/// `grtp train`'s defaults (small task model, batch 128, Adam 1e-3 halved after an
+/// epoch without progress, clip 10), 20 epochs, patience 3, seed 1, every scene.
+fn train_defaults() -> TrainOptions {
+    TrainOptions {
+        model: ModelConfig::preset("small").unwrap(),
+        epochs: 20,
+        batch_size: 128,
+        learning_rate: 1e-3,
+        lr_decay: 0.5,
+        clip_norm: 10.0,
+        patience: 3,
+        seed: 1,
+        max_train_scenes: 0,
+    }
+}
+
 /// RMSE at 5 s of plain constant velocity on the test split, computed here from the
 /// stored positions: velocity (p₁₅ − p₁₃) / 0.4 s, extrapolated 5 s from p₁₅.
 fn hand_plain_cv_at_5s(task: &Task) -> f64 {
@@ -98,15 +114,10 @@ fn the_task_model_clearly_beats_constant_velocity_on_us101() {
     let task = us101(&real);
     let dir = tempfile::tempdir().unwrap();
     let opts = TrainOptions {
-        model: ModelConfig::preset("small").unwrap(),
         epochs: 3,
-        batch_size: 128,
-        learning_rate: 1e-3,
-        lr_decay: 0.5,
-        clip_norm: 10.0,
         patience: 3,
         seed: 1,
-        max_train_scenes: 0,
+        ..train_defaults()
     };
     let contenders = [
         Contender::CvPlain,
@@ -154,15 +165,12 @@ fn compare_writes_a_row_for_every_contender_and_task() {
     let dir = tempfile::tempdir().unwrap();
     let task = common::simulated_us_dense(dir.path(), 1.0, 2, "dense");
     let opts = TrainOptions {
-        model: ModelConfig::preset("small").unwrap(),
         epochs: 1,
         batch_size: 256,
-        learning_rate: 1e-3,
-        lr_decay: 0.5,
-        clip_norm: 10.0,
         patience: 1,
         seed: 3,
         max_train_scenes: 600,
+        ..train_defaults()
     };
     let out = dir.path().join("cmp");
     let run = || {

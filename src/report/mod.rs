@@ -26,6 +26,14 @@ pub(crate) fn dotted_line<DB: DrawingBackend>(
     Ok(())
 }
 
+/// Width in pixels that [`legend`] takes for `labels`.
+pub(crate) fn legend_width(labels: &[&str]) -> u32 {
+    10 + labels
+        .iter()
+        .map(|l| 26 + 8 * l.chars().count() as u32)
+        .sum::<u32>()
+}
+
 /// Draws a one-line legend into `area`: a square in `Palette99` colour `k` and the
 /// label, for each `k`-th label.
 pub(crate) fn legend<DB: DrawingBackend>(
