@@ -24,14 +24,6 @@ pub enum CvVariant {
 impl CvVariant {
     /// Both variants, plain first.
     pub const ALL: [CvVariant; 2] = [CvVariant::Plain, CvVariant::Kalman];
-
-    /// Name as written in tables and on the command line.
-    pub fn name(self) -> &'static str {
-        match self {
-            CvVariant::Plain => "cv-plain",
-            CvVariant::Kalman => "cv-kalman",
-        }
-    }
 }
 
 /// History span (s) whose end points give the plain variant's velocity.

@@ -35,17 +35,6 @@ pub enum Architecture {
     SLstm,
 }
 
-impl Architecture {
-    /// Name as written in tables and on the command line.
-    pub fn name(self) -> &'static str {
-        match self {
-            Architecture::Grtp => "grtp",
-            Architecture::CsLstm => "cs-lstm",
-            Architecture::SLstm => "s-lstm",
-        }
-    }
-}
-
 /// What the decoder's output means.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
@@ -184,7 +173,7 @@ fn lstm(p: nn::Path, input: i64, hidden: i64) -> nn::LSTM {
 }
 
 /// Lane rows of the social grid.
-pub const LANES: i64 = 3;
+const LANES: i64 = 3;
 
 /// Width of CS-LSTM's (and S-LSTM's) social code for a grid of `cells` per lane row:
 /// the 3×1 convolution's channels times the rows left after the two convolutions and

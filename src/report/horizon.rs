@@ -18,15 +18,11 @@ pub struct Panel {
 /// (colours follow the line order, the same in every panel).
 pub fn figure(panels: &[Panel], out: &Path) -> Result<()> {
     super::register_font();
-    let n = panels.len().max(1);
-    let cols = n.min(3);
-    let rows = n.div_ceil(cols);
     let labels: Vec<&str> = panels
         .first()
         .map(|p| p.lines.iter().map(|l| l.0.as_str()).collect())
         .unwrap_or_default();
-    let width = ((cols * 420) as u32).max(super::legend_width(&labels));
-    let size = (width, (rows * 320 + 40) as u32);
+    let (rows, cols, size) = super::panel_layout(panels.len(), &labels);
     let err = |e: &dyn std::fmt::Display| anyhow!("cannot draw {}: {e}", out.display());
     crate::atomic::write_via(out, |tmp| {
         let root = BitMapBackend::new(tmp, size).into_drawing_area();

@@ -118,16 +118,14 @@ pub fn markdown(r: &LifelongResults, figures: &[(&str, String)]) -> String {
 pub fn chain_figure(r: &LifelongResults, out: &Path) -> Result<()> {
     super::register_font();
     let n = r.tasks.len();
-    let cols = n.min(3);
-    let rows = n.div_ceil(cols);
-    let size = ((cols * 420) as u32, (rows * 320 + 40) as u32);
+    let names: Vec<&str> = r.strategies.iter().map(|s| s.name.as_str()).collect();
+    let (rows, cols, size) = super::panel_layout(n, &names);
     let err = |e: &dyn std::fmt::Display| anyhow!("cannot draw {}: {e}", out.display());
     crate::atomic::write_via(out, |tmp| {
         let root = BitMapBackend::new(tmp, size).into_drawing_area();
         root.fill(&WHITE).map_err(|e| err(&e))?;
         let (legend, body) = root.split_vertically(40);
         let style = |px: u32| TextStyle::from(("sans-serif", px).into_font());
-        let names: Vec<&str> = r.strategies.iter().map(|s| s.name.as_str()).collect();
         super::legend(&legend, &names).map_err(|e| err(&e))?;
         let panels = body.split_evenly((rows, cols));
         for (j, (task, area)) in r.tasks.iter().zip(panels.iter()).enumerate() {

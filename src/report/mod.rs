@@ -27,11 +27,21 @@ pub(crate) fn dotted_line<DB: DrawingBackend>(
 }
 
 /// Width in pixels that [`legend`] takes for `labels`.
-pub(crate) fn legend_width(labels: &[&str]) -> u32 {
+fn legend_width(labels: &[&str]) -> u32 {
     10 + labels
         .iter()
         .map(|l| 26 + 8 * l.chars().count() as u32)
         .sum::<u32>()
+}
+
+/// Layout of a figure of `n` panels (at most three a row, 420 × 320 px each) under a
+/// 40 px legend of `labels`: rows, columns and the image size, at least as wide as the
+/// legend.
+pub(crate) fn panel_layout(n: usize, labels: &[&str]) -> (usize, usize, (u32, u32)) {
+    let cols = n.clamp(1, 3);
+    let rows = n.max(1).div_ceil(cols);
+    let width = ((cols * 420) as u32).max(legend_width(labels));
+    (rows, cols, (width, (rows * 320 + 40) as u32))
 }
 
 /// Draws a one-line legend into `area`: a square in `Palette99` colour `k` and the
