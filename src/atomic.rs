@@ -1,6 +1,7 @@
 //! Atomic file and directory writes: data goes to a temporary sibling first and is
 //! renamed into place, so a killed run never leaves a half-written file behind.
 
+use crate::error::failure;
 use anyhow::{Context, Result};
 use std::fs;
 use std::io::Write;
@@ -28,8 +29,13 @@ pub fn temp_sibling(path: &Path) -> PathBuf {
 pub fn write_via(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
     let tmp = temp_sibling(path);
     let result = write(&tmp).and_then(|()| {
-        fs::rename(&tmp, path)
-            .with_context(|| format!("cannot rename {} to {}", tmp.display(), path.display()))
+        fs::rename(&tmp, path).map_err(|e| {
+            failure(format!(
+                "cannot rename {} to {}: {e}",
+                tmp.display(),
+                path.display()
+            ))
+        })
     });
     if result.is_err() {
         fs::remove_file(&tmp).ok();
@@ -40,10 +46,10 @@ pub fn write_via(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result
 /// Writes `bytes` to `path` atomically (temp file, fsync, rename).
 pub fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
     write_via(path, |tmp| {
-        let mut f =
-            fs::File::create(tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
+        let mut f = fs::File::create(tmp)
+            .map_err(|e| failure(format!("cannot create {}: {e}", tmp.display())))?;
         f.write_all(bytes)
-            .with_context(|| format!("cannot write {}", tmp.display()))?;
+            .map_err(|e| failure(format!("cannot write {}: {e}", tmp.display())))?;
         f.sync_all().ok();
         Ok(())
     })

@@ -5,6 +5,7 @@ mod common;
 
 use common::gan::{exclusive_torch, small, task};
 use common::{grtp, weights};
+use grtp::generative::evaluation::{FitEpochs, QualityReport};
 use grtp::generative::options::{ConditionSource, GanOptions, ReplayMix};
 use grtp::generative::replay::Replay;
 use grtp::generative::selection::SelectionOptions;
@@ -37,11 +38,23 @@ fn checkpoint_selection_publishes_the_best_scored_epoch_and_resumes_exactly() {
     let t = task(dir.path(), "us-dense", "dense");
     let covers = [TaskRef::of(&t)];
     // 0 scenes: as many as the task's real training split, as `gan eval` draws.
-    let all = SelectionOptions::every(2, 0, 30, 5, None).unwrap();
+    let all = SelectionOptions {
+        every: 2,
+        scenes: 0,
+        epochs: 30,
+        patience: 5,
+        ckld_within: None,
+    };
     assert_eq!(all.training_scenes(&t), t.manifest.counts.train as usize);
     all.check().unwrap();
     let selected = GanOptions {
-        selection: SelectionOptions::every(2, 96, 1, 2, None),
+        selection: Some(SelectionOptions {
+            every: 2,
+            scenes: 96,
+            epochs: 1,
+            patience: 2,
+            ckld_within: None,
+        }),
         ..small(5)
     };
     let a = dir.path().join("a");
@@ -138,7 +151,13 @@ fn ckld_selection_keeps_the_most_realistic_epoch_within_the_tstr_bar() {
     // A bar so wide that every epoch passes it: the choice is by CKLD alone (the
     // fallback to TSTR is a unit test of the ranking).
     let ckld = GanOptions {
-        selection: SelectionOptions::every(1, 96, 1, 2, Some(10.0)),
+        selection: Some(SelectionOptions {
+            every: 1,
+            scenes: 96,
+            epochs: 1,
+            patience: 2,
+            ckld_within: Some(10.0),
+        }),
         ..small(2)
     };
     let a = dir.path().join("a");
@@ -179,9 +198,15 @@ fn ckld_selection_keeps_the_most_realistic_epoch_within_the_tstr_bar() {
         weights(&plain.join("checkpoint").join("generator.safetensors"))
     );
     // A negative bar is refused.
-    let bad = SelectionOptions::every(1, 96, 1, 2, Some(-0.1)).unwrap();
+    let bad = SelectionOptions {
+        every: 1,
+        scenes: 96,
+        epochs: 1,
+        patience: 2,
+        ckld_within: Some(-0.1),
+    };
     let err = format!("{:#}", bad.check().unwrap_err());
-    assert!(err.contains("share ≥ 0"), "{err}");
+    assert!(err.contains("select_ckld_within"), "{err}");
 }
 
 #[test]
@@ -241,13 +266,22 @@ fn gan_eval_reports_every_repeat_with_mean_and_spread() {
     let stderr = String::from_utf8_lossy(&run.stderr).to_string();
     let text = common::ok(run);
     assert!(text.contains("sd of 2 repeats"), "{text}");
-    let q: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(out.join("quality.json")).unwrap()).unwrap();
+    let json = std::fs::read(out.join("quality.json")).unwrap();
+    let report: QualityReport = serde_json::from_slice(&json).unwrap();
+    let q: serde_json::Value = serde_json::from_slice(&json).unwrap();
     // Two epochs cannot trigger early stopping: both fits ran them all, and say so.
-    let fits = &q["mdn_fit_epochs"];
     assert_eq!(
-        (&fits["real"], &fits["generated"], &fits["most"]),
-        (&2.into(), &2.into(), &2.into())
+        report.mdn_fit_epochs,
+        FitEpochs {
+            real: 2,
+            generated: 2,
+            most: 2
+        }
+    );
+    assert_eq!(report.repeats.len(), 2);
+    assert_eq!(
+        report.markdown(),
+        std::fs::read_to_string(out.join("quality.md")).unwrap()
     );
     assert!(
         text.contains("MDN fit epochs, real / generated (of at most 2"),
@@ -374,7 +408,7 @@ fn gan_eval_reports_every_repeat_with_mean_and_spread() {
     // --repeats 0 is refused.
     let o = eval(&["--repeats", "0"]);
     assert_eq!(o.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&o.stderr).contains("--repeats must be at least 1"));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("repeats (--repeats) must be at least 1"));
     // So is a negative noise scale.
     let o = eval(&["--noise-scale=-0.5"]);
     assert_eq!(o.status.code(), Some(2));

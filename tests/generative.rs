@@ -39,10 +39,9 @@ fn a_resumed_run_ends_with_the_same_generator() {
         weights(&a.join("generator.safetensors")),
         weights(&b.join("generator.safetensors"))
     );
-    // Feature matching enters the generator's updates; with it, a weight average and a
-    // learning rate that decays in the second epoch a run resumes exactly too.
+    // With another weight average and a learning rate that decays in the second epoch
+    // a run resumes exactly too.
     let matching = GanOptions {
-        feature_matching: 0.5,
         ema_decay: 0.9,
         lr_decay_start: 0.25,
         ..small(2)
@@ -243,37 +242,46 @@ fn bad_gan_settings_are_refused_with_exit_2() {
                 "--epochs",
                 "2",
             ]),
-            "diverged",
+            "learning_rate (--learning-rate) must be a finite number > 0",
         ),
-        (train(&["--feature-matching=-1"]), "feature-matching weight"),
-        (train(&["--ema-decay", "1"]), "weight-average decay"),
+        // Deleted experiments are unknown flags now.
+        (train(&["--feature-matching=-1"]), "--feature-matching"),
         (
-            train(&["--velocity-condition"]),
-            "velocity condition needs the anchored",
+            train(&["--residual-discriminator"]),
+            "--residual-discriminator",
         ),
         (
-            train(&["--acceleration-persistence"]),
-            "acceleration persistence needs the anchored",
+            train(&["--ema-decay", "1"]),
+            "ema_decay (--ema-decay) must be in [0, 1)",
+        ),
+        (
+            train(&[
+                "--generator-output",
+                "positions",
+                "--kinematics",
+                "velocity",
+            ]),
+            "needs generator_output (--generator-output) anchored",
         ),
         (
             train(&["--lr-decay-start", "1.5"]),
-            "learning-rate decay start",
+            "lr_decay_start (--lr-decay-start)",
         ),
         (
             train(&["--select-every", "2", "--select-scenes", "10"]),
-            "checkpoint selection needs",
+            "select_scenes (--select-scenes)",
         ),
         (
             train(&["--select-every", "2", "--select-patience", "0"]),
-            "a patience ≥ 1",
+            "select_patience (--select-patience) must be at least 1",
         ),
         (
-            train(&["--select-ckld-within", "0.15"]),
-            "turn selection on with --select-every",
+            train(&["--select-every", "0", "--select-ckld-within", "0.15"]),
+            "turn selection on with select_every (--select-every)",
         ),
         (
             train(&["--select-every", "2", "--select-ckld-within=-1"]),
-            "a share ≥ 0",
+            "select_ckld_within (--select-ckld-within)",
         ),
         (
             vec![

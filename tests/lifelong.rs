@@ -56,6 +56,7 @@ max_scenes = 256
 bank_scenes = 128
 critic_steps = 1
 learning_rate = 2e-4
+select_every = 0
 
 [divergence]
 max_fit_scenes = 600

@@ -9,7 +9,7 @@ use grtp::data::columns::{CsvOptions, Units};
 use grtp::data::CoordFrame;
 use grtp::experiments::compare::{self, Contender};
 use grtp::ingest::{ingest, Format, ReaderOptions};
-use grtp::predictor::model::ModelConfig;
+use grtp::predictor::settings::TrainSettings;
 use grtp::predictor::training::TrainOptions;
 use grtp::scenes::{SceneParams, Split};
 use grtp::store::Task;
@@ -46,17 +46,7 @@ fn us101(real: &Path) -> Task {
 /// `grtp train`'s defaults (small task model, batch 128, Adam 1e-3 halved after an
 /// epoch without progress, clip 10), 20 epochs, patience 3, seed 1, every scene.
 fn train_defaults() -> TrainOptions {
-    TrainOptions {
-        model: ModelConfig::preset("small").unwrap(),
-        epochs: 20,
-        batch_size: 128,
-        learning_rate: 1e-3,
-        lr_decay: 0.5,
-        clip_norm: 10.0,
-        patience: 3,
-        seed: 1,
-        max_train_scenes: 0,
-    }
+    TrainSettings::default().check(1).unwrap()
 }
 
 /// RMSE at 5 s of plain constant velocity on the test split, computed here from the

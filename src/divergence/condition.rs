@@ -23,27 +23,38 @@ pub struct ConditionParams {
 impl Default for ConditionParams {
     /// The paper's n_v = 5, k = 3, λ = 0.9 and the reference's padding distance 10.
     fn default() -> Self {
-        ConditionParams {
-            vehicles: 5,
-            eigenvectors: 3,
-            decay: 0.9,
-            absent_distance: 10.0,
-        }
+        ConditionParams::DEFAULT
     }
+}
+
+impl ConditionParams {
+    /// [`ConditionParams::default`], as a constant.
+    pub const DEFAULT: ConditionParams = ConditionParams {
+        vehicles: 5,
+        eigenvectors: 3,
+        decay: 0.9,
+        absent_distance: 10.0,
+    };
 }
 
 impl ConditionParams {
     /// Checks the values.
     pub fn validate(&self) -> Result<()> {
-        ensure!(self.vehicles >= 1, "--nv must be at least 1");
         ensure!(
-            (1..=self.vehicles).contains(&self.eigenvectors),
-            "--eigenvectors must be between 1 and --nv ({})",
+            self.vehicles >= 1,
+            "vehicles (--vehicles) must be at least 1, not {}",
             self.vehicles
         );
         ensure!(
+            (1..=self.vehicles).contains(&self.eigenvectors),
+            "eigenvectors (--eigenvectors) must be between 1 and vehicles ({}), not {}",
+            self.vehicles,
+            self.eigenvectors
+        );
+        ensure!(
             self.decay > 0.0 && self.decay <= 1.0,
-            "--decay must be in (0, 1]"
+            "decay (--decay) must be in (0, 1], not {}",
+            self.decay
         );
         ensure!(
             self.absent_distance.is_finite() && self.absent_distance > 0.0,

@@ -2,7 +2,7 @@
 
 use super::gmm::Gmm;
 use crate::predictor::Adam;
-use anyhow::{bail, ensure, Result};
+use anyhow::{ensure, Result};
 use indicatif::ProgressBar;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
@@ -194,7 +194,7 @@ pub fn fit(
             };
             let value = nll.double_value(&[]);
             if !value.is_finite() {
-                bail!("the MDN fit diverged (NLL {value} in epoch {epoch}); try a lower --mdn-lr");
+                return Err(crate::error::failure(format!("the MDN fit diverged (NLL {value} in epoch {epoch}); try a lower --mdn-learning-rate")));
             }
             adam.zero_grad();
             loss.backward();

@@ -9,6 +9,7 @@ pub mod condition;
 pub mod gmm;
 mod halves;
 pub mod mdn;
+pub mod settings;
 
 pub use halves::{FitScenes, FloorEntry, HALF_BLOCKS};
 
@@ -59,26 +60,34 @@ impl Default for DivergenceOptions {
     /// - Batch 1024, not the reference's 4096. The reference fits about 100 000 scenes,
     ///   25 steps per epoch; on 5000 scenes 4096 leaves two steps per epoch, and 300
     ///   epochs did not converge.
+    ///
+    /// Fits use 5000 scenes per task, the size that resolution was measured with: on
+    /// every scene of a large task (491k) a fit runs for many minutes.
     fn default() -> Self {
-        DivergenceOptions {
-            condition: ConditionParams::default(),
-            hidden: 64,
-            components: 20,
-            min_sigma: 0.03,
-            fit: FitOptions {
-                epochs: 400,
-                patience: 10,
-                batch_size: 1024,
-                learning_rate: 4e-4,
-                head_l2: 0.1,
-                clip_norm: 0.0,
-                seed: 1,
-            },
-            max_fit_scenes: 0,
-            conditions: 4096,
-            mc_samples: 1024,
-        }
+        DivergenceOptions::DEFAULT
     }
+}
+
+impl DivergenceOptions {
+    /// [`DivergenceOptions::default`], as a constant.
+    pub const DEFAULT: DivergenceOptions = DivergenceOptions {
+        condition: ConditionParams::DEFAULT,
+        hidden: 64,
+        components: 20,
+        min_sigma: 0.03,
+        fit: FitOptions {
+            epochs: 400,
+            patience: 10,
+            batch_size: 1024,
+            learning_rate: 4e-4,
+            head_l2: 0.1,
+            clip_norm: 0.0,
+            seed: 1,
+        },
+        max_fit_scenes: 5000,
+        conditions: 4096,
+        mc_samples: 1024,
+    };
 }
 
 /// A fitted MDN's card, written beside its weights; a fit is reused when the card's
@@ -444,16 +453,7 @@ pub fn cache_in(out: &Path) -> PathBuf {
 /// of one name (their cached fits would collide).
 fn check(tasks: &[&Task], opts: &DivergenceOptions) -> Result<()> {
     ensure!(!tasks.is_empty(), "no task given");
-    opts.condition.validate()?;
-    ensure!(opts.mc_samples >= 1, "--mc-samples must be at least 1");
-    ensure!(
-        opts.components >= 1 && opts.hidden >= 1,
-        "--components and --hidden must be at least 1"
-    );
-    ensure!(
-        opts.min_sigma > 0.0,
-        "--min-sigma must be positive (the likelihood is unbounded otherwise)"
-    );
+    opts.check()?;
     let mut seen = std::collections::BTreeSet::new();
     for t in tasks {
         ensure!(

@@ -90,7 +90,7 @@ pub fn run(
     let tasks = load_tasks(config, out, quiet)?;
     let names: Vec<String> = tasks.iter().map(|t| t.manifest.name.clone()).collect();
     let train = config.train_options()?;
-    let grtp = config.grtp();
+    let grtp = config.grtp()?;
 
     let ckld = if config.divergence.enabled && tasks.len() >= 2 {
         Some(ckld_table(
@@ -321,11 +321,11 @@ fn ckld_table(
     let report = divergence::divergence(
         &refs,
         &divergence::cache_in(dir),
-        &config.divergence_options(),
+        &config.divergence_options()?,
         device,
         quiet,
     )?;
-    if let Some(warning) = report.convergence_warning("[divergence] epochs") {
+    if let Some(warning) = report.convergence_warning("[divergence] mdn_epochs") {
         eprintln!("{warning}");
     }
     divergence::write_report(&report, dir)?;

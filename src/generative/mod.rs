@@ -9,6 +9,8 @@
 
 pub mod bank;
 pub mod discriminator;
+pub mod evaluation;
+pub mod evolve;
 pub mod generator;
 pub mod gp;
 pub mod kinematics;

@@ -1,37 +1,390 @@
-//! Settings of a GAN training run ([`GanOptions`]) and of the replay it merges from
-//! ([`ReplayMix`], [`ConditionSource`]), with the learning-rate schedule and the checks
-//! that refuse settings no run can use.
+//! Settings of the GAN stage: [`GanSettings`] (flags and chain-config keys, over a
+//! [`Recipe`]) resolve and check once into [`GanOptions`] (recorded in each generator
+//! card) and the replay of merges ([`ReplayMix`], [`ConditionSource`]).
 
 use super::discriminator::DiscriminatorConfig;
 use super::generator::{GeneratorConfig, GeneratorOutput};
 use super::selection::SelectionOptions;
+use crate::settings;
 use anyhow::{ensure, Result};
 use serde::{Deserialize, Serialize};
 
 /// How the replayed share of a merge batch is sized.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum ReplayMix {
     /// Old:new = 1:1 at every merge, as the paper (older tasks halve each time).
+    #[default]
     Paper,
     /// Every task seen so far gets an equal share: old = (k − 1)/k after k tasks.
     Balanced,
 }
 
 /// Where the conditions of the replayed (old-generator) scenes come from.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum ConditionSource {
     /// The current task's conditions (the reference).
+    #[default]
     Current,
     /// The old generator's stored condition bank (old tasks' own configurations).
     Bank,
 }
 
-/// Every setting of a GAN run; recorded in the generator card.
+/// A whole GAN configuration to start from; single settings override it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Recipe {
+    /// The measured best (docs/r2gan.md): anchored output with the velocity and
+    /// acceleration conditions and acceleration persistence, batch 128, one critic
+    /// step, Adam 2e-4 decaying from half-way, 80 epochs, a 1024-scene bank, and
+    /// checkpoint selection every 10 epochs by TSTR and CKLD (bar 0.15).
+    #[default]
+    Recommended,
+    /// The paper's reference code: position output, batch 512, four critic steps,
+    /// constant Adam 1e-4, no weight average, no checkpoint selection; 30 epochs.
+    Reference,
+}
+
+impl Recipe {
+    /// Every option of this recipe (seed 1).
+    pub fn options(self) -> GanOptions {
+        match self {
+            Recipe::Recommended => GanOptions {
+                generator: GeneratorConfig {
+                    output: GeneratorOutput::Anchored,
+                    ..Kinematics::VelocityAccelerationPersistence.apply(GeneratorConfig::default())
+                },
+                discriminator: DiscriminatorConfig::default(),
+                epochs: 80,
+                batch_size: 128,
+                learning_rate: 2e-4,
+                critic_steps: 1,
+                max_scenes: 0,
+                bank_scenes: 1024,
+                seed: 1,
+                ema_decay: 0.995,
+                lr_decay_start: 0.5,
+                selection: Some(SelectionOptions {
+                    every: 10,
+                    ckld_within: Some(0.15),
+                    ..SelectionOptions::default()
+                }),
+            },
+            Recipe::Reference => GanOptions {
+                generator: GeneratorConfig {
+                    output: GeneratorOutput::Positions,
+                    ..GeneratorConfig::default()
+                },
+                discriminator: DiscriminatorConfig::default(),
+                epochs: 30,
+                batch_size: 512,
+                learning_rate: 1e-4,
+                critic_steps: 4,
+                max_scenes: 0,
+                bank_scenes: 2048,
+                seed: 1,
+                ema_decay: 0.0,
+                lr_decay_start: 1.0,
+                selection: None,
+            },
+        }
+    }
+}
+
+/// Which kinematics of the real scenes an anchored generator is given or keeps to
+/// (one value, so that no combination a generator cannot use can be written).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Kinematics {
+    /// None: every motion is learned (the only choice for non-anchored output).
+    None,
+    /// The future keeps a generator-chosen share of the history's lengthways
+    /// acceleration.
+    Persistence,
+    /// Each vehicle is conditioned on its mean velocity over the history, which its
+    /// window keeps to.
+    Velocity,
+    /// Velocity, and persistence.
+    VelocityPersistence,
+    /// Velocity, and the lengthways acceleration over the history, which the history
+    /// is bent to match.
+    VelocityAcceleration,
+    /// Velocity and acceleration conditions, and persistence.
+    VelocityAccelerationPersistence,
+}
+
+impl Kinematics {
+    /// (velocity condition, acceleration condition, acceleration persistence).
+    fn flags(self) -> (bool, bool, bool) {
+        match self {
+            Kinematics::None => (false, false, false),
+            Kinematics::Persistence => (false, false, true),
+            Kinematics::Velocity => (true, false, false),
+            Kinematics::VelocityPersistence => (true, false, true),
+            Kinematics::VelocityAcceleration => (true, true, false),
+            Kinematics::VelocityAccelerationPersistence => (true, true, true),
+        }
+    }
+
+    /// `config` with these kinematics.
+    pub fn apply(self, config: GeneratorConfig) -> GeneratorConfig {
+        let (velocity, acceleration, persistence) = self.flags();
+        GeneratorConfig {
+            velocity_condition: velocity,
+            acceleration_condition: acceleration,
+            acceleration_persistence: persistence,
+            ..config
+        }
+    }
+
+    /// The kinematics of `config` (None for combinations no recipe or flag writes).
+    pub fn of(config: &GeneratorConfig) -> Option<Kinematics> {
+        let flags = (
+            config.velocity_condition,
+            config.acceleration_condition,
+            config.acceleration_persistence,
+        );
+        [
+            Kinematics::None,
+            Kinematics::Persistence,
+            Kinematics::Velocity,
+            Kinematics::VelocityPersistence,
+            Kinematics::VelocityAcceleration,
+            Kinematics::VelocityAccelerationPersistence,
+        ]
+        .into_iter()
+        .find(|k| k.flags() == flags)
+    }
+}
+
+/// The TSTR bar of CKLD checkpoint selection: `off` (TSTR alone), or a share F, so
+/// that of the epochs whose validation TSTR is at most (1 + F) times the real
+/// reference the one of lowest CKLD is kept.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum CkldBar {
+    /// Selection by TSTR alone.
+    Off,
+    /// CKLD among the epochs within (1 + F) of the real reference.
+    Within(f64),
+}
+
+impl std::str::FromStr for CkldBar {
+    type Err = String;
+    fn from_str(s: &str) -> std::result::Result<CkldBar, String> {
+        match s.trim() {
+            "off" => Ok(CkldBar::Off),
+            t => t
+                .parse::<f64>()
+                .map(CkldBar::Within)
+                .map_err(|_| format!("'{s}' is neither `off` nor a share such as 0.15")),
+        }
+    }
+}
+
+impl std::fmt::Display for CkldBar {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            CkldBar::Off => f.write_str("off"),
+            CkldBar::Within(w) => write!(f, "{w}"),
+        }
+    }
+}
+
+impl Serialize for CkldBar {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        match self {
+            CkldBar::Off => s.serialize_str("off"),
+            CkldBar::Within(w) => s.serialize_f64(*w),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for CkldBar {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<CkldBar, D::Error> {
+        #[derive(Deserialize)]
+        #[serde(untagged)]
+        enum Raw {
+            Share(f64),
+            Word(String),
+        }
+        match Raw::deserialize(d)? {
+            Raw::Share(w) => Ok(CkldBar::Within(w)),
+            Raw::Word(w) => w.parse().map_err(serde::de::Error::custom),
+        }
+    }
+}
+
+/// The settings of the GAN stage: `grtp gan train`'s flags and a chain config's
+/// `[gan]` table, under the same names (`--batch-size` is `batch_size`). Each value
+/// left unset comes from the [`Recipe`]; [`GanSettings::check`] resolves and checks
+/// them once.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, clap::Args)]
+#[serde(default, deny_unknown_fields)]
+pub struct GanSettings {
+    /// The configuration the settings below override: recommended (the measured best)
+    /// or reference (the paper's code).
+    #[arg(long, value_enum, default_value_t)]
+    pub recipe: Recipe,
+    /// Epochs [recommended 80, reference 30].
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub epochs: Option<usize>,
+    /// Scenes per batch [128; 512].
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub batch_size: Option<usize>,
+    /// Adam learning rate of both networks [2e-4; 1e-4].
+    #[arg(long, alias = "lr")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub learning_rate: Option<f64>,
+    /// Discriminator steps per generator step [1; 4].
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub critic_steps: Option<usize>,
+    /// Training scenes per epoch, a seeded random subset (0: all) [0; 0].
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub max_scenes: Option<usize>,
+    /// Scenes kept in the generator's condition bank [1024; 2048].
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub bank_scenes: Option<usize>,
+    /// What the generator outputs: anchored (displacements around each vehicle's grid
+    /// cell), displacements (a start point and per-step displacements) or positions
+    /// [anchored; positions].
+    #[arg(long, value_enum)]
+    #[serde(alias = "output", skip_serializing_if = "Option::is_none")]
+    pub generator_output: Option<GeneratorOutput>,
+    /// Kinematics of the real scenes an anchored generator is given or keeps to
+    /// [velocity-acceleration-persistence; none].
+    #[arg(long, value_enum)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub kinematics: Option<Kinematics>,
+    /// Decay of the moving average of the generator's weights that the generator
+    /// files hold (0: the trained weights) [0.995; 0].
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ema_decay: Option<f64>,
+    /// Fraction of the epochs after which the learning rate falls linearly toward 0
+    /// at the end (1: constant) [0.5; 1].
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lr_decay_start: Option<f64>,
+    /// Checkpoint selection of single-task generators: every this many epochs (and
+    /// after the last) a fresh predictor learns generated scenes and is scored on the
+    /// task's real validation scenes; the generator files keep the best epoch (0: off,
+    /// the last epoch) [10; 0].
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub select_every: Option<usize>,
+    /// Selection: generated training scenes of the scoring predictor (0: as many as
+    /// the task has real training scenes) [0].
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub select_scenes: Option<usize>,
+    /// Selection: most epochs of the scoring predictor [30].
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub select_epochs: Option<usize>,
+    /// Selection: early-stopping patience of the scoring predictor [5].
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub select_patience: Option<usize>,
+    /// Selection: of the epochs whose validation TSTR is at most (1 + F) times the
+    /// real reference, keep the one of lowest CKLD (about 3 min more per scoring);
+    /// `off`: TSTR alone [0.15; off].
+    #[arg(long, value_name = "F|off")]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub select_ckld_within: Option<CkldBar>,
+    /// Merges: the replayed share, paper (1:1 at every merge) or balanced (every task
+    /// an equal share).
+    #[arg(long, value_enum, default_value_t)]
+    pub mix: ReplayMix,
+    /// Merges: conditions of the replayed scenes, current (this task's, as the
+    /// reference) or bank (the old generator's stored ones).
+    #[arg(long, value_enum, default_value_t)]
+    #[serde(alias = "conditions")]
+    pub replay_conditions: ConditionSource,
+}
+
+/// A checked GAN stage: the options of every generator training and how merges replay.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct CheckedGan {
+    /// Options of each training (seeded from the run's seed).
+    pub gan: GanOptions,
+    /// Replay share of merges.
+    pub mix: ReplayMix,
+    /// Conditions of replayed scenes.
+    pub conditions: ConditionSource,
+}
+
+impl GanSettings {
+    /// The recipe with every given setting applied, seeded with `seed`, checked.
+    pub fn check(&self, seed: u64) -> Result<CheckedGan> {
+        let base = self.recipe.options();
+        let kinematics = self
+            .kinematics
+            .or(Kinematics::of(&base.generator))
+            .unwrap_or(Kinematics::None);
+        let selection = match self
+            .select_every
+            .unwrap_or(base.selection.map_or(0, |s| s.every))
+        {
+            0 => {
+                ensure!(
+                    !matches!(self.select_ckld_within, Some(CkldBar::Within(_))),
+                    "{} weighs CKLD in checkpoint selection; turn selection on with {}",
+                    settings::name("select_ckld_within"),
+                    settings::name("select_every")
+                );
+                None
+            }
+            every => {
+                let b = base.selection.unwrap_or_default();
+                Some(SelectionOptions {
+                    every,
+                    scenes: self.select_scenes.unwrap_or(b.scenes),
+                    epochs: self.select_epochs.unwrap_or(b.epochs),
+                    patience: self.select_patience.unwrap_or(b.patience),
+                    ckld_within: match self.select_ckld_within {
+                        Some(CkldBar::Off) => None,
+                        Some(CkldBar::Within(w)) => Some(w),
+                        None => b.ckld_within,
+                    },
+                })
+            }
+        };
+        let options = GanOptions {
+            generator: kinematics.apply(GeneratorConfig {
+                output: self.generator_output.unwrap_or(base.generator.output),
+                ..base.generator
+            }),
+            discriminator: base.discriminator,
+            epochs: self.epochs.unwrap_or(base.epochs),
+            batch_size: self.batch_size.unwrap_or(base.batch_size),
+            learning_rate: self.learning_rate.unwrap_or(base.learning_rate),
+            critic_steps: self.critic_steps.unwrap_or(base.critic_steps),
+            max_scenes: self.max_scenes.unwrap_or(base.max_scenes),
+            bank_scenes: self.bank_scenes.unwrap_or(base.bank_scenes),
+            seed,
+            ema_decay: self.ema_decay.unwrap_or(base.ema_decay),
+            lr_decay_start: self.lr_decay_start.unwrap_or(base.lr_decay_start),
+            selection,
+        };
+        options.check()?;
+        Ok(CheckedGan {
+            gan: options,
+            mix: self.mix,
+            conditions: self.replay_conditions,
+        })
+    }
+}
+
+/// Every setting of a GAN run, resolved; recorded in the generator card.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct GanOptions {
-    /// Generator widths.
+    /// Generator widths, output and kinematics.
     pub generator: GeneratorConfig,
     /// Discriminator widths and pooling.
     pub discriminator: DiscriminatorConfig,
@@ -49,15 +402,10 @@ pub struct GanOptions {
     pub bank_scenes: usize,
     /// Seed of initialisation, noise and batch order.
     pub seed: u64,
-    /// Weight of feature matching in the generator loss: the squared distance between
-    /// the batch means of the discriminator's joint features on real and generated
-    /// scenes (0: the reference's adversarial loss alone).
-    #[serde(default)]
-    pub feature_matching: f64,
     /// Decay of an exponential moving average of the generator's weights, updated
     /// after every generator step (warmed up as `min(decay, (1 + t) / (10 + t))` after
-    /// t steps); the generator files then hold the average (default 0.995). 0: no
-    /// average, the files hold the trained weights (the reference).
+    /// t steps); the generator files then hold the average. 0: no average, the files
+    /// hold the trained weights (the reference).
     #[serde(default)]
     pub ema_decay: f64,
     /// Fraction of the epochs after which both learning rates fall linearly, epoch by
@@ -70,23 +418,10 @@ pub struct GanOptions {
     pub selection: Option<SelectionOptions>,
 }
 
+/// The recommended recipe.
 impl Default for GanOptions {
     fn default() -> Self {
-        GanOptions {
-            generator: GeneratorConfig::default(),
-            discriminator: DiscriminatorConfig::default(),
-            epochs: 30,
-            batch_size: 512,
-            learning_rate: 1e-4,
-            critic_steps: 4,
-            max_scenes: 0,
-            bank_scenes: 2048,
-            seed: 1,
-            feature_matching: 0.0,
-            ema_decay: 0.995,
-            lr_decay_start: 1.0,
-            selection: None,
-        }
+        Recipe::Recommended.options()
     }
 }
 
@@ -107,44 +442,23 @@ impl GanOptions {
         }
     }
 
-    /// Refuses settings no run can use (the learning rate is left to the divergence
-    /// guard).
+    /// Refuses settings no run can use, naming each by its key and flag.
     pub fn check(&self) -> Result<()> {
+        settings::at_least("epochs", self.epochs, 1)?;
+        settings::at_least("batch_size", self.batch_size, 2)?;
+        settings::at_least("critic_steps", self.critic_steps, 1)?;
+        settings::at_least("bank_scenes", self.bank_scenes, 1)?;
+        settings::positive("learning_rate", self.learning_rate)?;
+        settings::decay("ema_decay", self.ema_decay)?;
+        settings::fraction("lr_decay_start", self.lr_decay_start)?;
+        let g = &self.generator;
+        let kinematics = Kinematics::of(g).unwrap_or(Kinematics::None);
         ensure!(
-            self.epochs >= 1 && self.batch_size >= 2 && self.critic_steps >= 1,
-            "GAN epochs, critic steps must be ≥ 1 and the batch ≥ 2 scenes"
-        );
-        ensure!(
-            (0.0..1.0).contains(&self.ema_decay),
-            "the generator weight-average decay must be in [0, 1), not {}",
-            self.ema_decay
-        );
-        ensure!(
-            self.feature_matching.is_finite() && self.feature_matching >= 0.0,
-            "the feature-matching weight must be a finite number ≥ 0, not {}",
-            self.feature_matching
-        );
-        ensure!(
-            (0.0..=1.0).contains(&self.lr_decay_start),
-            "the learning-rate decay start must be a fraction of the epochs in [0, 1], not {}",
-            self.lr_decay_start
-        );
-        ensure!(
-            !self.generator.velocity_condition
-                || self.generator.output == GeneratorOutput::Anchored,
-            "a velocity condition needs the anchored generator output (--generator-output \
-             anchored): only there are windows in the grid units the velocity is given in"
-        );
-        ensure!(
-            !self.generator.acceleration_condition || self.generator.velocity_condition,
-            "an acceleration condition needs the velocity condition too (--velocity-condition): \
-             the bent history is then tilted back to its mean velocity"
-        );
-        ensure!(
-            !self.generator.acceleration_persistence
-                || self.generator.output == GeneratorOutput::Anchored,
-            "acceleration persistence needs the anchored generator output (--generator-output \
-             anchored): only there is the second axis lengthways"
+            kinematics == Kinematics::None || g.output == GeneratorOutput::Anchored,
+            "{} {kinematics:?} needs {} anchored: only there are windows in the grid units \
+             the kinematics are given in",
+            settings::name("kinematics"),
+            settings::name("generator_output"),
         );
         if let Some(s) = &self.selection {
             s.check()?;
@@ -171,14 +485,110 @@ mod tests {
         for (k, want) in [1.0, 0.75, 0.5, 0.25].into_iter().enumerate() {
             assert!((lr[6 + k] - 1e-3 * want).abs() < 1e-12, "{lr:?}");
         }
-        let constant = GanOptions::default();
+        let constant = Recipe::Reference.options();
         assert!((1..=30).all(|e| constant.learning_rate_at(e) == constant.learning_rate));
         for bad in [-0.1, 1.5, f64::NAN] {
             let o = GanOptions {
                 lr_decay_start: bad,
                 ..GanOptions::default()
             };
-            assert!(o.check().is_err(), "{bad} accepted");
+            let e = o.check().unwrap_err().to_string();
+            assert!(
+                e.contains("lr_decay_start (--lr-decay-start)"),
+                "{bad}: {e}"
+            );
         }
+    }
+
+    fn flags(line: &str) -> GanSettings {
+        crate::settings::parse_flags(line).unwrap()
+    }
+
+    #[test]
+    fn no_flags_give_the_recommended_recipe_which_is_the_measured_command_line() {
+        // The command line that met the quality targets on urban-merge (docs/r2gan.md),
+        // its three kinematic switches now one value.
+        let measured = flags(
+            "--epochs 80 --max-scenes 0 --batch-size 128 --critic-steps 1 --lr 2e-4 \
+             --bank-scenes 1024 --select-every 10 --select-ckld-within 0.15 \
+             --generator-output anchored --lr-decay-start 0.5 \
+             --kinematics velocity-acceleration-persistence",
+        )
+        .check(1)
+        .unwrap();
+        let default = flags("").check(1).unwrap();
+        assert_eq!(default, measured);
+        assert_eq!(default, GanSettings::default().check(1).unwrap());
+        assert_eq!(default.gan, GanOptions::default());
+        let g = &default.gan.generator;
+        assert!(g.velocity_condition && g.acceleration_condition && g.acceleration_persistence);
+        let sel = default.gan.selection.unwrap();
+        assert_eq!(
+            (sel.every, sel.scenes, sel.epochs, sel.patience),
+            (10, 0, 30, 5)
+        );
+        assert_eq!(sel.ckld_within, Some(0.15));
+        // A chain config's empty [gan] is the same.
+        let empty: GanSettings = toml::from_str("").unwrap();
+        assert_eq!(empty.check(1).unwrap(), default);
+    }
+
+    #[test]
+    fn single_settings_override_a_recipe() {
+        let reference = flags("--recipe reference --batch-size 256")
+            .check(7)
+            .unwrap();
+        assert_eq!(
+            reference.gan,
+            GanOptions {
+                batch_size: 256,
+                seed: 7,
+                ..Recipe::Reference.options()
+            }
+        );
+        let toml: GanSettings =
+            toml::from_str("recipe = \"reference\"\nbatch_size = 256\n").unwrap();
+        assert_eq!(toml.check(7).unwrap(), reference);
+        // Selection off turns its CKLD bar off with it; a bar without selection is refused.
+        let off = flags("--select-every 0").check(1).unwrap();
+        assert_eq!(off.gan.selection, None);
+        let e = flags("--recipe reference --select-ckld-within 0.2")
+            .check(1)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("select_every (--select-every)"), "{e}");
+        let tstr = flags("--select-ckld-within off").check(1).unwrap();
+        assert_eq!(tstr.gan.selection.unwrap().ckld_within, None);
+        // Kinematics need anchored output; the reference's positions refuse them.
+        let e = flags("--recipe reference --kinematics velocity")
+            .check(1)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("generator_output (--generator-output)"), "{e}");
+        for bad in [
+            "--lr nan",
+            "--lr 0",
+            "--lr=-1",
+            "--ema-decay 1",
+            "--batch-size 1",
+        ] {
+            assert!(flags(bad).check(1).is_err(), "{bad} accepted");
+        }
+    }
+
+    #[test]
+    fn settings_round_trip_through_toml_under_their_flag_names() {
+        let s = flags("--recipe reference --learning-rate 3e-4 --select-every 5 --select-ckld-within off --mix balanced");
+        let text = toml::to_string(&s).unwrap();
+        assert!(text.contains("learning_rate = 0.0003"), "{text}");
+        assert!(text.contains("select_ckld_within = \"off\""), "{text}");
+        let back: GanSettings = toml::from_str(&text).unwrap();
+        assert_eq!(back, s);
+        // The keys of older configs still read.
+        let old: GanSettings =
+            toml::from_str("output = \"positions\"\nconditions = \"bank\"\n").unwrap();
+        assert_eq!(old.generator_output, Some(GeneratorOutput::Positions));
+        assert_eq!(old.replay_conditions, ConditionSource::Bank);
+        assert!(toml::from_str::<GanSettings>("feature_matching = 0.5\n").is_err());
     }
 }

@@ -13,12 +13,12 @@ use plotters::prelude::*;
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::path::Path;
 use tch::{Kind, Tensor};
 
 /// One quantity's distribution, real against generated.
-#[derive(Debug, Clone, Serialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Comparison {
     /// Quantity and unit.
     pub quantity: String,
@@ -162,7 +162,7 @@ fn compare(
 /// history's change of speed, in one set of scenes: the least-squares line of one on
 /// the other. Real traffic keeps much of its acceleration, so real scenes have a
 /// clear slope; a generator whose futures ignore their histories has none.
-#[derive(Debug, Clone, Copy, Serialize)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 pub struct Dependence {
     /// Standard deviation of the departure at the window's end (m).
     pub departure_sd_m: f64,
@@ -253,7 +253,7 @@ pub fn scene_checks(real: &Task, generated: &Task) -> SceneChecks {
 
 /// Nearest-neighbour coverage and density (Naeem et al. 2020) of real points by
 /// generated ones.
-#[derive(Debug, Clone, Copy, Serialize)]
+#[derive(Debug, Clone, Copy, Serialize, Deserialize)]
 pub struct Coverage {
     /// Share of real points with a generated point inside their ball (the distance to
     /// their k-th nearest real neighbour): low when the generator drops regions.

@@ -18,6 +18,7 @@ use crate::predictor::model::ModelConfig;
 use crate::predictor::training::{self, Plain, TrainOptions};
 use crate::predictor::{checkpoint, Precision};
 use crate::scenes::Split;
+use crate::settings;
 use crate::store::Task;
 use anyhow::{ensure, Context, Result};
 use indicatif::ProgressBar;
@@ -96,44 +97,19 @@ impl Rank {
 }
 
 impl SelectionOptions {
-    /// Selection scoring every `every` epochs, or None (off) when `every` is 0.
-    pub fn every(
-        every: usize,
-        scenes: usize,
-        epochs: usize,
-        patience: usize,
-        ckld_within: Option<f64>,
-    ) -> Option<SelectionOptions> {
-        (every > 0).then_some(SelectionOptions {
-            every,
-            scenes,
-            epochs,
-            patience,
-            ckld_within,
-        })
-    }
-
     /// Refuses settings no run can use.
     pub fn check(&self) -> Result<()> {
+        settings::at_least("select_every", self.every, 1)?;
         ensure!(
-            self.every >= 1
-                && (self.scenes == 0 || self.scenes >= 64)
-                && self.epochs >= 1
-                && self.patience >= 1,
-            "checkpoint selection needs scoring every ≥ 1 epochs, 0 (as many as the task) \
-             or ≥ 64 scenes, ≥ 1 predictor epoch and a patience ≥ 1 (got every {}, {} \
-             scenes, {} epochs, patience {})",
-            self.every,
-            self.scenes,
-            self.epochs,
-            self.patience
+            self.scenes == 0 || self.scenes >= 64,
+            "{} must be 0 (as many as the task has real training scenes) or at least 64, not {}",
+            settings::name("select_scenes"),
+            self.scenes
         );
+        settings::at_least("select_epochs", self.epochs, 1)?;
+        settings::at_least("select_patience", self.patience, 1)?;
         if let Some(w) = self.ckld_within {
-            ensure!(
-                w.is_finite() && w >= 0.0,
-                "the TSTR bar of CKLD selection must be a share ≥ 0 of the real \
-                 reference (0.15: within 15 %), got {w}"
-            );
+            settings::non_negative("select_ckld_within", w)?;
         }
         Ok(())
     }
@@ -270,19 +246,11 @@ pub fn selection_mdn(task: &Task, mdn_cache: &Path, device: Device) -> Result<Md
     Ok(divergence::task_mdn(task, FitScenes::All, &d, mdn_cache, device, &hidden)?.0)
 }
 
-/// The CKLD settings of selection: `grtp divergence`'s defaults on at most
-/// [`SELECTION_FIT_SCENES`] scenes per fit.
+/// The CKLD settings of selection: `grtp divergence`'s defaults (5000 scenes per fit;
+/// a fit of 5000 generated autobahn scenes took about 3 min on one thread).
 fn selection_divergence() -> DivergenceOptions {
-    DivergenceOptions {
-        max_fit_scenes: SELECTION_FIT_SCENES,
-        ..DivergenceOptions::default()
-    }
+    DivergenceOptions::default()
 }
-
-/// Training (and as many validation) scenes of each MDN fit of CKLD selection, as
-/// the README's `gan eval --max-fit-scenes 5000` runs: a fit of 5000 generated
-/// autobahn scenes took about 3 min on one thread.
-pub const SELECTION_FIT_SCENES: usize = 5000;
 
 /// What the scoring predictor reaches on real scenes: trained on `opts.scenes` of
 /// `task`'s training scenes (0: all), with early stopping on its validation split,

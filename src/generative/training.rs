@@ -261,11 +261,11 @@ pub fn train_gan(
             let d_value = d_loss.double_value(&[]);
             if !d_value.is_finite() {
                 bar.finish_and_clear();
-                bail!(
+                return Err(crate::error::failure(format!(
                     "GAN training diverged (discriminator loss {d_value} in epoch {epoch}); the last good \
-                     generator is kept in {} (try a lower --lr)",
+                     generator is kept in {} (try a lower --learning-rate)",
                     out.display()
-                );
+                )));
             }
             d_adam.zero_grad();
             d_loss.backward();
@@ -276,26 +276,15 @@ pub fn train_gan(
             pf_sum += fake_logits.sigmoid().mean(Kind::Float).double_value(&[]);
             seen += 2 * (real.offsets.len() - 1);
             if g_step {
-                let (logits, features) = discriminator.scores_and_features(&fake, &layout);
-                let adversarial = bce(&logits, true);
-                let g_loss = if opts.feature_matching > 0.0 {
-                    let real_features = tch::no_grad(|| {
-                        discriminator.scores_and_features(&real.windows, &layout).1
-                    });
-                    let gap = features.mean_dim(0, false, Kind::Float)
-                        - real_features.mean_dim(0, false, Kind::Float);
-                    adversarial + gap.square().sum(Kind::Float) * opts.feature_matching
-                } else {
-                    adversarial
-                };
+                let g_loss = bce(&discriminator.forward(&fake, &layout), true);
                 let g_value = g_loss.double_value(&[]);
                 if !g_value.is_finite() {
                     bar.finish_and_clear();
-                    bail!(
+                    return Err(crate::error::failure(format!(
                         "GAN training diverged (generator loss {g_value} in epoch {epoch}); the last good \
                          generator is kept in {}",
                         out.display()
-                    );
+                    )));
                 }
                 g_adam.zero_grad();
                 d_adam.zero_grad();
@@ -333,13 +322,13 @@ pub fn train_gan(
             selected: false,
         };
         if e.p_fake < 1e-3 && e.p_real > 0.999 {
-            bail!(
+            return Err(crate::error::failure(format!(
                 "GAN training collapsed in epoch {epoch}: the discriminator rejects every generated \
-                 scene (p_fake {:.1e}); the last good generator is kept in {} (try a lower --lr or \
+                 scene (p_fake {:.1e}); the last good generator is kept in {} (try a lower --learning-rate or \
                  more --critic-steps)",
                 e.p_fake,
                 out.display()
-            );
+            )));
         }
         if e.fake_spread < 1e-3 {
             bail!(

@@ -7,6 +7,7 @@ pub mod checkpoint;
 pub mod data;
 pub mod inference;
 pub mod model;
+pub mod settings;
 pub mod training;
 
 pub use adam::Adam;

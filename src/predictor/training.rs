@@ -10,7 +10,7 @@ use super::Adam;
 use crate::metrics::ErrorReport;
 use crate::scenes::{SceneParams, Split};
 use crate::store::Task;
-use anyhow::{bail, ensure, Result};
+use anyhow::{ensure, Result};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
@@ -149,10 +149,7 @@ pub fn train_with(
     regime: &mut dyn Regime,
 ) -> Result<ModelCard> {
     ensure!(!tasks.is_empty(), "no task given (use --task TASK)");
-    ensure!(
-        opts.batch_size >= 1 && opts.epochs >= 1,
-        "--batch-size and --epochs must be at least 1"
-    );
+    opts.check()?;
     let norm = opts.model.normalisation;
     let train = if opts.max_train_scenes > 0 {
         let parts = tasks
@@ -226,11 +223,11 @@ pub fn train_with(
             let value = l.double_value(&[]);
             if !value.is_finite() {
                 bar.finish_and_clear();
-                bail!(
+                return Err(crate::error::failure(format!(
                     "training diverged: loss is {value} in epoch {epoch}; the last good checkpoint is kept in {} \
-                     (try a lower --lr)",
+                     (try a lower --learning-rate)",
                     out.display()
-                );
+                )));
             }
             adam.zero_grad();
             l.backward();

@@ -12,57 +12,31 @@
 
 use super::{FineTune, Stage, StageOutcome, Strategy};
 use crate::generative::bank::ConditionBank;
+use crate::generative::evolve::{evolve, Evolution, Merge};
 use crate::generative::generator::Generator;
-use crate::generative::options::{ConditionSource, GanOptions, ReplayMix};
-use crate::generative::replay::Replay;
+use crate::generative::options::{CheckedGan, GanOptions, ReplayMix};
 use crate::generative::sample::{sample_task, scenes_for_training, SampleConditions};
 use crate::generative::scenes::GanScenes;
 use crate::generative::store::{self as genstore, load_generator, weight_bytes};
-use crate::generative::training::train_gan;
-use crate::predictor::checkpoint::TaskRef;
 use crate::predictor::training::Plain;
 use crate::scenes::Split;
 use crate::store::{self, Task};
 use anyhow::Result;
-use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use tch::nn::VarStore;
-
-/// GRTP settings.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct GrtpSettings {
-    /// GAN training settings (the seed is derived per generator from it).
-    pub gan: GanOptions,
-    /// Replay share rule of the merges and of the `+R` solvers.
-    pub mix: ReplayMix,
-    /// Conditions of the old generator's scenes in a merge.
-    pub conditions: ConditionSource,
-}
-
-impl Default for GrtpSettings {
-    fn default() -> Self {
-        GrtpSettings {
-            gan: GanOptions::default(),
-            mix: ReplayMix::Paper,
-            conditions: ConditionSource::Current,
-        }
-    }
-}
-
-#[derive(Clone, Copy, PartialEq)]
-enum Evolution {
-    Ldm,
-    Ltm,
-}
 
 fn finished(dir: &Path, opts: &GanOptions) -> bool {
     genstore::read_card(dir).is_ok_and(|c| c.epochs >= opts.epochs && c.options == *opts)
 }
 
-fn options(grtp: &GrtpSettings, offset: u64) -> GanOptions {
-    GanOptions {
-        seed: grtp.gan.seed.wrapping_add(offset),
-        ..grtp.gan
+/// The run's GAN settings with the seed of the generator `offset`.
+fn seeded(grtp: &CheckedGan, offset: u64) -> CheckedGan {
+    CheckedGan {
+        gan: GanOptions {
+            seed: grtp.gan.seed.wrapping_add(offset),
+            ..grtp.gan
+        },
+        ..*grtp
     }
 }
 
@@ -70,20 +44,12 @@ fn options(grtp: &GrtpSettings, offset: u64) -> GanOptions {
 fn single(stage: &Stage, j: usize) -> Result<PathBuf> {
     let task = &stage.tasks[j];
     let dir = stage.gan_root.join("single").join(&task.manifest.name);
-    let opts = options(stage.grtp, j as u64);
-    if !finished(&dir, &opts) {
+    let grtp = seeded(stage.grtp, j as u64);
+    if !finished(&dir, &grtp.gan) {
         if !stage.quiet {
             eprintln!("GAN: single-task generator of {}", task.manifest.name);
         }
-        train_gan(
-            task,
-            None,
-            &[TaskRef::of(task)],
-            &dir,
-            &opts,
-            stage.device,
-            stage.quiet,
-        )?;
+        evolve(task, None, &dir, &grtp, stage.device, stage.quiet)?;
     }
     Ok(dir)
 }
@@ -99,12 +65,12 @@ fn merged(stage: &Stage, evolution: Evolution, k: usize) -> Result<PathBuf> {
         "ltm"
     };
     let dir = stage.gan_root.join(name).join(format!("stage-{}", k + 1));
-    // A merge cannot be selected: the earlier tasks' validation scenes are gone.
-    let opts = GanOptions {
+    let grtp = seeded(stage.grtp, 100 + k as u64);
+    let merged_options = GanOptions {
         selection: None,
-        ..options(stage.grtp, 100 + k as u64)
+        ..grtp.gan
     };
-    if !finished(&dir, &opts) {
+    if !finished(&dir, &merged_options) {
         let old = load_generator(&merged(stage, evolution, k - 1)?, stage.device)?;
         let temporary = match evolution {
             Evolution::Ltm => Some(load_generator(&single(stage, k)?, stage.device)?),
@@ -113,21 +79,16 @@ fn merged(stage: &Stage, evolution: Evolution, k: usize) -> Result<PathBuf> {
         if !stage.quiet {
             eprintln!("GAN: {} merge of tasks 1..{}", name.to_uppercase(), k + 1);
         }
-        let replay = Replay {
-            old: &old.generator,
-            old_bank: &old.bank,
-            old_tasks: k,
-            temporary: temporary.as_ref().map(|t| &t.generator),
-            mix: stage.grtp.mix,
-            conditions: stage.grtp.conditions,
+        let merge = Merge {
+            old: &old,
+            evolution,
+            temporary: temporary.as_ref(),
         };
-        let covers: Vec<TaskRef> = stage.tasks[..=k].iter().map(TaskRef::of).collect();
-        train_gan(
+        evolve(
             &stage.tasks[k],
-            Some(&replay),
-            &covers,
+            Some(merge),
             &dir,
-            &opts,
+            &grtp,
             stage.device,
             stage.quiet,
         )?;
@@ -208,7 +169,7 @@ pub(super) fn run(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
 
 /// The memory budget matching the GRTP generator: the bytes of a generator of
 /// `grtp`'s widths plus a condition bank of `first`.
-pub fn generator_memory_bytes(grtp: &GrtpSettings, first: &Task) -> Result<u64> {
+pub fn generator_memory_bytes(grtp: &CheckedGan, first: &Task) -> Result<u64> {
     let vs = VarStore::new(tch::Device::Cpu);
     let _generator = Generator::new(&(vs.root() / "generator"), grtp.gan.generator);
     let scenes = GanScenes::from_task(first, Split::Train)?;

@@ -12,8 +12,9 @@ mod ewc;
 mod generative_replay;
 mod rehearsal;
 
-pub use generative_replay::{generator_memory_bytes, GrtpSettings};
+pub use generative_replay::generator_memory_bytes;
 
+use crate::generative::options::CheckedGan;
 use crate::predictor::data::Samples;
 use crate::predictor::training::{train_with, Plain, Regime, TrainOptions};
 use crate::scenes::Split;
@@ -121,6 +122,20 @@ pub struct StrategySettings {
     pub mir_virtual_lr: f64,
 }
 
+impl StrategySettings {
+    /// Refuses weights no run can use, naming each by its key.
+    pub fn check(&self) -> anyhow::Result<()> {
+        use crate::settings;
+        settings::non_negative("ewc_lambda", self.ewc_lambda)?;
+        settings::non_negative("der_alpha", self.der_alpha)?;
+        settings::non_negative("der_beta", self.der_beta)?;
+        settings::positive("mir_virtual_lr", self.mir_virtual_lr)?;
+        settings::at_least("mir_candidates", self.mir_candidates, 1)?;
+        settings::at_least("ewc_fisher_scenes", self.ewc_fisher_scenes, 1)?;
+        Ok(())
+    }
+}
+
 impl Default for StrategySettings {
     fn default() -> Self {
         StrategySettings {
@@ -150,7 +165,7 @@ pub struct Stage<'a> {
     /// Baseline settings.
     pub settings: &'a StrategySettings,
     /// GRTP settings.
-    pub grtp: &'a GrtpSettings,
+    pub grtp: &'a CheckedGan,
     /// Replay-buffer bytes of ER, DER++ and MIR.
     pub memory_budget: u64,
     /// Compute device.

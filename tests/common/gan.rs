@@ -1,7 +1,9 @@
 //! GAN test helpers: small simulated tasks, small GAN settings and exclusive,
 //! single-threaded use of libtorch.
 
-use grtp::generative::options::GanOptions;
+use grtp::generative::discriminator::DiscriminatorConfig;
+use grtp::generative::generator::{GeneratorConfig, GeneratorOutput};
+use grtp::generative::options::{GanOptions, Kinematics};
 use grtp::ingest::{ingest, Format, ReaderOptions};
 use grtp::scenes::SceneParams;
 use grtp::store::Task;
@@ -45,15 +47,25 @@ pub fn task(dir: &Path, preset: &str, name: &str) -> Task {
     Task { manifest, scenes }
 }
 
-/// GAN settings small enough for a test: `epochs` epochs of 128 scenes.
+/// GAN settings small enough for a test: `epochs` epochs of 128 scenes of the
+/// displacement generator with a weight average and a constant learning rate (the
+/// settings these tests were written for; the recommended recipe is tested apart).
 pub fn small(epochs: usize) -> GanOptions {
     GanOptions {
+        generator: GeneratorConfig {
+            output: GeneratorOutput::Displacements,
+            ..Kinematics::None.apply(GeneratorConfig::default())
+        },
+        discriminator: DiscriminatorConfig::default(),
         epochs,
         batch_size: 32,
+        learning_rate: 5e-4,
+        critic_steps: 2,
         max_scenes: 128,
         bank_scenes: 64,
-        critic_steps: 2,
-        learning_rate: 5e-4,
-        ..GanOptions::default()
+        seed: 1,
+        ema_decay: 0.995,
+        lr_decay_start: 1.0,
+        selection: None,
     }
 }

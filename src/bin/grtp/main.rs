@@ -7,9 +7,7 @@ use grtp::data::columns::{ColumnMap, CsvOptions, Units};
 use grtp::data::CoordFrame;
 use grtp::experiments::compare::{self, Contender};
 use grtp::ingest::{ingest, Format, ReaderOptions};
-use grtp::predictor::data::Normalisation;
-use grtp::predictor::model::{Architecture, ModelConfig, Output, Pooling};
-use grtp::predictor::training::TrainOptions;
+use grtp::predictor::settings::TrainSettings;
 use grtp::predictor::{self, DeviceChoice, Precision};
 use grtp::scenes::SceneParams;
 use grtp::store;
@@ -95,78 +93,13 @@ struct TrainArgs {
     /// Model directory to write (resumed when it holds an unfinished run).
     #[arg(long)]
     out: PathBuf,
-    /// Predictor: the GRTP task model, or the CS-LSTM / S-LSTM baselines.
-    #[arg(long, value_enum, default_value = "grtp")]
-    architecture: Architecture,
-    /// Model size: small (32/64/32/128) or large (64/256/64/256).
-    #[arg(long, default_value = "small")]
-    preset: String,
-    #[command(flatten)]
-    training: TrainingFlags,
-    #[command(flatten)]
-    device: DeviceArgs,
-}
-
-/// Training settings shared by `train` and `compare`.
-#[derive(Args)]
-struct TrainingFlags {
-    /// Neighbour pooling of the task model.
-    #[arg(long, value_enum, default_value = "mean")]
-    pooling: Pooling,
-    /// Input scaling, and so the loss's weighting: metric (errors weighted as the RMSE
-    /// does) or scene (per-scene max-abs, the reference's).
-    #[arg(long, value_enum, default_value = "metric")]
-    normalisation: Normalisation,
-    /// What the decoder outputs: cv-residual (corrections to the Kalman CV
-    /// extrapolation) or positions (the reference's).
-    #[arg(long, value_enum, default_value = "cv-residual")]
-    output: Output,
-    /// Most epochs.
-    #[arg(long, default_value_t = 20)]
-    epochs: usize,
-    /// Scenes per batch.
-    #[arg(long, default_value_t = 128)]
-    batch_size: usize,
-    /// Adam learning rate.
-    #[arg(long, default_value_t = 1e-3)]
-    lr: f64,
-    /// Learning-rate factor after each epoch without a better validation RMSE (1: off).
-    #[arg(long, default_value_t = 0.5)]
-    lr_decay: f64,
-    /// Gradient-norm clip.
-    #[arg(long, default_value_t = 10.0)]
-    clip: f64,
-    /// Early stopping: epochs without a better validation RMSE.
-    #[arg(long, default_value_t = 3)]
-    patience: usize,
     /// Seed of initialisation and batch order.
     #[arg(long, default_value_t = 1)]
     seed: u64,
-    /// Training scenes used per task (a fixed seeded subset; 0: all).
-    #[arg(long, default_value_t = 0)]
-    max_train_scenes: usize,
-}
-
-impl TrainingFlags {
-    /// The training options of `model` (whose pooling and normalisation these set).
-    fn options(&self, model: ModelConfig) -> TrainOptions {
-        TrainOptions {
-            model: ModelConfig {
-                pooling: self.pooling,
-                normalisation: self.normalisation,
-                output: self.output,
-                ..model
-            },
-            epochs: self.epochs,
-            batch_size: self.batch_size,
-            learning_rate: self.lr,
-            lr_decay: self.lr_decay,
-            clip_norm: self.clip,
-            patience: self.patience,
-            seed: self.seed,
-            max_train_scenes: self.max_train_scenes,
-        }
-    }
+    #[command(flatten)]
+    training: TrainSettings,
+    #[command(flatten)]
+    device: DeviceArgs,
 }
 
 #[derive(Args)]
@@ -185,8 +118,11 @@ struct CompareArgs {
         default_value = "cv-plain,cv-kalman,s-lstm,cs-lstm,grtp-small,grtp-large"
     )]
     models: Vec<Contender>,
+    /// Seed of initialisation and batch order.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
     #[command(flatten)]
-    training: TrainingFlags,
+    training: TrainSettings,
     #[command(flatten)]
     device: DeviceArgs,
 }
@@ -402,7 +338,7 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::from(2)
+            ExitCode::from(grtp::error::exit_status(&e))
         }
     }
 }
@@ -482,11 +418,8 @@ fn run_train(a: TrainArgs, quiet: bool) -> Result<()> {
     let device = a
         .device
         .f32_device("--precision applies to inference only; training is always f32")?;
+    let opts = a.training.check(a.seed)?;
     let tasks = read_tasks(&a.tasks)?;
-    let opts = a.training.options(ModelConfig {
-        architecture: a.architecture,
-        ..ModelConfig::preset(&a.preset)?
-    });
     let card = predictor::training::train(&tasks, &a.out, &opts, device, quiet)?;
     let v = card.validation.as_ref();
     println!(
@@ -504,8 +437,11 @@ fn run_compare(a: CompareArgs, quiet: bool) -> Result<()> {
     let device = a
         .device
         .f32_device("--precision applies to inference only; compare evaluates in f32")?;
+    if a.training.architecture.is_some() || a.training.preset.is_some() {
+        bail!("grtp compare trains every contender of --models in its own architecture and size; drop --architecture and --preset");
+    }
+    let opts = a.training.check(a.seed)?;
     let tasks = read_tasks(&a.tasks)?;
-    let opts = a.training.options(ModelConfig::preset("small")?);
     let table = compare::run(&tasks, &a.models, &opts, &a.out, device, quiet)?;
     let files = compare::write(&table, &a.out)?;
     print!("{}", table.markdown());

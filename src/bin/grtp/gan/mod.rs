@@ -6,17 +6,11 @@ use super::DeviceArgs;
 use anyhow::{bail, ensure, Result};
 use clap::{Args, Subcommand};
 use eval::{run_eval, GanEvalArgs};
-use grtp::generative::discriminator::DiscriminatorConfig;
-use grtp::generative::generator::{GeneratorConfig, GeneratorOutput};
-use grtp::generative::options::{ConditionSource, GanOptions, ReplayMix};
-use grtp::generative::replay::Replay;
+use grtp::generative::evolve::{evolve, Evolution, Merge};
+use grtp::generative::options::GanSettings;
 use grtp::generative::sample::{sample_task, SampleConditions};
-use grtp::generative::selection::SelectionOptions;
 use grtp::generative::store::{load_generator, LoadedGenerator};
-use grtp::generative::training::train_gan;
 use grtp::predictor;
-use grtp::predictor::checkpoint::TaskRef;
-use grtp::predictor::model::Pooling;
 use grtp::store;
 use std::path::{Path, PathBuf};
 use tch::Device;
@@ -31,15 +25,6 @@ pub enum GanCommand {
     /// Quality of a generator as a memory of a real task: train-on-generated /
     /// test-on-real RMSE, CKLD(real ‖ generated), distribution checks, example scenes.
     Eval(Box<GanEvalArgs>),
-}
-
-/// How a new task enters an existing generator.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum Evolution {
-    /// Old-generator samples + real scenes of the new task (GRTP-D).
-    Ldm,
-    /// Old-generator samples + samples of a temporary generator of the new task (GRTP-T).
-    Ltm,
 }
 
 /// Arguments of `grtp gan train`.
@@ -61,93 +46,11 @@ pub struct GanTrainArgs {
     /// first into OUT/temporary).
     #[arg(long)]
     temporary: Option<PathBuf>,
-    /// Replay share: paper (1:1 at every merge) or balanced (every task an equal share).
-    #[arg(long, value_enum, default_value = "paper")]
-    mix: ReplayMix,
-    /// Conditions of replayed scenes: current (this task's, as the reference) or bank
-    /// (the old generator's stored ones).
-    #[arg(long, value_enum, default_value = "current")]
-    replay_conditions: ConditionSource,
-    /// Epochs.
-    #[arg(long, default_value_t = 30)]
-    epochs: usize,
-    /// Scenes per batch.
-    #[arg(long, default_value_t = 512)]
-    batch_size: usize,
-    /// Adam learning rate (generator and discriminator).
-    #[arg(long, default_value_t = 1e-4)]
-    lr: f64,
-    /// Discriminator steps per generator step.
-    #[arg(long, default_value_t = 4)]
-    critic_steps: usize,
-    /// Training scenes per epoch (seeded random subset; 0: all).
-    #[arg(long, default_value_t = 0)]
-    max_scenes: usize,
-    /// Scenes kept in the condition bank.
-    #[arg(long, default_value_t = 2048)]
-    bank_scenes: usize,
-    /// Discriminator neighbour pooling.
-    #[arg(long, value_enum, default_value = "max")]
-    pooling: Pooling,
-    /// The discriminator also encodes the target's future relative to the
-    /// constant-velocity continuation of its history (default: history and future
-    /// alone, the reference).
-    #[arg(long)]
-    residual_discriminator: bool,
-    /// What the generator outputs: displacements (a start point and per-step
-    /// displacements, continuous windows), anchored (displacements around each
-    /// vehicle's grid cell, in grid units) or positions (every point, the reference).
-    #[arg(long, value_enum, default_value = "displacements")]
-    generator_output: GeneratorOutput,
-    /// Anchored output only: also condition every vehicle on its mean velocity over
-    /// the history (stored in the condition bank), which its window keeps to.
-    #[arg(long)]
-    velocity_condition: bool,
-    /// With --velocity-condition only: also condition every vehicle on its
-    /// lengthways acceleration over the history, which its history is bent to match.
-    #[arg(long)]
-    acceleration_condition: bool,
-    /// Anchored output only: the future keeps a share, chosen by the generator per
-    /// vehicle, of the acceleration of the window's own history lengthways.
-    #[arg(long)]
-    acceleration_persistence: bool,
-    /// Weight of feature matching in the generator loss (0: adversarial loss alone,
-    /// the reference).
-    #[arg(long, default_value_t = 0.0)]
-    feature_matching: f64,
-    /// Decay of the moving average of the generator's weights that the generator
-    /// files hold (0: no average, the trained weights, as the reference).
-    #[arg(long, default_value_t = 0.995)]
-    ema_decay: f64,
-    /// Fraction of the epochs after which the learning rate falls linearly toward 0
-    /// at the end (1: constant, the reference).
-    #[arg(long, default_value_t = 1.0)]
-    lr_decay_start: f64,
-    /// Checkpoint selection: every this many epochs (and after the last) a fresh
-    /// predictor learns generated scenes and is scored on the task's real validation
-    /// scenes; the generator files keep the best-scoring epoch (0: off, the last
-    /// epoch, as the reference). Single-task runs and the LTM temporary generator only.
-    #[arg(long, default_value_t = 0)]
-    select_every: usize,
-    /// Checkpoint selection: generated training scenes of the scoring predictor (0: as
-    /// many as the task has real training scenes, as `gan eval` draws).
-    #[arg(long, default_value_t = SelectionOptions::default().scenes)]
-    select_scenes: usize,
-    /// Checkpoint selection: most epochs of the scoring predictor.
-    #[arg(long, default_value_t = SelectionOptions::default().epochs)]
-    select_epochs: usize,
-    /// Checkpoint selection: early-stopping patience of the scoring predictor.
-    #[arg(long, default_value_t = SelectionOptions::default().patience)]
-    select_patience: usize,
-    /// Checkpoint selection: also score each epoch's CKLD(real validation ‖ generated)
-    /// and keep, of the epochs whose TSTR is at most (1 + F) times the real reference,
-    /// the most realistic (lowest CKLD; the lowest TSTR when none is). About 3 min
-    /// more per scoring (README, "Selecting for realism").
-    #[arg(long, value_name = "F")]
-    select_ckld_within: Option<f64>,
     /// Seed.
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    #[command(flatten)]
+    gan: GanSettings,
     #[command(flatten)]
     device: DeviceArgs,
 }
@@ -209,40 +112,6 @@ fn load_sampling_generator(
     Ok(gen)
 }
 
-fn options(a: &GanTrainArgs) -> GanOptions {
-    GanOptions {
-        generator: GeneratorConfig {
-            output: a.generator_output,
-            velocity_condition: a.velocity_condition,
-            acceleration_condition: a.acceleration_condition,
-            acceleration_persistence: a.acceleration_persistence,
-            ..GeneratorConfig::default()
-        },
-        discriminator: DiscriminatorConfig {
-            pooling: a.pooling,
-            residual: a.residual_discriminator,
-            ..DiscriminatorConfig::default()
-        },
-        epochs: a.epochs,
-        batch_size: a.batch_size,
-        learning_rate: a.lr,
-        critic_steps: a.critic_steps,
-        max_scenes: a.max_scenes,
-        bank_scenes: a.bank_scenes,
-        seed: a.seed,
-        feature_matching: a.feature_matching,
-        ema_decay: a.ema_decay,
-        lr_decay_start: a.lr_decay_start,
-        selection: SelectionOptions::every(
-            a.select_every,
-            a.select_scenes,
-            a.select_epochs,
-            a.select_patience,
-            a.select_ckld_within,
-        ),
-    }
-}
-
 /// Runs `grtp gan ...`.
 pub fn run(command: GanCommand, quiet: bool) -> Result<()> {
     match command {
@@ -253,14 +122,11 @@ pub fn run(command: GanCommand, quiet: bool) -> Result<()> {
 }
 
 fn run_train(a: GanTrainArgs, quiet: bool) -> Result<()> {
+    let stage = a.gan.check(a.seed)?;
     let device = a
         .device
         .f32_device("--precision does not apply to GAN training (always f32)")?;
     let task = store::read_task(&a.task)?;
-    if a.select_ckld_within.is_some() && a.select_every == 0 {
-        bail!("--select-ckld-within weighs CKLD in checkpoint selection; turn selection on with --select-every N");
-    }
-    let opts = options(&a);
     let old: Option<LoadedGenerator> = a
         .merge_with
         .as_ref()
@@ -269,66 +135,24 @@ fn run_train(a: GanTrainArgs, quiet: bool) -> Result<()> {
     if old.is_none() && (a.temporary.is_some() || a.evolution == Evolution::Ltm) {
         bail!("--evolution ltm and --temporary need --merge-with OLD_GENERATOR");
     }
-    if old.is_some() && opts.selection.is_some() && a.evolution == Evolution::Ldm {
-        bail!(
-            "--select-every needs the real validation scenes of every task a generator \
-             covers, which an LDM merge no longer has; drop it (LTM selects its temporary \
-             generator only)"
-        );
+    if a.temporary.is_some() && a.evolution == Evolution::Ldm {
+        bail!("--temporary is LTM's temporary generator; add --evolution ltm");
     }
-    let temporary: Option<LoadedGenerator> = match (&old, a.evolution) {
-        (Some(_), Evolution::Ltm) => Some(match &a.temporary {
-            Some(dir) => load_generator(dir, device)?,
-            None => {
-                let dir = a.out.join("temporary");
-                if !quiet {
-                    eprintln!(
-                        "LTM: training the temporary generator of {} first",
-                        task.manifest.name
-                    );
-                }
-                train_gan(
-                    &task,
-                    None,
-                    &[TaskRef::of(&task)],
-                    &dir,
-                    &opts,
-                    device,
-                    quiet,
-                )?;
-                load_generator(&dir, device)?
-            }
-        }),
-        _ => None,
-    };
-    let mut covers: Vec<TaskRef> = old
+    let temporary = a
+        .temporary
         .as_ref()
-        .map(|g| g.card.covers.clone())
-        .unwrap_or_default();
-    covers.push(TaskRef::of(&task));
-    let replay = old.as_ref().map(|g| Replay {
-        old: &g.generator,
-        old_bank: &g.bank,
-        old_tasks: g.card.covers.len(),
-        temporary: temporary.as_ref().map(|t| &t.generator),
-        mix: a.mix,
-        conditions: a.replay_conditions,
+        .map(|d| load_generator(d, device))
+        .transpose()?;
+    let merge = old.as_ref().map(|old| Merge {
+        old,
+        evolution: a.evolution,
+        temporary: temporary.as_ref(),
     });
-    let long_term = GanOptions {
-        selection: if old.is_some() { None } else { opts.selection },
-        ..opts
-    };
-    let card = train_gan(
-        &task,
-        replay.as_ref(),
-        &covers,
-        &a.out,
-        &long_term,
-        device,
-        quiet,
-    )?;
+    let merging = merge.is_some();
+    let card = evolve(&task, merge, &a.out, &stage, device, quiet)?;
+    let selected_run = stage.gan.selection.is_some() && !merging;
     let last = card.log.last();
-    let selected = if long_term.selection.is_some() {
+    let selected = if selected_run {
         let rmse = card
             .selected_epoch
             .checked_sub(1)

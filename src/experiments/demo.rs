@@ -1,0 +1,183 @@
+//! The demo (`grtp demo`): five simulated sites as a lifelong chain, the fifth the
+//! first site at another time, as the paper's chain. Simulates and ingests its tasks
+//! and writes the chain config every strategy then runs.
+
+use super::config::{ChainConfig, TaskSpec};
+use crate::divergence::settings::DivergenceSettings;
+use crate::generative::options::GanSettings;
+use crate::ingest::{ingest, Format, ReaderOptions};
+use crate::predictor::settings::TrainSettings;
+use crate::scenes::SceneParams;
+use crate::store;
+use crate::strategies::{Strategy, StrategySettings};
+use anyhow::{bail, Result};
+use std::path::{Path, PathBuf};
+
+/// The demo's tasks: (task name, simulator preset, seed offset). The fifth is the
+/// us-dense site at another time: the same preset, another random period.
+pub const TASKS: [(&str, &str, u64); 5] = [
+    ("us-dense", "us-dense", 0),
+    ("us-congested", "us-congested", 0),
+    ("autobahn", "autobahn", 0),
+    ("urban-merge", "urban-merge", 0),
+    ("us-dense-later", "us-dense", 1000),
+];
+
+/// How big a demo is.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DemoSize {
+    /// Simulated minutes per preset.
+    pub minutes: f64,
+    /// The paper's sizes: large task model, the recipe's GAN training, every scene.
+    pub full: bool,
+    /// Seed of the simulation and of every training run.
+    pub seed: u64,
+}
+
+impl DemoSize {
+    /// A scene every this many 0.2 s steps: every step with `full`, else every second,
+    /// which keeps the small demo to a few thousand scenes per task without
+    /// shortening the recordings.
+    fn scene_stride(&self) -> usize {
+        if self.full {
+            1
+        } else {
+            5
+        }
+    }
+}
+
+/// Simulates and ingests the demo's tasks into `out/tasks` (kept when `demo.json`
+/// records the same settings), writes `demo.json` and `demo.md` (their counts and
+/// statistics) and returns the chain's task entries and that table.
+pub fn tasks(out: &Path, size: &DemoSize, quiet: bool) -> Result<(Vec<TaskSpec>, String)> {
+    let stride = size.scene_stride();
+    let settings =
+        serde_json::json!({ "minutes": size.minutes, "scene_stride": stride, "seed": size.seed });
+    let summary = out.join("demo.json");
+    let reuse = std::fs::read(&summary)
+        .ok()
+        .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+        .is_some_and(|v| v.get("settings") == Some(&settings));
+    let params = SceneParams {
+        scene_stride: stride,
+        ..SceneParams::default()
+    };
+    let mut specs = Vec::new();
+    let mut table = String::from(
+        "| task | preset | format | train | val | test | neighbours/scene | speed p50 (m/s) | lane changes |\n\
+         |---|---|---|---:|---:|---:|---:|---:|---:|\n",
+    );
+    let mut entries = Vec::new();
+    for (name, preset, offset) in TASKS {
+        let dir = out.join("tasks").join(name);
+        if !(reuse && dir.join(store::MANIFEST_FILE).exists()) {
+            let raw = out.join("raw").join(name);
+            let sim = crate::sim::simulate(preset, size.minutes, size.seed + offset, &raw, !quiet)?;
+            let format = match sim.format.as_str() {
+                "ngsim" => Format::Ngsim,
+                "highd" => Format::Highd,
+                "interaction" => Format::Interaction,
+                other => bail!("simulator wrote unknown format {other}"),
+            };
+            let reader = ReaderOptions {
+                format,
+                location: None,
+                csv: None,
+            };
+            let (mut manifest, scenes) = ingest(&sim.files[..1], &reader, &params, name, quiet)?;
+            store::write_task(&dir, &mut manifest, &scenes, true)?;
+        }
+        let m = store::read_manifest(&dir)?;
+        let (c, s) = (m.counts, &m.summary);
+        table.push_str(&format!(
+            "| {name} | {preset} | {} | {} | {} | {} | {:.2} | {:.1} | {:.1} % |\n",
+            m.reader
+                .get("format")
+                .and_then(|f| f.as_str())
+                .unwrap_or("-"),
+            c.train,
+            c.val,
+            c.test,
+            s.mean_neighbours,
+            s.speed_mps.p50,
+            100.0 * s.lane_change_share
+        ));
+        entries.push(serde_json::json!({
+            "task": name, "preset": preset, "seed": size.seed + offset, "task_dir": dir,
+            "train": c.train, "val": c.val, "test": c.test, "summary": s,
+        }));
+        specs.push(TaskSpec {
+            name: name.to_string(),
+            store: Some(PathBuf::from("tasks").join(name)),
+            files: Vec::new(),
+            format: None,
+            location: None,
+            from: None,
+            to: None,
+            scene_stride: None,
+            max_lane: None,
+            vehicles: None,
+        });
+    }
+    let json = serde_json::json!({ "settings": settings, "tasks": entries });
+    crate::atomic::write_file(&summary, &serde_json::to_vec_pretty(&json)?)?;
+    crate::atomic::write_file(&out.join("demo.md"), table.as_bytes())?;
+    Ok((specs, table))
+}
+
+/// The demo's chain config over `tasks`: every default, with the budget of about 20
+/// minutes on two CPU cores (or the paper's sizes with `full`). The GAN is the
+/// recommended recipe; the small demo gives each generator 4 epochs of 1024 scenes
+/// and no checkpoint selection.
+pub fn config(tasks: Vec<TaskSpec>, size: &DemoSize) -> ChainConfig {
+    let (predictor, gan, divergence) = if size.full {
+        (
+            TrainSettings {
+                preset: Some("large".into()),
+                epochs: 15,
+                ..TrainSettings::default()
+            },
+            GanSettings::default(),
+            DivergenceSettings::default(),
+        )
+    } else {
+        (
+            TrainSettings {
+                epochs: 6,
+                patience: 2,
+                max_train_scenes: 3000,
+                ..TrainSettings::default()
+            },
+            GanSettings {
+                epochs: Some(4),
+                max_scenes: Some(1024),
+                select_every: Some(0),
+                ..GanSettings::default()
+            },
+            DivergenceSettings {
+                conditions: 512,
+                mc_samples: 256,
+                ..DivergenceSettings::default()
+            },
+        )
+    };
+    ChainConfig {
+        seed: size.seed,
+        strategies: Strategy::ALL.to_vec(),
+        tasks,
+        predictor,
+        gan,
+        baselines: StrategySettings::default(),
+        divergence,
+    }
+}
+
+/// Writes the demo's tasks and `out/chain.toml`, and returns that config as
+/// `grtp lifelong` would read it, with the task table.
+pub fn prepare(out: &Path, size: &DemoSize, quiet: bool) -> Result<(ChainConfig, String)> {
+    let (tasks, table) = tasks(out, size, quiet)?;
+    let path = out.join("chain.toml");
+    crate::atomic::write_file(&path, toml::to_string(&config(tasks, size))?.as_bytes())?;
+    Ok((ChainConfig::read(&path)?, table))
+}
