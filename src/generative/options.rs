@@ -138,23 +138,19 @@ impl Kinematics {
         }
     }
 
-    /// The kinematics of `config` (None for combinations no recipe or flag writes).
+    /// The kinematics of `config` (None for an acceleration condition without the
+    /// velocity condition, which no generator can use).
     pub fn of(config: &GeneratorConfig) -> Option<Kinematics> {
+        use clap::ValueEnum;
         let flags = (
             config.velocity_condition,
             config.acceleration_condition,
             config.acceleration_persistence,
         );
-        [
-            Kinematics::None,
-            Kinematics::Persistence,
-            Kinematics::Velocity,
-            Kinematics::VelocityPersistence,
-            Kinematics::VelocityAcceleration,
-            Kinematics::VelocityAccelerationPersistence,
-        ]
-        .into_iter()
-        .find(|k| k.flags() == flags)
+        Kinematics::value_variants()
+            .iter()
+            .copied()
+            .find(|k| k.flags() == flags)
     }
 }
 
@@ -326,7 +322,7 @@ impl GanSettings {
         let kinematics = self
             .kinematics
             .or(Kinematics::of(&base.generator))
-            .unwrap_or(Kinematics::None);
+            .expect("every recipe's kinematics are valid");
         let selection = match self
             .select_every
             .unwrap_or(base.selection.map_or(0, |s| s.every))
@@ -452,7 +448,13 @@ impl GanOptions {
         settings::decay("ema_decay", self.ema_decay)?;
         settings::fraction("lr_decay_start", self.lr_decay_start)?;
         let g = &self.generator;
-        let kinematics = Kinematics::of(g).unwrap_or(Kinematics::None);
+        let kinematics = Kinematics::of(g).ok_or_else(|| {
+            anyhow::anyhow!(
+                "an acceleration condition needs the velocity condition too ({} \
+                 velocity-acceleration or velocity-acceleration-persistence)",
+                settings::name("kinematics")
+            )
+        })?;
         ensure!(
             kinematics == Kinematics::None || g.output == GeneratorOutput::Anchored,
             "{} {kinematics:?} needs {} anchored: only there are windows in the grid units \

@@ -229,7 +229,7 @@ pub fn score_epoch(
     let ckld = match real_mdn {
         Some(real) => {
             let fitted = selection_mdn(&generated, mdn_cache, device)?;
-            let d = selection_divergence();
+            let d = DivergenceOptions::default();
             Some(divergence::ckld_on_split(real, &fitted, task, Split::Val, &d, device)?.0)
         }
         None => None,
@@ -242,14 +242,10 @@ pub fn score_epoch(
 /// generators with), and of each scoring's generated scenes.
 pub fn selection_mdn(task: &Task, mdn_cache: &Path, device: Device) -> Result<Mdn> {
     let hidden = ProgressBar::hidden();
-    let d = selection_divergence();
+    // `grtp divergence`'s defaults (5000 scenes per fit: a fit of 5000 generated
+    // autobahn scenes took about 3 min on one thread).
+    let d = DivergenceOptions::default();
     Ok(divergence::task_mdn(task, FitScenes::All, &d, mdn_cache, device, &hidden)?.0)
-}
-
-/// The CKLD settings of selection: `grtp divergence`'s defaults (5000 scenes per fit;
-/// a fit of 5000 generated autobahn scenes took about 3 min on one thread).
-fn selection_divergence() -> DivergenceOptions {
-    DivergenceOptions::default()
 }
 
 /// What the scoring predictor reaches on real scenes: trained on `opts.scenes` of

@@ -2,7 +2,7 @@
 //! figure beside `grtp compare`'s Table II).
 
 use crate::metrics::ErrorReport;
-use anyhow::{anyhow, Result};
+use anyhow::Result;
 use plotters::prelude::*;
 use std::path::Path;
 
@@ -17,57 +17,44 @@ pub struct Panel {
 /// Draws `panels` into the PNG `out`, with a legend of the first panel's line labels
 /// (colours follow the line order, the same in every panel).
 pub fn figure(panels: &[Panel], out: &Path) -> Result<()> {
-    super::register_font();
     let labels: Vec<&str> = panels
         .first()
         .map(|p| p.lines.iter().map(|l| l.0.as_str()).collect())
         .unwrap_or_default();
-    let (rows, cols, size) = super::panel_layout(panels.len(), &labels);
-    let err = |e: &dyn std::fmt::Display| anyhow!("cannot draw {}: {e}", out.display());
-    crate::atomic::write_via(out, |tmp| {
-        let root = BitMapBackend::new(tmp, size).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| err(&e))?;
-        let (legend, body) = root.split_vertically(40);
-        let style = |px: u32| TextStyle::from(("sans-serif", px).into_font());
-        super::legend(&legend, &labels).map_err(|e| err(&e))?;
-        let areas = body.split_evenly((rows, cols));
-        for (panel, area) in panels.iter().zip(areas.iter()) {
-            let reach = panel
-                .lines
+    super::panel_figure(out, &labels, panels.len(), |i, area| {
+        let panel = &panels[i];
+        let reach = panel
+            .lines
+            .iter()
+            .flat_map(|l| l.1.horizons_s.iter().copied())
+            .fold(1f64, f64::max);
+        let top = panel
+            .lines
+            .iter()
+            .flat_map(|l| l.1.rmse_m.iter().copied())
+            .filter(|v| v.is_finite())
+            .fold(0f64, f64::max)
+            * 1.1;
+        let mut chart = ChartBuilder::on(area)
+            .caption(&panel.title, super::caption_style())
+            .margin(8)
+            .x_label_area_size(32)
+            .y_label_area_size(48)
+            .build_cartesian_2d(0f64..reach + 0.2, 0f64..top.max(1e-3))?;
+        chart
+            .configure_mesh()
+            .x_desc("horizon (s)")
+            .y_desc("RMSE (m)")
+            .draw()?;
+        for (k, (_, report)) in panel.lines.iter().enumerate() {
+            let points = report
+                .horizons_s
                 .iter()
-                .flat_map(|l| l.1.horizons_s.iter().copied())
-                .fold(1f64, f64::max);
-            let top = panel
-                .lines
-                .iter()
-                .flat_map(|l| l.1.rmse_m.iter().copied())
-                .filter(|v| v.is_finite())
-                .fold(0f64, f64::max)
-                * 1.1;
-            let mut chart = ChartBuilder::on(area)
-                .caption(&panel.title, style(14))
-                .margin(8)
-                .x_label_area_size(32)
-                .y_label_area_size(48)
-                .build_cartesian_2d(0f64..reach + 0.2, 0f64..top.max(1e-3))
-                .map_err(|e| err(&e))?;
-            chart
-                .configure_mesh()
-                .x_desc("horizon (s)")
-                .y_desc("RMSE (m)")
-                .draw()
-                .map_err(|e| err(&e))?;
-            for (k, (_, report)) in panel.lines.iter().enumerate() {
-                let points = report
-                    .horizons_s
-                    .iter()
-                    .copied()
-                    .zip(report.rmse_m.iter().copied())
-                    .collect();
-                super::dotted_line(&mut chart, points, k).map_err(|e| err(&e))?;
-            }
+                .copied()
+                .zip(report.rmse_m.iter().copied())
+                .collect();
+            super::dotted_line(&mut chart, points, k)?;
         }
-        root.present()
-            .map_err(|e| anyhow!("cannot write {}: {e}", tmp.display()))
+        Ok(())
     })
 }

@@ -3,7 +3,7 @@
 //! through the chain per task (the paper's Fig. 7).
 
 use crate::experiments::runner::LifelongResults;
-use anyhow::{anyhow, Result};
+use anyhow::Result;
 use plotters::prelude::*;
 use std::fmt::Write as _;
 use std::path::Path;
@@ -116,53 +116,39 @@ pub fn markdown(r: &LifelongResults, figures: &[(&str, String)]) -> String {
 /// RMSE at 5 s on each task after every stage, one panel per task and one line per
 /// strategy, from the stage the task arrives on.
 pub fn chain_figure(r: &LifelongResults, out: &Path) -> Result<()> {
-    super::register_font();
     let n = r.tasks.len();
     let names: Vec<&str> = r.strategies.iter().map(|s| s.name.as_str()).collect();
-    let (rows, cols, size) = super::panel_layout(n, &names);
-    let err = |e: &dyn std::fmt::Display| anyhow!("cannot draw {}: {e}", out.display());
-    crate::atomic::write_via(out, |tmp| {
-        let root = BitMapBackend::new(tmp, size).into_drawing_area();
-        root.fill(&WHITE).map_err(|e| err(&e))?;
-        let (legend, body) = root.split_vertically(40);
-        let style = |px: u32| TextStyle::from(("sans-serif", px).into_font());
-        super::legend(&legend, &names).map_err(|e| err(&e))?;
-        let panels = body.split_evenly((rows, cols));
-        for (j, (task, area)) in r.tasks.iter().zip(panels.iter()).enumerate() {
-            let top = r
-                .strategies
+    super::panel_figure(out, &names, n, |j, area| {
+        let top = r
+            .strategies
+            .iter()
+            .flat_map(|s| s.error_matrix_m.iter().skip(j).map(move |row| row[j]))
+            .filter(|v| v.is_finite())
+            .fold(0f64, f64::max)
+            * 1.1;
+        let mut chart = ChartBuilder::on(area)
+            .caption(format!("RMSE@5s on {}", r.tasks[j]), super::caption_style())
+            .margin(8)
+            .x_label_area_size(28)
+            .y_label_area_size(44)
+            .build_cartesian_2d(0.8f64..n as f64 + 0.2, 0f64..top.max(1e-3))?;
+        chart
+            .configure_mesh()
+            .x_labels(n)
+            .x_label_formatter(&|v| format!("{}", v.round() as usize))
+            .x_desc("after stage")
+            .y_desc("m")
+            .draw()?;
+        for (k, st) in r.strategies.iter().enumerate() {
+            let points: Vec<(f64, f64)> = st
+                .error_matrix_m
                 .iter()
-                .flat_map(|s| s.error_matrix_m.iter().skip(j).map(move |row| row[j]))
-                .filter(|v| v.is_finite())
-                .fold(0f64, f64::max)
-                * 1.1;
-            let mut chart = ChartBuilder::on(area)
-                .caption(format!("RMSE@5s on {task}"), style(14))
-                .margin(8)
-                .x_label_area_size(28)
-                .y_label_area_size(44)
-                .build_cartesian_2d(0.8f64..n as f64 + 0.2, 0f64..top.max(1e-3))
-                .map_err(|e| err(&e))?;
-            chart
-                .configure_mesh()
-                .x_labels(n)
-                .x_label_formatter(&|v| format!("{}", v.round() as usize))
-                .x_desc("after stage")
-                .y_desc("m")
-                .draw()
-                .map_err(|e| err(&e))?;
-            for (k, st) in r.strategies.iter().enumerate() {
-                let points: Vec<(f64, f64)> = st
-                    .error_matrix_m
-                    .iter()
-                    .enumerate()
-                    .skip(j)
-                    .map(|(i, row)| ((i + 1) as f64, row[j].min(top)))
-                    .collect();
-                super::dotted_line(&mut chart, points, k).map_err(|e| err(&e))?;
-            }
+                .enumerate()
+                .skip(j)
+                .map(|(i, row)| ((i + 1) as f64, row[j].min(top)))
+                .collect();
+            super::dotted_line(&mut chart, points, k)?;
         }
-        root.present()
-            .map_err(|e| anyhow!("cannot write {}: {e}", tmp.display()))
+        Ok(())
     })
 }

@@ -44,6 +44,47 @@ pub(crate) fn panel_layout(n: usize, labels: &[&str]) -> (usize, usize, (u32, u3
     (rows, cols, (width, (rows * 320 + 40) as u32))
 }
 
+/// The drawing area of one panel of a [`panel_figure`].
+pub(crate) type PanelArea<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
+
+/// What drawing a panel can fail with.
+pub(crate) type PanelResult =
+    Result<(), DrawingAreaErrorKind<<BitMapBackend<'static> as DrawingBackend>::ErrorType>>;
+
+/// The caption style of a panel.
+pub(crate) fn caption_style() -> TextStyle<'static> {
+    TextStyle::from(("sans-serif", 14).into_font())
+}
+
+/// Writes the PNG `out` (atomically): `count` panels laid out by [`panel_layout`]
+/// under a legend of `labels`, panel `i` drawn by `panel(i, area)`.
+pub(crate) fn panel_figure(
+    out: &std::path::Path,
+    labels: &[&str],
+    count: usize,
+    mut panel: impl FnMut(usize, &PanelArea) -> PanelResult,
+) -> anyhow::Result<()> {
+    register_font();
+    let (rows, cols, size) = panel_layout(count, labels);
+    let err = |e: &dyn std::fmt::Display| anyhow::anyhow!("cannot draw {}: {e}", out.display());
+    crate::atomic::write_via(out, |tmp| {
+        let root = BitMapBackend::new(tmp, size).into_drawing_area();
+        root.fill(&WHITE).map_err(|e| err(&e))?;
+        let (top, body) = root.split_vertically(40);
+        legend(&top, labels).map_err(|e| err(&e))?;
+        for (i, area) in body
+            .split_evenly((rows, cols))
+            .iter()
+            .take(count)
+            .enumerate()
+        {
+            panel(i, area).map_err(|e| err(&e))?;
+        }
+        root.present()
+            .map_err(|e| anyhow::anyhow!("cannot write {}: {e}", tmp.display()))
+    })
+}
+
 /// Draws a one-line legend into `area`: a square in `Palette99` colour `k` and the
 /// label, for each `k`-th label.
 pub(crate) fn legend<DB: DrawingBackend>(
