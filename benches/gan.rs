@@ -15,7 +15,7 @@ use grtp::generative::discriminator::{Discriminator, DiscriminatorConfig};
 use grtp::generative::generator::{Generator, GeneratorConfig, GeneratorOutput};
 use grtp::generative::scenes::GanScenes;
 use grtp::generative::training::bce;
-use grtp::predictor::Adam;
+use grtp::optim::Adam;
 use grtp::scenes::Split;
 use std::time::Instant;
 use tch::{nn::VarStore, Device, Kind};

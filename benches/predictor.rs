@@ -11,9 +11,9 @@
 mod common;
 
 use common::{env_or, us_dense_task};
-use grtp::predictor::data::{Batch, Samples};
+use grtp::optim::Adam;
 use grtp::predictor::model::{ModelConfig, TaskModel};
-use grtp::predictor::Adam;
+use grtp::samples::{Batch, Samples};
 use grtp::scenes::Split;
 use rand::{Rng, SeedableRng};
 use std::process::Command;

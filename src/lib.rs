@@ -2,9 +2,12 @@
 //!
 //! The pipeline flows one way: [`data`] reads raw recordings into one model,
 //! [`scenes`] cuts them into prediction scenes, [`store`] writes and reads task stores,
-//! [`sim`] is a built-in traffic simulator that writes the raw formats, [`predictor`]
-//! trains and runs the task model, and [`divergence`] measures how far apart the traffic
-//! of two tasks is (CKLD).
+//! [`samples`] gathers their scenes as normalised tensors, [`sim`] is a built-in
+//! traffic simulator that writes the raw formats, [`predictor`] trains and runs the
+//! task model, [`divergence`] measures how far apart the traffic of two tasks is
+//! (CKLD), [`generative`] is the R2GAN memory, [`strategies`] the continual-learning
+//! strategies and [`experiments`] the runs built from them. No module imports one that
+//! imports it back.
 
 pub mod atomic;
 pub mod baseline;
@@ -16,9 +19,11 @@ pub mod generative;
 pub mod ingest;
 pub mod metrics;
 pub mod numeric;
+pub mod optim;
 pub mod predictor;
 pub mod progress;
 pub mod report;
+pub mod samples;
 pub mod scenes;
 pub mod settings;
 pub mod sim;

@@ -12,8 +12,8 @@ use grtp::generative::sample::{sample_task, SampleConditions};
 use grtp::generative::scenes::{GanScenes, CONDITION_WIDTH};
 use grtp::generative::store::load_generator;
 use grtp::generative::training::train_gan;
-use grtp::predictor::checkpoint::TaskRef;
 use grtp::scenes::Split;
+use grtp::store::TaskRef;
 use grtp::store::{self, Task};
 use tch::Device;
 
@@ -121,10 +121,10 @@ fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
     // Compared before any JSON round trip (which may change a float's last bit).
     assert_eq!(m2.summary, m.summary, "same seed, same samples");
     assert_eq!(s2.track_xy, s.track_xy, "same seed, same samples");
-    let samples = grtp::predictor::data::Samples::from_tasks(
+    let samples = grtp::samples::Samples::from_tasks(
         &[&generated],
         grtp::scenes::Split::Train,
-        grtp::predictor::data::Normalisation::Metric,
+        grtp::samples::Normalisation::Metric,
     )
     .unwrap();
     assert_eq!(samples.len() as u64, generated.manifest.counts.train);

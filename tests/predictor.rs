@@ -5,11 +5,12 @@ mod common;
 
 use common::weights;
 
+use grtp::optim::Adam;
 use grtp::predictor::checkpoint;
-use grtp::predictor::data::Batch;
 use grtp::predictor::model::{Architecture, ModelConfig, Pooling, TaskModel};
-use grtp::predictor::training::{train, TrainOptions};
-use grtp::predictor::Adam;
+use grtp::predictor::settings::TrainOptions;
+use grtp::predictor::training::train;
+use grtp::samples::Batch;
 use grtp::store::{self, Task};
 use std::path::Path;
 use tch::nn::{OptimizerConfig, VarStore};

@@ -1,7 +1,7 @@
 //! The CKLD condition vector of a scene: the target's normalised history plus the
 //! leading eigenvectors of a time-weighted Laplacian of its nearest vehicles.
 
-use crate::predictor::data::Samples;
+use crate::samples::Samples;
 use anyhow::{ensure, Result};
 use nalgebra::{DMatrix, DVector, SymmetricEigen};
 use serde::{Deserialize, Serialize};

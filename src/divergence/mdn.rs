@@ -1,7 +1,7 @@
 //! The mixture density network that estimates p(Y | X) for one task, and its fit.
 
 use super::gmm::Gmm;
-use crate::predictor::Adam;
+use crate::optim::Adam;
 use anyhow::{ensure, Result};
 use indicatif::ProgressBar;
 use rand::seq::SliceRandom;

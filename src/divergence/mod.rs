@@ -13,10 +13,10 @@ pub mod settings;
 
 pub use halves::{FitScenes, FloorEntry, HALF_BLOCKS};
 
-use crate::predictor::checkpoint::TaskRef;
-use crate::predictor::data::{Normalisation, Samples};
+use crate::samples::{Normalisation, Samples};
 use crate::scenes::Split;
 use crate::store::Task;
+use crate::store::TaskRef;
 use anyhow::{ensure, Context, Result};
 use condition::ConditionParams;
 use indicatif::ProgressBar;

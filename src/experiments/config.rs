@@ -5,8 +5,8 @@ use crate::divergence::settings::DivergenceSettings;
 use crate::divergence::DivergenceOptions;
 use crate::generative::options::{CheckedGan, GanSettings};
 use crate::ingest::{Format, ReaderOptions};
+use crate::predictor::settings::TrainOptions;
 use crate::predictor::settings::TrainSettings;
-use crate::predictor::training::TrainOptions;
 use crate::scenes::SceneParams;
 use crate::strategies::{Strategy, StrategySettings};
 use anyhow::{bail, ensure, Context, Result};
@@ -207,8 +207,8 @@ impl TaskSpec {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::predictor::data::Normalisation;
     use crate::predictor::model::{ModelConfig, Output};
+    use crate::samples::Normalisation;
 
     #[test]
     fn the_shipped_paper_config_is_valid() {

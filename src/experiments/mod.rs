@@ -1,17 +1,18 @@
 //! Experiments: the lifelong chain run (`grtp lifelong`, `grtp demo`) from a TOML
-//! chain config ([`config`]), its runner ([`runner`]) and the continual-learning
-//! metrics ([`metrics`]); [`write_report`] writes what a run reports. [`compare`] is
-//! the paper's Table II (`grtp compare`).
+//! chain config ([`config`], [`demo`]), its runner ([`runner`]), the continual-learning
+//! metrics ([`metrics`]) and its report ([`report`]); [`write_report`] writes what a
+//! run reports. [`compare`] is the paper's Table II (`grtp compare`).
 
 pub mod compare;
 pub mod config;
 pub mod demo;
 pub mod metrics;
+pub mod report;
 pub mod runner;
 
 use crate::predictor::checkpoint::load_model;
 use crate::predictor::Precision;
-use crate::report::{lifelong, plot};
+use crate::report::plot;
 use crate::store;
 use anyhow::{Context, Result};
 use runner::LifelongResults;
@@ -25,7 +26,7 @@ pub fn write_report(results: &LifelongResults, out: &Path, device: Device) -> Re
     crate::atomic::write_file(&json, &serde_json::to_vec_pretty(results)?)?;
     let mut figures: Vec<(&str, String)> = Vec::new();
     let chain = out.join("rmse_through_chain.png");
-    lifelong::chain_figure(results, &chain)?;
+    report::chain_figure(results, &chain)?;
     figures.push((
         "RMSE through the chain per task (Fig. 7)",
         "rmse_through_chain.png".into(),
@@ -58,7 +59,7 @@ pub fn write_report(results: &LifelongResults, out: &Path, device: Device) -> Re
         "examples/".into(),
     ));
     let md = out.join("report.md");
-    crate::atomic::write_file(&md, lifelong::markdown(results, &figures).as_bytes())?;
+    crate::atomic::write_file(&md, report::markdown(results, &figures).as_bytes())?;
     written.push(md);
     Ok(written)
 }

@@ -20,5 +20,6 @@ pub mod replay;
 pub mod sample;
 pub mod scenes;
 pub mod selection;
+pub mod selection_options;
 pub mod store;
 pub mod training;

@@ -4,7 +4,7 @@
 
 use super::discriminator::DiscriminatorConfig;
 use super::generator::{GeneratorConfig, GeneratorOutput};
-use super::selection::SelectionOptions;
+use super::selection_options::SelectionOptions;
 use crate::settings;
 use anyhow::{ensure, Result};
 use serde::{Deserialize, Serialize};

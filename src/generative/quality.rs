@@ -5,7 +5,7 @@
 //! Train-on-generated / test-on-real RMSE and CKLD(real ‖ generated) are assembled by
 //! `grtp gan eval` from the predictor and divergence modules.
 
-use crate::predictor::data::{Normalisation, Samples};
+use crate::samples::{Normalisation, Samples};
 use crate::scenes::Split;
 use crate::store::Task;
 use anyhow::{anyhow, ensure, Result};

@@ -10,144 +10,21 @@
 use super::bank::ConditionBank;
 use super::generator::Generator;
 use super::sample::{generated_manifest, sample_scenes, scenes_for_training, SampleConditions};
+use super::selection_options::SelectionOptions;
 use crate::divergence::mdn::Mdn;
 use crate::divergence::{self, DivergenceOptions, FitScenes};
-use crate::predictor::data::Samples;
 use crate::predictor::inference::errors;
 use crate::predictor::model::ModelConfig;
-use crate::predictor::training::{self, Plain, TrainOptions};
+use crate::predictor::settings::TrainOptions;
+use crate::predictor::training::{self, Plain};
 use crate::predictor::{checkpoint, Precision};
+use crate::samples::Samples;
 use crate::scenes::Split;
-use crate::settings;
 use crate::store::Task;
 use anyhow::{ensure, Context, Result};
 use indicatif::ProgressBar;
-use serde::{Deserialize, Serialize};
 use std::path::Path;
 use tch::Device;
-
-/// When and how generator checkpoints are scored.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
-pub struct SelectionOptions {
-    /// Score after every this many epochs, and after the last.
-    pub every: usize,
-    /// Generated scenes the scoring predictor learns from (its training split; 0: as
-    /// many as the task has real training scenes, as `grtp gan eval` draws).
-    pub scenes: usize,
-    /// Most epochs of the scoring predictor.
-    pub epochs: usize,
-    /// Early-stopping patience of the scoring predictor (on generated validation
-    /// scenes).
-    #[serde(default = "default_patience")]
-    pub patience: usize,
-    /// Also score each epoch's CKLD(real validation ‖ generated) and keep, of the
-    /// epochs whose TSTR is at most (1 + this) times the real reference, the one of
-    /// lowest CKLD (when none is, the one of lowest TSTR). None: TSTR alone.
-    #[serde(default)]
-    pub ckld_within: Option<f64>,
-}
-
-/// The scoring predictor's patience of cards written before it could be set.
-fn default_patience() -> usize {
-    2
-}
-
-/// Scoring as `grtp gan eval` trains its predictors (all scenes, 30 epochs, patience
-/// 5): an 8-epoch predictor on 4096 scenes, the earlier default, never converged and
-/// missed harm that only a long-trained predictor learns (README, "Scoring checkpoints
-/// as `gan eval` does").
-impl Default for SelectionOptions {
-    fn default() -> Self {
-        SelectionOptions {
-            every: 5,
-            scenes: 0,
-            epochs: 30,
-            patience: 5,
-            ckld_within: None,
-        }
-    }
-}
-
-/// Where a scored epoch ranks (see [`SelectionOptions::rank`]): epochs good enough by
-/// TSTR first, by CKLD, then the others by TSTR.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Rank {
-    /// Whether the epoch failed the TSTR bar (or has no CKLD), so it ranks by TSTR
-    /// after every epoch that passed.
-    fallback: bool,
-    /// Its CKLD (passed) or TSTR RMSE (fallback).
-    value: f64,
-}
-
-impl Rank {
-    /// Whether `self` ranks strictly before `other` (a NaN score ranks last).
-    pub fn before(&self, other: &Rank) -> bool {
-        let value = |r: &Rank| {
-            if r.value.is_nan() {
-                f64::INFINITY
-            } else {
-                r.value
-            }
-        };
-        self.fallback
-            .cmp(&other.fallback)
-            .then(value(self).total_cmp(&value(other)))
-            .is_lt()
-    }
-}
-
-impl SelectionOptions {
-    /// Refuses settings no run can use.
-    pub fn check(&self) -> Result<()> {
-        settings::at_least("select_every", self.every, 1)?;
-        ensure!(
-            self.scenes == 0 || self.scenes >= 64,
-            "{} must be 0 (as many as the task has real training scenes) or at least 64, not {}",
-            settings::name("select_scenes"),
-            self.scenes
-        );
-        settings::at_least("select_epochs", self.epochs, 1)?;
-        settings::at_least("select_patience", self.patience, 1)?;
-        if let Some(w) = self.ckld_within {
-            settings::non_negative("select_ckld_within", w)?;
-        }
-        Ok(())
-    }
-
-    /// The rank of an epoch that scored `rmse_m` TSTR and `ckld` CKLD when the scoring
-    /// predictor reaches `real_rmse_m` trained on real scenes: by TSTR alone, or with
-    /// [`ckld_within`](Self::ckld_within) first the epochs within the bar, by CKLD.
-    pub fn rank(&self, rmse_m: f64, ckld: Option<f64>, real_rmse_m: f64) -> Rank {
-        match (self.ckld_within, ckld) {
-            (Some(w), Some(c)) if rmse_m <= (1.0 + w) * real_rmse_m => Rank {
-                fallback: false,
-                value: c,
-            },
-            (Some(_), _) => Rank {
-                fallback: true,
-                value: rmse_m,
-            },
-            (None, _) => Rank {
-                fallback: false,
-                value: rmse_m,
-            },
-        }
-    }
-
-    /// Training scenes of the scoring predictor on `task`: `scenes`, or with 0 the
-    /// task's real training scene count.
-    pub fn training_scenes(&self, task: &Task) -> usize {
-        match self.scenes {
-            0 => task.manifest.counts.train as usize,
-            n => n,
-        }
-    }
-
-    /// Whether 1-based `epoch` of `epochs` is scored.
-    pub fn scores(&self, epoch: usize, epochs: usize) -> bool {
-        epoch.is_multiple_of(self.every) || epoch == epochs
-    }
-}
 
 /// The model of the predictors that score generators: the `small` task model.
 fn scoring_model() -> ModelConfig {

@@ -6,10 +6,9 @@
 use super::bank::ConditionBank;
 use super::generator::Generator;
 use super::options::GanOptions;
-use super::training::GanEpoch;
-use crate::predictor::checkpoint::TaskRef;
-use crate::predictor::Adam;
+use crate::optim::Adam;
 use crate::scenes::SceneParams;
+use crate::store::TaskRef;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -25,6 +24,45 @@ const AVERAGE_FILE: &str = "generator-average.safetensors";
 const G_ADAM_FILE: &str = "generator-adam.safetensors";
 const D_ADAM_FILE: &str = "discriminator-adam.safetensors";
 const SELECTED_FILE: &str = "generator-selected.safetensors";
+
+/// One epoch of GAN training.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct GanEpoch {
+    /// Epoch number (1-based).
+    pub epoch: usize,
+    /// Mean discriminator loss.
+    pub d_loss: f64,
+    /// Mean generator loss (adversarial plus any feature matching).
+    pub g_loss: f64,
+    /// Mean discriminator probability of real scenes.
+    pub p_real: f64,
+    /// Mean discriminator probability of generated scenes.
+    pub p_fake: f64,
+    /// Standard deviation of generated windows over the epoch's last batch
+    /// (normalised units; near 0 means collapse).
+    pub fake_spread: f64,
+    /// Generator steps in the epoch.
+    #[serde(default)]
+    pub generator_steps: usize,
+    /// Seconds.
+    pub seconds: f64,
+    /// Scenes per second (real + generated, discriminator view).
+    pub scenes_per_s: f64,
+    /// Validation TSTR RMSE at the last horizon (m) when this epoch was scored.
+    #[serde(default)]
+    pub validation_rmse_m: Option<f64>,
+    /// CKLD(real validation ‖ generated) when this epoch was scored with
+    /// `ckld_within`.
+    #[serde(default)]
+    pub validation_ckld: Option<f64>,
+    /// Seconds the scoring took (0 when not scored).
+    #[serde(default)]
+    pub validation_seconds: f64,
+    /// Whether the generator files hold this epoch's generator (so far: a later epoch
+    /// may replace it).
+    #[serde(default)]
+    pub selected: bool,
+}
 
 /// What a generator is: settings, the tasks it covers, how it was made, its log and
 /// the memory it takes.

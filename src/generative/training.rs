@@ -9,58 +9,19 @@ use super::generator::Generator;
 use super::options::GanOptions;
 use super::replay::{real_side, Replay};
 use super::scenes::{GanBatchLayout, GanScenes};
-use super::selection::{self, SelectionOptions};
-use super::store::{self as genstore, GeneratorCard, RunState};
-use crate::predictor::checkpoint::TaskRef;
-use crate::predictor::Adam;
+use super::selection;
+use super::selection_options::SelectionOptions;
+use super::store::{self as genstore, GanEpoch, GeneratorCard, RunState};
+use crate::optim::Adam;
 use crate::scenes::Split;
 use crate::store::Task;
+use crate::store::TaskRef;
 use anyhow::{bail, ensure, Result};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use serde::{Deserialize, Serialize};
 use std::path::Path;
 use tch::{nn::VarStore, Device, Kind, Tensor};
-
-/// One epoch of GAN training.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct GanEpoch {
-    /// Epoch number (1-based).
-    pub epoch: usize,
-    /// Mean discriminator loss.
-    pub d_loss: f64,
-    /// Mean generator loss (adversarial plus any feature matching).
-    pub g_loss: f64,
-    /// Mean discriminator probability of real scenes.
-    pub p_real: f64,
-    /// Mean discriminator probability of generated scenes.
-    pub p_fake: f64,
-    /// Standard deviation of generated windows over the epoch's last batch
-    /// (normalised units; near 0 means collapse).
-    pub fake_spread: f64,
-    /// Generator steps in the epoch.
-    #[serde(default)]
-    pub generator_steps: usize,
-    /// Seconds.
-    pub seconds: f64,
-    /// Scenes per second (real + generated, discriminator view).
-    pub scenes_per_s: f64,
-    /// Validation TSTR RMSE at the last horizon (m) when this epoch was scored.
-    #[serde(default)]
-    pub validation_rmse_m: Option<f64>,
-    /// CKLD(real validation ‖ generated) when this epoch was scored with
-    /// `ckld_within`.
-    #[serde(default)]
-    pub validation_ckld: Option<f64>,
-    /// Seconds the scoring took (0 when not scored).
-    #[serde(default)]
-    pub validation_seconds: f64,
-    /// Whether the generator files hold this epoch's generator (so far: a later epoch
-    /// may replace it).
-    #[serde(default)]
-    pub selected: bool,
-}
 
 /// An exponential moving average of the generator's weights, in a `VarStore` of the
 /// same layout (so it saves and loads as a generator).

@@ -3,10 +3,10 @@
 //! epoch, for resuming). Every file is written atomically.
 
 use super::model::{ModelConfig, TaskModel};
-use super::training::{EpochLog, TrainOptions};
-use super::Adam;
+use super::settings::TrainOptions;
 use crate::metrics::ErrorReport;
-use crate::store::Task;
+use crate::optim::Adam;
+use crate::store::TaskRef;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
@@ -20,26 +20,21 @@ const LAST_FILE: &str = "last.safetensors";
 const ADAM_FILE: &str = "last-adam.safetensors";
 const STATE_FILE: &str = "state.json";
 
-/// The data a model was trained on, by task name and tensor hash.
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-pub struct TaskRef {
-    /// Task name.
-    pub name: String,
-    /// BLAKE3 hash of its tensor file.
-    pub tensors_blake3: String,
-    /// Training scenes.
-    pub train_scenes: u64,
-}
-
-impl TaskRef {
-    /// Reference to `task`.
-    pub fn of(task: &Task) -> TaskRef {
-        TaskRef {
-            name: task.manifest.name.clone(),
-            tensors_blake3: task.manifest.tensors_blake3.clone(),
-            train_scenes: task.manifest.counts.train,
-        }
-    }
+/// One line of the training log.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct EpochLog {
+    /// Epoch number (1-based).
+    pub epoch: usize,
+    /// Mean training loss (MSE in normalised units).
+    pub train_loss: f64,
+    /// Validation RMSE averaged over the future steps (m).
+    pub val_rmse_m: f64,
+    /// Validation RMSE at 1–5 s (m).
+    pub val_rmse_at_m: Vec<f64>,
+    /// Seconds the epoch took.
+    pub seconds: f64,
+    /// Whether this epoch is the best so far.
+    pub best: bool,
 }
 
 /// What a model is: configuration, data, training settings and validation metrics.

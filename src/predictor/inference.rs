@@ -1,8 +1,8 @@
 //! Evaluation and prediction with a trained model.
 
-use super::data::Samples;
 use super::model::TaskModel;
 use crate::metrics::{ErrorReport, HorizonErrors};
+use crate::samples::Samples;
 use crate::scenes::Split;
 use crate::store::Task;
 use anyhow::{ensure, Context, Result};

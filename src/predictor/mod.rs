@@ -2,30 +2,14 @@
 //! task store ([`data`]), the task model ([`model`]), training with exact resume
 //! ([`training`], [`checkpoint`]) and evaluation / prediction ([`inference`]).
 
-mod adam;
 pub mod checkpoint;
-pub mod data;
 pub mod inference;
 pub mod model;
 pub mod settings;
 pub mod training;
 
-pub use adam::Adam;
-
 use anyhow::{bail, Result};
 use tch::Device;
-
-/// Trainable variables of `vs`, sorted by name (the order optimiser state and
-/// per-variable statistics are kept in).
-pub fn trainable(vs: &tch::nn::VarStore) -> Vec<(String, tch::Tensor)> {
-    let mut vars: Vec<(String, tch::Tensor)> = vs
-        .variables()
-        .into_iter()
-        .filter(|(_, v)| v.requires_grad())
-        .collect();
-    vars.sort_by(|a, b| a.0.cmp(&b.0));
-    vars
-}
 
 /// Compute device choice of the command line.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]

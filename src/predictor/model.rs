@@ -6,7 +6,7 @@
 //! deterministic output the task model uses) and S-LSTM (the same social grid of
 //! neighbour LSTM states, pooled by a fully connected layer).
 
-use super::data::{Batch, Normalisation};
+use crate::samples::{Batch, Normalisation};
 use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module, RNN};
 use tch::{Kind, Tensor};

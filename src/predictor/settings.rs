@@ -2,9 +2,8 @@
 //! compare`'s flags and a chain config's `[predictor]` table, under the same names, and
 //! resolve and check once into the [`TrainOptions`] every model card records.
 
-use super::data::Normalisation;
 use super::model::{Architecture, ModelConfig, Output, Pooling};
-use super::training::TrainOptions;
+use crate::samples::Normalisation;
 use crate::settings;
 use anyhow::Result;
 use serde::{Deserialize, Serialize};
@@ -116,6 +115,31 @@ impl TrainSettings {
         opts.check()?;
         Ok(opts)
     }
+}
+
+/// Training settings; all of them are recorded in the model card.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct TrainOptions {
+    /// Model widths.
+    pub model: ModelConfig,
+    /// Most epochs.
+    pub epochs: usize,
+    /// Scenes per batch.
+    pub batch_size: usize,
+    /// Adam learning rate at the start.
+    pub learning_rate: f64,
+    /// Factor applied to the learning rate after every epoch that does not improve the
+    /// validation RMSE (1 = constant rate).
+    pub lr_decay: f64,
+    /// Global gradient-norm limit.
+    pub clip_norm: f64,
+    /// Stop after this many epochs without a better validation RMSE.
+    pub patience: usize,
+    /// Seed of the initialisation and of the batch order.
+    pub seed: u64,
+    /// Training scenes used per task: a fixed seeded subset (0 = all).
+    #[serde(default)]
+    pub max_train_scenes: usize,
 }
 
 impl TrainOptions {

@@ -2,62 +2,21 @@
 //! metres after every epoch, early stopping, the best checkpoint kept, and exact resume
 //! from the last one.
 
-use super::checkpoint::{self, Checkpoint, ModelCard, TaskRef};
-use super::data::{Batch, Samples};
+use super::checkpoint::{self, Checkpoint, EpochLog, ModelCard};
 use super::inference::errors;
 use super::model::{ModelConfig, TaskModel};
-use super::Adam;
+use super::settings::TrainOptions;
 use crate::metrics::ErrorReport;
+use crate::optim::Adam;
+use crate::samples::{Batch, Samples};
 use crate::scenes::{SceneParams, Split};
 use crate::store::Task;
+use crate::store::TaskRef;
 use anyhow::{ensure, Result};
 use rand::seq::SliceRandom;
 use rand::SeedableRng;
-use serde::{Deserialize, Serialize};
 use std::path::Path;
 use tch::{nn::VarStore, Device, Tensor};
-
-/// Training settings; all of them are recorded in the model card.
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
-pub struct TrainOptions {
-    /// Model widths.
-    pub model: ModelConfig,
-    /// Most epochs.
-    pub epochs: usize,
-    /// Scenes per batch.
-    pub batch_size: usize,
-    /// Adam learning rate at the start.
-    pub learning_rate: f64,
-    /// Factor applied to the learning rate after every epoch that does not improve the
-    /// validation RMSE (1 = constant rate).
-    pub lr_decay: f64,
-    /// Global gradient-norm limit.
-    pub clip_norm: f64,
-    /// Stop after this many epochs without a better validation RMSE.
-    pub patience: usize,
-    /// Seed of the initialisation and of the batch order.
-    pub seed: u64,
-    /// Training scenes used per task: a fixed seeded subset (0 = all).
-    #[serde(default)]
-    pub max_train_scenes: usize,
-}
-
-/// One line of the training log.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct EpochLog {
-    /// Epoch number (1-based).
-    pub epoch: usize,
-    /// Mean training loss (MSE in normalised units).
-    pub train_loss: f64,
-    /// Validation RMSE averaged over the future steps (m).
-    pub val_rmse_m: f64,
-    /// Validation RMSE at 1–5 s (m).
-    pub val_rmse_at_m: Vec<f64>,
-    /// Seconds the epoch took.
-    pub seconds: f64,
-    /// Whether this epoch is the best so far.
-    pub best: bool,
-}
 
 /// Continual-learning additions to plain training (implemented in `grtp::strategies`):
 /// a start from earlier weights, extra loss terms and replayed batches. Every hook must
@@ -87,7 +46,7 @@ pub struct Plain;
 impl Regime for Plain {}
 
 /// Mean squared Euclidean error of `model` on `b`, per scene, in the units of the
-/// model's [`crate::predictor::data::Normalisation`].
+/// model's [`crate::samples::Normalisation`].
 pub fn scene_losses(model: &TaskModel, b: &Batch) -> Tensor {
     let pred = model.forward(b);
     (pred - &b.fut)

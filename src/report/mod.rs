@@ -2,7 +2,6 @@
 
 pub mod heatmap;
 pub mod horizon;
-pub mod lifelong;
 pub mod plot;
 
 use plotters::coord::types::RangedCoordf64;

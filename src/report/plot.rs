@@ -1,8 +1,8 @@
 //! `grtp plot`: predicted vs. true trajectories of a few test scenes.
 
 use crate::baseline::{self, CvParams, CvVariant};
-use crate::predictor::data::Samples;
 use crate::predictor::model::TaskModel;
+use crate::samples::Samples;
 use crate::scenes::Split;
 use crate::store::Task;
 use anyhow::{anyhow, ensure, Result};

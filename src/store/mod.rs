@@ -429,3 +429,25 @@ fn check_indices(s: &SceneSet, p: &SceneParams) -> Result<()> {
     }
     Ok(())
 }
+/// A reference to a task by name, tensor hash and training scenes: what a model,
+/// generator or MDN card records of the data it learned.
+#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+pub struct TaskRef {
+    /// Task name.
+    pub name: String,
+    /// BLAKE3 hash of its tensor file.
+    pub tensors_blake3: String,
+    /// Training scenes.
+    pub train_scenes: u64,
+}
+
+impl TaskRef {
+    /// Reference to `task`.
+    pub fn of(task: &Task) -> TaskRef {
+        TaskRef {
+            name: task.manifest.name.clone(),
+            tensors_blake3: task.manifest.tensors_blake3.clone(),
+            train_scenes: task.manifest.counts.train,
+        }
+    }
+}

@@ -3,11 +3,12 @@
 //! weights are anchored at their values after that task.
 
 use super::{load_weights, Stage, StageOutcome};
+use crate::optim::trainable;
 use crate::predictor::checkpoint::load_model;
-use crate::predictor::data::{Batch, Samples};
 use crate::predictor::model::TaskModel;
 use crate::predictor::training::{scene_losses, Regime};
-use crate::predictor::{trainable, Precision};
+use crate::predictor::Precision;
+use crate::samples::{Batch, Samples};
 use crate::scenes::Split;
 use anyhow::{Context, Result};
 use rand::seq::SliceRandom;

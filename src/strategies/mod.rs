@@ -15,8 +15,9 @@ mod rehearsal;
 pub use generative_replay::generator_memory_bytes;
 
 use crate::generative::options::CheckedGan;
-use crate::predictor::data::Samples;
-use crate::predictor::training::{train_with, Plain, Regime, TrainOptions};
+use crate::predictor::settings::TrainOptions;
+use crate::predictor::training::{train_with, Plain, Regime};
+use crate::samples::Samples;
 use crate::scenes::Split;
 use crate::store::Task;
 use anyhow::{Context, Result};

@@ -5,12 +5,13 @@
 //! buffer scenes whose loss a virtual update on the new batch would increase most).
 
 use super::{load_weights, Stage, StageOutcome, Strategy};
+use crate::optim::trainable;
 use crate::predictor::checkpoint::load_model;
-use crate::predictor::data::{Batch, Normalisation, Samples};
 use crate::predictor::inference::predict_samples;
 use crate::predictor::model::TaskModel;
 use crate::predictor::training::{scene_losses, Regime};
-use crate::predictor::{trainable, Precision};
+use crate::predictor::Precision;
+use crate::samples::{Batch, Normalisation, Samples};
 use crate::scenes::Split;
 use crate::store::Task;
 use crate::tensor_file::TensorFile;

@@ -21,7 +21,7 @@ pub struct Adam {
 impl Adam {
     /// Adam over every trainable variable of `vs`.
     pub fn new(vs: &VarStore, lr: f64) -> Adam {
-        let slots = super::trainable(vs)
+        let slots = trainable(vs)
             .into_iter()
             .map(|(n, v)| {
                 let (m, s) = (v.zeros_like(), v.zeros_like());
@@ -136,4 +136,16 @@ impl Adam {
         }
         Ok(())
     }
+}
+
+/// Trainable variables of `vs`, sorted by name (the order optimiser state and
+/// per-variable statistics are kept in).
+pub fn trainable(vs: &tch::nn::VarStore) -> Vec<(String, tch::Tensor)> {
+    let mut vars: Vec<(String, tch::Tensor)> = vs
+        .variables()
+        .into_iter()
+        .filter(|(_, v)| v.requires_grad())
+        .collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    vars
 }

@@ -2,7 +2,7 @@
 //! task, the continual-learning metrics, the error matrices) and the figure of RMSE
 //! through the chain per task (the paper's Fig. 7).
 
-use crate::experiments::runner::LifelongResults;
+use super::runner::LifelongResults;
 use anyhow::Result;
 use plotters::prelude::*;
 use std::fmt::Write as _;
@@ -118,7 +118,7 @@ pub fn markdown(r: &LifelongResults, figures: &[(&str, String)]) -> String {
 pub fn chain_figure(r: &LifelongResults, out: &Path) -> Result<()> {
     let n = r.tasks.len();
     let names: Vec<&str> = r.strategies.iter().map(|s| s.name.as_str()).collect();
-    super::panel_figure(out, &names, n, |j, area| {
+    crate::report::panel_figure(out, &names, n, |j, area| {
         let top = r
             .strategies
             .iter()
@@ -127,7 +127,10 @@ pub fn chain_figure(r: &LifelongResults, out: &Path) -> Result<()> {
             .fold(0f64, f64::max)
             * 1.1;
         let mut chart = ChartBuilder::on(area)
-            .caption(format!("RMSE@5s on {}", r.tasks[j]), super::caption_style())
+            .caption(
+                format!("RMSE@5s on {}", r.tasks[j]),
+                crate::report::caption_style(),
+            )
             .margin(8)
             .x_label_area_size(28)
             .y_label_area_size(44)
@@ -147,7 +150,7 @@ pub fn chain_figure(r: &LifelongResults, out: &Path) -> Result<()> {
                 .skip(j)
                 .map(|(i, row)| ((i + 1) as f64, row[j].min(top)))
                 .collect();
-            super::dotted_line(&mut chart, points, k)?;
+            crate::report::dotted_line(&mut chart, points, k)?;
         }
         Ok(())
     })
