@@ -2,7 +2,7 @@
 grtp: training steps/s (forward + MSE + backward + clip 10 + Adam) at a given batch
 size, and inference scenes/s (f32 and bfloat16), on synthetic tensors of the same shapes.
 
-Usage: python bench/pytorch_task_model.py --threads 2 --batch 128 --neighbours 3.3
+Usage: python bench/pytorch_task_model.py --threads 2 --batch 128 --neighbours 3.3 [--bf16 0]
 Prints one JSON line.
 """
 import argparse
@@ -52,6 +52,7 @@ def main():
     ap.add_argument("--neighbours", type=float, default=3.0)
     ap.add_argument("--steps", type=int, default=60)
     ap.add_argument("--infer-scenes", type=int, default=65536)
+    ap.add_argument("--bf16", type=int, default=1, help="0 skips the bf16 inference case")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     torch.manual_seed(1)
@@ -95,7 +96,7 @@ def main():
             return done / (time.perf_counter() - t)
 
     scenes_s = scenes_per_s(torch.float32)
-    scenes_bf16 = scenes_per_s(torch.bfloat16)
+    scenes_bf16 = scenes_per_s(torch.bfloat16) if a.bf16 else float("nan")
     print(json.dumps({"train_steps_per_s": train_steps, "inference_scenes_per_s": scenes_s,
                       "inference_bf16_scenes_per_s": scenes_bf16,
                       "torch": torch.__version__, "threads": a.threads}))

@@ -1,101 +1,215 @@
-//! R2GAN benchmark: where a training iteration's time goes. For batches of real
-//! scenes of a simulated us-dense task it times, as medians over repeats, the
-//! generator forward without gradients, the generator forward + backward, the
-//! discriminator forward + backward on real scenes, and one full training iteration
-//! (discriminator step, then generator step on the same draw), for both generator
-//! outputs, and prints a table (ms per batch, scenes/s).
+//! R2GAN benchmark: the default recipe's training iteration (discriminator step, then
+//! generator step on the same draw, Adam, the generator's weight average) of grtp side
+//! by side with the same iteration in PyTorch (`bench/pytorch_r2gan.py`, a Python loop
+//! over time steps with layer-normalised GRU cells as the reference code has, and
+//! PyTorch's fused `nn.GRU`), same batch layout and threads, alternating in rounds.
+//! Every case runs in its own process, so each one's peak RSS is its own. Prints the
+//! machine, a table of medians with the per-round spread, and writes
+//! `target/bench-gan.json`.
 //!
 //! Run: `scripts/with-torch.sh cargo bench --bench gan` (`GRTP_BENCH_THREADS` sets the
-//! threads, default 2; `GRTP_BENCH_BATCH` the scenes per batch, default 128).
+//! threads, default 2; `GRTP_BENCH_BATCH` the scenes per batch, default 128;
+//! `GRTP_BENCH_ROUNDS` the rounds, default 3).
 
 mod common;
 
-use common::{env_or, us_dense_task};
-use grtp::generative::discriminator::{Discriminator, DiscriminatorConfig};
-use grtp::generative::generator::{Generator, GeneratorConfig, GeneratorOutput};
-use grtp::generative::scenes::GanScenes;
-use grtp::generative::training::bce;
-use grtp::optim::Adam;
+use common::{env_or, machine, peak_rss_mb, us_dense_task};
+use grtp::generative::iteration::GanTrainer;
+use grtp::generative::options::GanOptions;
+use grtp::generative::scenes::{GanBatchLayout, GanScenes};
 use grtp::scenes::Split;
+use serde_json::{json, Value};
+use std::path::Path;
+use std::process::Command;
 use std::time::Instant;
-use tch::{nn::VarStore, Device, Kind};
+use tch::{Device, Tensor};
 
-/// Median milliseconds of `f` over 12 timed calls (after 2 warm-up calls).
-fn median_ms(mut f: impl FnMut()) -> f64 {
-    for _ in 0..2 {
-        f();
-    }
-    let mut v: Vec<f64> = (0..12)
-        .map(|_| {
-            let t = Instant::now();
-            f();
-            t.elapsed().as_secs_f64() * 1e3
-        })
-        .collect();
+/// Timed iterations per case and round (after 2 warm-up iterations).
+const ITERATIONS: usize = 12;
+
+fn median(mut v: Vec<f64>) -> f64 {
     grtp::numeric::quantile(&mut v, 0.5).unwrap_or(f64::NAN)
+}
+
+/// The child process: times grtp's iteration on the batch saved in `batch` and prints
+/// one JSON line.
+fn grtp_case(batch: &Path) -> anyhow::Result<()> {
+    let saved = Tensor::load_multi(batch)?;
+    let get = |name: &str| {
+        saved
+            .iter()
+            .find(|(n, _)| n == name)
+            .map(|(_, t)| t.shallow_clone())
+            .ok_or_else(|| anyhow::anyhow!("{name} missing in {}", batch.display()))
+    };
+    let (windows, conditions) = (get("windows")?, get("conditions")?);
+    let offsets = Vec::<i64>::try_from(get("offsets")?)?;
+    let layout = GanBatchLayout::new(&offsets, Device::Cpu);
+    let mut trainer = GanTrainer::new(&GanOptions::default(), Device::Cpu);
+    let mut times = Vec::new();
+    for t in 0..ITERATIONS + 2 {
+        let start = Instant::now();
+        trainer
+            .iterate(&windows, &conditions, &layout, true, t)
+            .map_err(|d| anyhow::anyhow!("{d:?}"))?;
+        if t >= 2 {
+            times.push(start.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    let out = json!({ "iteration_ms": median(times.clone()), "iteration_ms_all": times, "peak_rss_mb": peak_rss_mb() });
+    println!("{out}");
+    Ok(())
+}
+
+/// Runs one case in a child process and reads its JSON line.
+fn run_case(mut cmd: Command, name: &str) -> Option<Value> {
+    let out = match cmd.output() {
+        Ok(o) => o,
+        Err(e) => {
+            println!("{name}: could not start ({e})");
+            return None;
+        }
+    };
+    let last = |b: &[u8]| {
+        String::from_utf8_lossy(b)
+            .lines()
+            .last()
+            .unwrap_or("")
+            .to_string()
+    };
+    if !out.status.success() {
+        println!("{name} failed: {}", last(&out.stderr));
+        return None;
+    }
+    serde_json::from_str(&last(&out.stdout)).ok()
 }
 
 fn main() -> anyhow::Result<()> {
     let threads = env_or("GRTP_BENCH_THREADS", 2);
-    let batch = env_or("GRTP_BENCH_BATCH", 128) as i64;
     tch::set_num_threads(threads as i32);
+    if let Ok(batch) = std::env::var("GRTP_BENCH_GAN_CASE") {
+        return grtp_case(Path::new(&batch));
+    }
+    let batch_size = env_or("GRTP_BENCH_BATCH", 128) as i64;
+    let rounds = env_or("GRTP_BENCH_ROUNDS", 3).max(1);
     let dir = tempfile::tempdir()?;
     let task = us_dense_task(3.0, dir.path())?;
     let gan = GanScenes::from_task(&task, Split::Train)?;
-    let ids: Vec<i64> = (0..batch).map(|i| i % gan.len() as i64).collect();
+    let ids: Vec<i64> = (0..batch_size).map(|i| i % gan.len() as i64).collect();
     let b = gan.batch(&ids, Device::Cpu);
+    let counts: Vec<String> = b
+        .offsets
+        .windows(2)
+        .map(|w| (w[1] - w[0]).to_string())
+        .collect();
+    let batch_file = dir.path().join("batch.pt");
+    Tensor::save_multi(
+        &[
+            ("windows", &b.windows),
+            ("conditions", &b.conditions),
+            ("offsets", &Tensor::from_slice(&b.offsets)),
+        ],
+        &batch_file,
+    )?;
+    let machine = machine();
+    println!("{machine}");
     println!(
-        "{} scenes per batch ({} vehicles), {threads} threads",
-        batch,
+        "default recipe, {batch_size} scenes per batch ({} vehicles), {threads} threads, {rounds} rounds of {ITERATIONS} iterations",
         b.conditions.size()[0]
     );
-    println!("| generator output | G forward | G fwd+bwd | D fwd+bwd | iteration | scenes/s |");
-    println!("|---|---:|---:|---:|---:|---:|");
-    for output in [GeneratorOutput::Positions, GeneratorOutput::Displacements] {
-        tch::manual_seed(1);
-        let g_vs = VarStore::new(Device::Cpu);
-        let g = Generator::new(
-            &g_vs.root(),
-            GeneratorConfig {
-                output,
-                ..GeneratorConfig::default()
-            },
-        );
-        let d_vs = VarStore::new(Device::Cpu);
-        let d = Discriminator::new(&d_vs.root(), DiscriminatorConfig::default());
-        let (mut g_adam, mut d_adam) = (Adam::new(&g_vs, 1e-4), Adam::new(&d_vs, 1e-4));
-        let forward = median_ms(|| {
-            let _ = tch::no_grad(|| g.forward(&b.conditions, &b.layout));
-        });
-        let g_both = median_ms(|| {
-            g_adam.zero_grad();
-            g.forward(&b.conditions, &b.layout)
-                .square()
-                .sum(Kind::Float)
-                .backward();
-        });
-        let d_both = median_ms(|| {
-            d_adam.zero_grad();
-            bce(&d.forward(&b.windows, &b.layout), true).backward();
-        });
-        let iteration = median_ms(|| {
-            let fake = g.forward(&b.conditions, &b.layout);
-            let d_loss = (bce(&d.forward(&b.windows, &b.layout), true)
-                + bce(&d.forward(&fake.detach(), &b.layout), false))
-                * 0.5;
-            d_adam.zero_grad();
-            d_loss.backward();
-            d_adam.step();
-            let g_loss = bce(&d.forward(&fake, &b.layout), true);
-            g_adam.zero_grad();
-            d_adam.zero_grad();
-            g_loss.backward();
-            g_adam.step();
-        });
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/bench/pytorch_r2gan.py");
+    let py = std::env::var("GRTP_PYTHON").unwrap_or_else(|_| "python3".into());
+    let cases = ["grtp", "pytorch_loop", "pytorch_fused"];
+    let mut results: Vec<Vec<Value>> = vec![Vec::new(); cases.len()];
+    let mut torch_version = String::new();
+    for _ in 0..rounds {
+        for (case, into) in cases.iter().zip(results.iter_mut()) {
+            let cmd = if *case == "grtp" {
+                let mut c = Command::new(std::env::current_exe()?);
+                c.env("GRTP_BENCH_GAN_CASE", &batch_file);
+                c
+            } else {
+                let mut c = Command::new(&py);
+                c.args([
+                    script,
+                    "--variant",
+                    case.trim_start_matches("pytorch_"),
+                    "--threads",
+                    &threads.to_string(),
+                    "--counts",
+                    &counts.join(","),
+                    "--iterations",
+                    &ITERATIONS.to_string(),
+                ]);
+                c
+            };
+            if let Some(v) = run_case(cmd, case) {
+                if let Some(t) = v["torch"].as_str() {
+                    torch_version = t.to_string();
+                }
+                into.push(v);
+            }
+        }
+    }
+    println!();
+    println!("| iteration, {threads} threads | median ms | per-round medians ms | scenes/s | peak RSS MB |");
+    println!("|---|---:|---|---:|---:|");
+    let mut json = json!({ "machine": machine, "threads": threads, "batch_scenes": batch_size,
+        "vehicles": b.conditions.size()[0], "rounds": rounds });
+    for (case, rows) in cases.iter().zip(&results) {
+        if rows.is_empty() {
+            continue;
+        }
+        let all: Vec<f64> = rows
+            .iter()
+            .flat_map(|r| {
+                r["iteration_ms_all"]
+                    .as_array()
+                    .cloned()
+                    .unwrap_or_default()
+            })
+            .filter_map(|v| v.as_f64())
+            .collect();
+        let per_round: Vec<f64> = rows
+            .iter()
+            .filter_map(|r| r["iteration_ms"].as_f64())
+            .collect();
+        let rss = rows
+            .iter()
+            .filter_map(|r| r["peak_rss_mb"].as_f64())
+            .fold(0.0, f64::max);
+        let ms = median(all);
+        let label = match *case {
+            "grtp" => "grtp (tch)".to_string(),
+            "pytorch_loop" => format!("PyTorch {torch_version}, loop of LayerNorm GRU cells"),
+            _ => format!("PyTorch {torch_version}, fused nn.GRU (LayerNorm on inputs only)"),
+        };
+        let spread: Vec<String> = per_round.iter().map(|v| format!("{v:.0}")).collect();
         println!(
-            "| {output:?} | {forward:.1} ms | {g_both:.1} ms | {d_both:.1} ms | {iteration:.1} ms | {:.0} |",
-            2.0 * batch as f64 / (iteration / 1e3)
+            "| {label} | {ms:.1} | {} | {:.0} | {rss:.0} |",
+            spread.join(", "),
+            2.0 * batch_size as f64 / (ms / 1e3)
+        );
+        json[format!("{case}_iteration_ms")] = json!(ms);
+        json[format!("{case}_round_ms")] = json!(per_round);
+        json[format!("{case}_peak_rss_mb")] = json!(rss);
+    }
+    if let (Some(g), Some(l), Some(f)) = (
+        json["grtp_iteration_ms"].as_f64(),
+        json["pytorch_loop_iteration_ms"].as_f64(),
+        json["pytorch_fused_iteration_ms"].as_f64(),
+    ) {
+        println!(
+            "\ngrtp is {:.2}x faster than the PyTorch loop and {:.2}x faster than fused nn.GRU",
+            l / g,
+            f / g
         );
     }
+    if !torch_version.is_empty() {
+        json["torch"] = json!(torch_version);
+    }
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/target/bench-gan.json");
+    std::fs::write(path, serde_json::to_vec_pretty(&json)?)?;
+    println!("JSON: {path}");
     Ok(())
 }

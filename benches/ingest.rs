@@ -65,6 +65,7 @@ fn python() -> Option<PathBuf> {
 }
 
 fn main() {
+    println!("machine: {}", grtp::cpu::Cpu::this());
     let grtp = env!("CARGO_BIN_EXE_grtp");
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("target/bench-ingest");
     let raw = root.join("raw");

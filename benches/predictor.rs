@@ -5,12 +5,16 @@
 //! real task store (a simulated us-dense task); PyTorch gets ready-made synthetic
 //! tensors, which favours it.
 //!
+//! bf16 inference is timed only where the CPU computes bf16 natively (AMX or
+//! AVX-512-BF16); elsewhere libtorch takes a scalar path many times slower than f32
+//! and the case is skipped.
+//!
 //! Run: `scripts/with-torch.sh cargo bench --bench predictor` (`GRTP_BENCH_THREADS`
 //! sets the threads, default 2; `GRTP_BENCH_ROUNDS` the rounds, default 3).
 
 mod common;
 
-use common::{env_or, us_dense_task};
+use common::{env_or, machine, peak_rss_mb, us_dense_task};
 use grtp::optim::Adam;
 use grtp::predictor::model::{ModelConfig, TaskModel};
 use grtp::samples::{Batch, Samples};
@@ -82,6 +86,11 @@ fn main() -> anyhow::Result<()> {
         env_or("GRTP_BENCH_ROUNDS", 3).max(1),
     );
     tch::set_num_threads(threads as i32);
+    let bf16 = grtp::cpu::Cpu::this().native_bf16();
+    println!("{}", machine());
+    if !bf16 {
+        println!("no native bf16 on this CPU: the bf16 inference cases are skipped");
+    }
     let dir = tempfile::tempdir()?;
     let task = us_dense_task(3.0, dir.path())?;
     let norm = ModelConfig::preset("small")?.normalisation;
@@ -111,7 +120,11 @@ fn main() -> anyhow::Result<()> {
         g.push([
             train_rate(&model, &mut adam, &train, &mut rng),
             infer_rate(&model, &batches),
-            infer_rate(&model_bf16, &batches),
+            if bf16 {
+                infer_rate(&model_bf16, &batches)
+            } else {
+                f64::NAN
+            },
         ]);
         let out = Command::new(&py)
             .args([
@@ -122,6 +135,8 @@ fn main() -> anyhow::Result<()> {
                 &BATCH.to_string(),
                 "--neighbours",
                 &format!("{per_scene:.3}"),
+                "--bf16",
+                if bf16 { "1" } else { "0" },
             ])
             .output()?;
         if !out.status.success() {
@@ -153,7 +168,8 @@ fn main() -> anyhow::Result<()> {
         col(&g, 1),
         col(&g, 2)
     );
-    let mut json = serde_json::json!({ "threads": threads, "rounds": g, "grtp": [col(&g, 0), col(&g, 1), col(&g, 2)] });
+    let mut json = serde_json::json!({ "machine": machine(), "threads": threads, "rounds": g,
+        "grtp": [col(&g, 0), col(&g, 1), col(&g, 2)], "grtp_peak_rss_mb": peak_rss_mb() });
     if !p.is_empty() {
         println!(
             "| PyTorch {torch_version} (synthetic tensors) | {:.1} | {:.0} | {:.0} |",

@@ -11,6 +11,7 @@
 
 pub mod atomic;
 pub mod baseline;
+pub mod cpu;
 pub mod data;
 pub mod divergence;
 pub mod error;

@@ -1,4 +1,5 @@
-//! Helpers shared by the benchmarks.
+//! Helpers shared by the benchmarks (each benchmark uses some of them).
+#![allow(dead_code)]
 
 use grtp::ingest::{ingest, Format, ReaderOptions};
 use grtp::scenes::SceneParams;
@@ -23,4 +24,17 @@ pub fn us_dense_task(minutes: f64, dir: &std::path::Path) -> anyhow::Result<Task
     };
     let (manifest, scenes) = ingest(&sim.files, &reader, &SceneParams::default(), "bench", true)?;
     Ok(Task { manifest, scenes })
+}
+
+/// The machine, for the first line of a benchmark's output.
+pub fn machine() -> String {
+    format!("machine: {}", grtp::cpu::Cpu::this())
+}
+
+/// Peak resident memory of this process so far, in MB.
+pub fn peak_rss_mb() -> f64 {
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: getrusage writes into the struct it is given.
+    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) };
+    usage.ru_maxrss as f64 / 1024.0
 }

@@ -4,15 +4,13 @@
 //! schedule, a checkpoint after every epoch with exact resume, and a divergence guard.
 
 use super::bank::ConditionBank;
-use super::discriminator::Discriminator;
-use super::generator::Generator;
+use super::iteration::{Diverged, GanTrainer};
 use super::options::GanOptions;
 use super::replay::{real_side, Replay};
 use super::scenes::{GanBatchLayout, GanScenes};
 use super::selection;
 use super::selection_options::SelectionOptions;
 use super::store::{self as genstore, GanEpoch, GeneratorCard, RunState};
-use crate::optim::Adam;
 use crate::scenes::Split;
 use crate::store::Task;
 use crate::store::TaskRef;
@@ -21,52 +19,7 @@ use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::path::Path;
-use tch::{nn::VarStore, Device, Kind, Tensor};
-
-/// An exponential moving average of the generator's weights, in a `VarStore` of the
-/// same layout (so it saves and loads as a generator).
-struct WeightAverage {
-    vs: VarStore,
-    generator: Generator,
-    decay: f64,
-}
-
-impl WeightAverage {
-    /// Starts at the current weights of `g_vs`.
-    fn new(g_vs: &VarStore, opts: &GanOptions) -> WeightAverage {
-        let mut vs = VarStore::new(g_vs.device());
-        let generator = Generator::new(&(vs.root() / "generator"), opts.generator);
-        vs.copy(g_vs).expect("same generator layout");
-        WeightAverage {
-            vs,
-            generator,
-            decay: opts.ema_decay,
-        }
-    }
-
-    /// Moves the average toward `g_vs` after generator step `t` (0-based).
-    fn update(&mut self, g_vs: &VarStore, t: usize) {
-        let decay = self.decay.min((1.0 + t as f64) / (10.0 + t as f64));
-        let raw = g_vs.variables();
-        tch::no_grad(|| {
-            for (name, mut avg) in self.vs.variables() {
-                let w = &raw[&name];
-                let _ = avg.g_mul_scalar_(decay);
-                let _ = avg.g_add_(&(w * (1.0 - decay)));
-            }
-        });
-    }
-}
-
-/// Mean binary cross-entropy of `logits` against all-real or all-fake labels.
-pub fn bce(logits: &Tensor, real: bool) -> Tensor {
-    let target = if real {
-        logits.ones_like()
-    } else {
-        logits.zeros_like()
-    };
-    logits.binary_cross_entropy_with_logits::<Tensor>(&target, None, None, tch::Reduction::Mean)
-}
+use tch::Device;
 
 /// Trains a generator on the training split of `task` (alone, or merged with `replay`)
 /// into `out`, resuming an unfinished run of the same settings there. `tasks` are the
@@ -116,13 +69,7 @@ pub fn train_gan(
         Some(r) if r.temporary.is_some() => "ltm",
         Some(_) => "ldm",
     };
-    tch::manual_seed(opts.seed as i64);
-    let mut g_vs = VarStore::new(device);
-    let generator = Generator::new(&(g_vs.root() / "generator"), opts.generator);
-    let mut d_vs = VarStore::new(device);
-    let discriminator = Discriminator::new(&(d_vs.root() / "discriminator"), opts.discriminator);
-    let mut g_adam = Adam::new(&g_vs, opts.learning_rate);
-    let mut d_adam = Adam::new(&d_vs, opts.learning_rate);
+    let mut t = GanTrainer::new(opts, device);
     let bank = match replay {
         None => ConditionBank::of_task(&scenes, 0, opts.bank_scenes, opts.seed),
         Some(r) => r.old_bank.merged_with(
@@ -133,15 +80,14 @@ pub fn train_gan(
     };
     let mut log: Vec<GanEpoch> = Vec::new();
     let mut real_reference = None;
-    let mut average = (opts.ema_decay > 0.0).then(|| WeightAverage::new(&g_vs, opts));
     if let Some(state) = genstore::resume_state(out, opts, covers, evolution)? {
         genstore::load_last(
             out,
-            &mut g_vs,
-            &mut d_vs,
-            &mut g_adam,
-            &mut d_adam,
-            average.as_mut().map(|a| &mut a.vs),
+            &mut t.g_vs,
+            &mut t.d_vs,
+            &mut t.g_adam,
+            &mut t.d_adam,
+            t.average.as_mut().map(|a| &mut a.vs),
         )?;
         log = state.log;
         real_reference = state.validation_real_rmse_m;
@@ -192,8 +138,7 @@ pub fn train_gan(
         let epoch_seed = opts.seed ^ (epoch as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
         let mut rng = ChaCha8Rng::seed_from_u64(epoch_seed);
         let lr = opts.learning_rate_at(epoch);
-        g_adam.set_learning_rate(lr);
-        d_adam.set_learning_rate(lr);
+        t.set_learning_rate(lr);
         tch::manual_seed(epoch_seed as i64);
         let mut order: Vec<i64> = (0..n as i64).collect();
         order.shuffle(&mut rng);
@@ -211,52 +156,32 @@ pub fn train_gan(
             // One draw serves the discriminator step and, on generator iterations, the
             // generator step that follows it (scored by the updated discriminator).
             let g_step = i % opts.critic_steps == 0;
-            let fake = if g_step {
-                generator.forward(&real.conditions, &layout)
-            } else {
-                tch::no_grad(|| generator.forward(&real.conditions, &layout))
-            };
-            let real_logits = discriminator.forward(&real.windows, &layout);
-            let fake_logits = discriminator.forward(&fake.detach(), &layout);
-            let d_loss = (bce(&real_logits, true) + bce(&fake_logits, false)) * 0.5;
-            let d_value = d_loss.double_value(&[]);
-            if !d_value.is_finite() {
-                bar.finish_and_clear();
-                return Err(crate::error::failure(format!(
-                    "GAN training diverged (discriminator loss {d_value} in epoch {epoch}); the last good \
-                     generator is kept in {} (try a lower --learning-rate)",
-                    out.display()
-                )));
-            }
-            d_adam.zero_grad();
-            d_loss.backward();
-            d_adam.step();
-            d_sum += d_value;
-            d_count += 1;
-            pr_sum += real_logits.sigmoid().mean(Kind::Float).double_value(&[]);
-            pf_sum += fake_logits.sigmoid().mean(Kind::Float).double_value(&[]);
-            seen += 2 * (real.offsets.len() - 1);
-            if g_step {
-                let g_loss = bce(&discriminator.forward(&fake, &layout), true);
-                let g_value = g_loss.double_value(&[]);
-                if !g_value.is_finite() {
+            let step = t
+                .iterate(&real.windows, &real.conditions, &layout, g_step, steps_before + g_count)
+                .map_err(|diverged| {
                     bar.finish_and_clear();
-                    return Err(crate::error::failure(format!(
-                        "GAN training diverged (generator loss {g_value} in epoch {epoch}); the last good \
-                         generator is kept in {}",
-                        out.display()
-                    )));
-                }
-                g_adam.zero_grad();
-                d_adam.zero_grad();
-                g_loss.backward();
-                g_adam.step();
-                if let Some(a) = average.as_mut() {
-                    a.update(&g_vs, steps_before + g_count);
-                }
+                    crate::error::failure(match diverged {
+                        Diverged::Discriminator(v) => format!(
+                            "GAN training diverged (discriminator loss {v} in epoch {epoch}); the last good \
+                             generator is kept in {} (try a lower --learning-rate)",
+                            out.display()
+                        ),
+                        Diverged::Generator(v) => format!(
+                            "GAN training diverged (generator loss {v} in epoch {epoch}); the last good \
+                             generator is kept in {}",
+                            out.display()
+                        ),
+                    })
+                })?;
+            d_sum += step.d_loss;
+            d_count += 1;
+            pr_sum += step.p_real;
+            pf_sum += step.p_fake;
+            seen += 2 * (real.offsets.len() - 1);
+            if let Some((g_value, fake_spread)) = step.generator {
                 g_sum += g_value;
                 g_count += 1;
-                spread = fake.detach().std(true).double_value(&[]);
+                spread = fake_spread;
             }
             bar.set_message(format!(
                 "D {:.3} G {:.3}",
@@ -302,7 +227,7 @@ pub fn train_gan(
         if let (Some(sel), Some(val)) = (&opts.selection, &real_val) {
             if sel.scores(epoch, opts.epochs) {
                 let scoring = std::time::Instant::now();
-                let published = average.as_ref().map_or(&generator, |a| &a.generator);
+                let published = t.published();
                 let dir = out.join(SELECTION_DIR);
                 let score = selection::score_epoch(
                     published,
@@ -352,11 +277,11 @@ pub fn train_gan(
             validation_real_rmse_m: real_reference,
         };
         let networks = genstore::Networks {
-            generator: &g_vs,
-            average: average.as_ref().map(|a| &a.vs),
-            discriminator: &d_vs,
-            generator_adam: &g_adam,
-            discriminator_adam: &d_adam,
+            generator: &t.g_vs,
+            average: t.average.as_ref().map(|a| &a.vs),
+            discriminator: &t.d_vs,
+            generator_adam: &t.g_adam,
+            discriminator_adam: &t.d_adam,
             publish,
         };
         genstore::save(out, &networks, &bank, &state)?;

@@ -34,6 +34,23 @@ pub enum Precision {
     Bf16,
 }
 
+impl Precision {
+    /// The arithmetic to use on `device`: bf16 on a CPU without native bf16 (AMX or
+    /// AVX-512-BF16) falls back to f32 with a one-line note, because libtorch would
+    /// compute it with a scalar loop many times slower than f32.
+    pub fn on(self, device: Device) -> Precision {
+        let cpu = crate::cpu::Cpu::this();
+        if self == Precision::Bf16 && device == Device::Cpu && !cpu.native_bf16() {
+            eprintln!(
+                "--precision bf16: this CPU ({}) has no native bf16, using f32",
+                cpu.model
+            );
+            return Precision::F32;
+        }
+        self
+    }
+}
+
 /// The device for `choice`, with `threads` CPU threads for libtorch (0 = its default).
 pub fn device(choice: DeviceChoice, threads: usize) -> Result<Device> {
     if threads > 0 {

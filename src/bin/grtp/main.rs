@@ -167,8 +167,11 @@ impl ModelOnTask {
         store::Task,
     )> {
         let device = predictor::device(self.device.device, self.device.threads)?;
-        let (vs, model, _card) =
-            predictor::checkpoint::load_model(&self.model, device, self.device.precision)?;
+        let (vs, model, _card) = predictor::checkpoint::load_model(
+            &self.model,
+            device,
+            self.device.precision.on(device),
+        )?;
         Ok((device, vs, model, store::read_task(&self.task)?))
     }
 }

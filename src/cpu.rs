@@ -1,0 +1,91 @@
+//! What the CPU can do: its model, the vector extensions libtorch's kernels use, and
+//! whether it computes bfloat16 natively (benchmarks print this, and bf16 inference
+//! falls back to f32 where libtorch would take a scalar path).
+
+use std::fmt;
+
+/// The CPU this process runs on, as Linux reports it (`/proc/cpuinfo`).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Cpu {
+    /// Model name, e.g. "Intel(R) Xeon(R) Platinum 8481C CPU @ 2.70GHz".
+    pub model: String,
+    /// The extensions of [`LISTED`] it has, in that order.
+    pub isa: Vec<&'static str>,
+    /// Logical CPUs this process may use.
+    pub threads: usize,
+}
+
+/// Extensions worth naming for libtorch's CPU kernels (as `/proc/cpuinfo` spells them).
+const LISTED: [&str; 6] = [
+    "avx2",
+    "fma",
+    "avx512f",
+    "avx512_vnni",
+    "avx512_bf16",
+    "amx_bf16",
+];
+
+impl Cpu {
+    /// This machine's CPU (model "unknown" and no extensions where `/proc/cpuinfo`
+    /// cannot be read).
+    pub fn this() -> Cpu {
+        let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+        Cpu::parse(&info)
+    }
+
+    fn parse(info: &str) -> Cpu {
+        let field = |key: &str| {
+            info.lines()
+                .find(|l| l.split(':').next().is_some_and(|k| k.trim() == key))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, v)| v.trim().to_string())
+        };
+        let flags = field("flags").unwrap_or_default();
+        let has: Vec<&str> = flags.split_whitespace().collect();
+        Cpu {
+            model: field("model name").unwrap_or_else(|| "unknown".into()),
+            isa: LISTED.into_iter().filter(|f| has.contains(f)).collect(),
+            threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
+        }
+    }
+
+    /// Whether bfloat16 matrix products run natively (AMX or AVX-512-BF16); without
+    /// either, libtorch computes them with a scalar loop many times slower than f32.
+    pub fn native_bf16(&self) -> bool {
+        self.isa.contains(&"amx_bf16") || self.isa.contains(&"avx512_bf16")
+    }
+}
+
+impl fmt::Display for Cpu {
+    fn fmt(&self, f: &mut fmt::Formatter) -> fmt::Result {
+        write!(
+            f,
+            "{}, {} threads, {}",
+            self.model,
+            self.threads,
+            if self.isa.is_empty() {
+                "no AVX2".to_string()
+            } else {
+                self.isa.join(" ")
+            }
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn reads_model_and_extensions() {
+        let info =
+            "processor\t: 0\nmodel name\t: AMD EPYC 7B13\nflags\t\t: fpu sse avx2 fma bmi2\n";
+        let cpu = Cpu::parse(info);
+        assert_eq!(cpu.model, "AMD EPYC 7B13");
+        assert_eq!(cpu.isa, vec!["avx2", "fma"]);
+        assert!(!cpu.native_bf16());
+        let amx = Cpu::parse("flags : avx2 avx512f amx_bf16 amx_tile\n");
+        assert!(amx.native_bf16());
+        assert_eq!(Cpu::parse("").model, "unknown");
+    }
+}
