@@ -3,13 +3,17 @@
 //! by side with the same iteration in PyTorch (`bench/pytorch_r2gan.py`, a Python loop
 //! over time steps with layer-normalised GRU cells as the reference code has, and
 //! PyTorch's fused `nn.GRU`), same batch layout and threads, alternating in rounds.
-//! Every case runs in its own process, so each one's peak RSS is its own. Prints the
-//! machine, a table of medians with the per-round spread, and writes
+//! Every case runs in its own process, so each one's peak RSS is its own. Then the
+//! contention case: grtp's iteration alone, and two at once on the same cores, with
+//! libgomp's default spinning and with grtp's limit ([`grtp::cpu::GOMP_SPIN_COUNT`]).
+//! Prints the machine, tables of medians with the per-round spread, and writes
 //! `target/bench-gan.json`.
 //!
 //! Run: `scripts/with-torch.sh cargo bench --bench gan` (`GRTP_BENCH_THREADS` sets the
 //! threads, default 2; `GRTP_BENCH_BATCH` the scenes per batch, default 128;
-//! `GRTP_BENCH_ROUNDS` the rounds, default 3).
+//! `GRTP_BENCH_ROUNDS` the rounds, default 3; `GRTP_BENCH_GAN_BASELINE` the path of
+//! this benchmark's executable built from an earlier commit, whose grtp case then runs
+//! in the same rounds as a before/after row).
 
 mod common;
 
@@ -26,6 +30,12 @@ use tch::{Device, Tensor};
 
 /// Timed iterations per case and round (after 2 warm-up iterations).
 const ITERATIONS: usize = 12;
+
+/// Timed iterations of each process of the contention case.
+const CONTENTION_ITERATIONS: usize = 6;
+
+/// libgomp's own spin count, for the contention case's "before" row.
+const LIBGOMP_DEFAULT_SPIN: u32 = 300_000;
 
 fn median(mut v: Vec<f64>) -> f64 {
     grtp::numeric::quantile(&mut v, 0.5).unwrap_or(f64::NAN)
@@ -46,8 +56,9 @@ fn grtp_case(batch: &Path) -> anyhow::Result<()> {
     let offsets = Vec::<i64>::try_from(get("offsets")?)?;
     let layout = GanBatchLayout::new(&offsets, Device::Cpu);
     let mut trainer = GanTrainer::new(&GanOptions::default(), Device::Cpu);
+    let iterations = env_or("GRTP_BENCH_GAN_ITERATIONS", ITERATIONS);
     let mut times = Vec::new();
-    for t in 0..ITERATIONS + 2 {
+    for t in 0..iterations + 2 {
         let start = Instant::now();
         trainer
             .iterate(&windows, &conditions, &layout, true, t)
@@ -59,6 +70,40 @@ fn grtp_case(batch: &Path) -> anyhow::Result<()> {
     let out = json!({ "iteration_ms": median(times.clone()), "iteration_ms_all": times, "peak_rss_mb": peak_rss_mb() });
     println!("{out}");
     Ok(())
+}
+
+/// grtp's case as a child process on `batch` with libgomp spinning `spin` iterations.
+fn grtp_child(exe: &Path, batch: &Path, spin: u32) -> Command {
+    let mut c = Command::new(exe);
+    c.env("GRTP_BENCH_GAN_CASE", batch)
+        .env("GOMP_SPINCOUNT", spin.to_string());
+    c
+}
+
+/// Median iteration ms of grtp alone and of two grtp processes at once (each), with
+/// libgomp spinning `spin` iterations.
+fn contention(exe: &Path, batch: &Path, spin: u32) -> anyhow::Result<(f64, [f64; 2])> {
+    let child = || {
+        let mut c = grtp_child(exe, batch, spin);
+        c.env(
+            "GRTP_BENCH_GAN_ITERATIONS",
+            CONTENTION_ITERATIONS.to_string(),
+        );
+        c
+    };
+    let ms = |v: Option<Value>| {
+        v.and_then(|v| v["iteration_ms"].as_f64())
+            .unwrap_or(f64::NAN)
+    };
+    let alone = ms(run_case(child(), "contention, alone"));
+    let (a, b) = (child(), child());
+    let (a, b) = std::thread::scope(|s| {
+        let a = s.spawn(move || run_case(a, "contention, first of two"));
+        let b = s.spawn(move || run_case(b, "contention, second of two"));
+        (a.join(), b.join())
+    });
+    let (a, b) = (a.ok().flatten(), b.ok().flatten());
+    Ok((alone, [ms(a), ms(b)]))
 }
 
 /// Runs one case in a child process and reads its JSON line.
@@ -119,15 +164,21 @@ fn main() -> anyhow::Result<()> {
     );
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/bench/pytorch_r2gan.py");
     let py = std::env::var("GRTP_PYTHON").unwrap_or_else(|_| "python3".into());
-    let cases = ["grtp", "pytorch_loop", "pytorch_fused"];
+    let baseline = std::env::var("GRTP_BENCH_GAN_BASELINE").ok();
+    let mut cases = vec!["grtp", "pytorch_loop", "pytorch_fused"];
+    if baseline.is_some() {
+        cases.push("grtp_baseline");
+    }
     let mut results: Vec<Vec<Value>> = vec![Vec::new(); cases.len()];
     let mut torch_version = String::new();
     for _ in 0..rounds {
         for (case, into) in cases.iter().zip(results.iter_mut()) {
-            let cmd = if *case == "grtp" {
-                let mut c = Command::new(std::env::current_exe()?);
-                c.env("GRTP_BENCH_GAN_CASE", &batch_file);
-                c
+            let cmd = if case.starts_with("grtp") {
+                let exe = match (*case, &baseline) {
+                    ("grtp_baseline", Some(b)) => b.into(),
+                    _ => std::env::current_exe()?,
+                };
+                grtp_child(&exe, &batch_file, grtp::cpu::GOMP_SPIN_COUNT)
             } else {
                 let mut c = Command::new(&py);
                 c.args([
@@ -181,6 +232,7 @@ fn main() -> anyhow::Result<()> {
         let ms = median(all);
         let label = match *case {
             "grtp" => "grtp (tch)".to_string(),
+            "grtp_baseline" => format!("grtp baseline ({})", baseline.as_deref().unwrap_or("")),
             "pytorch_loop" => format!("PyTorch {torch_version}, loop of LayerNorm GRU cells"),
             _ => format!("PyTorch {torch_version}, fused nn.GRU (LayerNorm on inputs only)"),
         };
@@ -204,6 +256,31 @@ fn main() -> anyhow::Result<()> {
             l / g,
             f / g
         );
+    }
+    if let (Some(g), Some(b)) = (
+        json["grtp_iteration_ms"].as_f64(),
+        json["grtp_baseline_iteration_ms"].as_f64(),
+    ) {
+        println!("grtp is {:.2}x faster than the baseline", b / g);
+    }
+    println!();
+    println!("| contention: grtp iteration, {threads} threads | alone ms | two at once ms (each) | share of idle speed kept |");
+    println!("|---|---:|---:|---:|");
+    let exe = std::env::current_exe()?;
+    for (label, spin) in [
+        ("libgomp default spinning", LIBGOMP_DEFAULT_SPIN),
+        ("grtp's spin limit", grtp::cpu::GOMP_SPIN_COUNT),
+    ] {
+        let (alone, pair) = contention(&exe, &batch_file, spin)?;
+        let kept = alone / pair[0].max(pair[1]);
+        println!(
+            "| {label} (GOMP_SPINCOUNT={spin}) | {alone:.0} | {:.0}, {:.0} | {:.0} % |",
+            pair[0],
+            pair[1],
+            100.0 * kept
+        );
+        json[format!("contention_spin_{spin}")] =
+            json!({ "alone_ms": alone, "pair_ms": pair, "kept": kept });
     }
     if !torch_version.is_empty() {
         json["torch"] = json!(torch_version);

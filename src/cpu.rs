@@ -1,8 +1,39 @@
 //! What the CPU can do: its model, the vector extensions libtorch's kernels use, and
 //! whether it computes bfloat16 natively (benchmarks print this, and bf16 inference
-//! falls back to f32 where libtorch would take a scalar path).
+//! falls back to f32 where libtorch would take a scalar path), and how libtorch's
+//! OpenMP threads wait, so that two grtp processes on the same cores do not starve
+//! each other.
 
 use std::fmt;
+use std::os::unix::process::CommandExt;
+
+/// Iterations libgomp's waiting threads spin before they sleep, where the user has set
+/// no wait policy (libgomp's own default is 300 000, about a millisecond). With the
+/// default, two grtp processes on two cores each kept about 7 % of their idle speed
+/// (threads spinning for a core the other process needs); with 10 000 each keeps
+/// about half, and a process alone is as fast as with the default (see
+/// `docs/experiments.md`, 2026-12-17).
+pub const GOMP_SPIN_COUNT: u32 = 10_000;
+
+/// Runs this program again with `GOMP_SPINCOUNT` set to [`GOMP_SPIN_COUNT`] unless
+/// the environment already sets it or `OMP_WAIT_POLICY`. libgomp reads these once,
+/// when it is loaded with libtorch, before `main` runs, so setting them later has no
+/// effect. Returns without doing anything when no restart is needed or when the
+/// restart fails (the program then runs with libgomp's default).
+pub fn restart_with_spin_limit() {
+    if std::env::var_os("GOMP_SPINCOUNT").is_some() || std::env::var_os("OMP_WAIT_POLICY").is_some()
+    {
+        return;
+    }
+    let Ok(exe) = std::env::current_exe() else {
+        return;
+    };
+    // `exec` only returns on failure.
+    let _ = std::process::Command::new(exe)
+        .args(std::env::args_os().skip(1))
+        .env("GOMP_SPINCOUNT", GOMP_SPIN_COUNT.to_string())
+        .exec();
+}
 
 /// The CPU this process runs on, as Linux reports it (`/proc/cpuinfo`).
 #[derive(Debug, Clone, PartialEq, Eq)]

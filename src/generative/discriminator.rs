@@ -29,7 +29,7 @@ impl Default for DiscriminatorConfig {
 const MIN_EXTENT: f64 = 1e-2;
 
 fn lrelu(x: &Tensor) -> Tensor {
-    x.maximum(&(x * 0.1))
+    crate::numeric::leaky_relu(x, 0.1)
 }
 
 /// Per-scene maximum of `values` `[N, C]` over the rows listed in `index` `[B, K]`,

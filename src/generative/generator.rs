@@ -10,6 +10,7 @@
 use super::gp::GaussianProcess;
 use super::kinematics::{with_acceleration, with_persistence, with_velocity};
 use super::scenes::{GanBatchLayout, CONDITION_WIDTH};
+use crate::numeric::leaky_relu;
 use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
@@ -146,17 +147,7 @@ impl Block {
 
 impl Module for Block {
     fn forward(&self, x: &Tensor) -> Tensor {
-        layer_norm(&self.linear.forward(x), self.width).leaky_relu_with(0.1)
-    }
-}
-
-trait LeakyRelu {
-    fn leaky_relu_with(&self, slope: f64) -> Tensor;
-}
-
-impl LeakyRelu for Tensor {
-    fn leaky_relu_with(&self, slope: f64) -> Tensor {
-        self.maximum(&(self * slope))
+        leaky_relu(&layer_norm(&self.linear.forward(x), self.width), 0.1)
     }
 }
 

@@ -154,7 +154,7 @@ pub struct TaskModel {
 
 /// Leaky ReLU with slope 0.1, as in the reference.
 fn leaky(x: Tensor) -> Tensor {
-    x.maximum(&(&x * 0.1))
+    crate::numeric::leaky_relu(&x, 0.1)
 }
 
 /// LSTM with PyTorch's default initialisation, U(−1/√H, 1/√H) for all weights.
