@@ -130,6 +130,7 @@ fn run_case(mut cmd: Command, name: &str) -> Option<Value> {
 }
 
 fn main() -> anyhow::Result<()> {
+    grtp::cpu::configure_process();
     let threads = env_or("GRTP_BENCH_THREADS", 2);
     tch::set_num_threads(threads as i32);
     if let Ok(batch) = std::env::var("GRTP_BENCH_GAN_CASE") {

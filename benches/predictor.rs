@@ -81,7 +81,7 @@ fn infer_rate(model: &TaskModel, batches: &[Batch]) -> f64 {
 }
 
 fn main() -> anyhow::Result<()> {
-    grtp::cpu::restart_with_spin_limit();
+    grtp::cpu::configure_process();
     let (threads, rounds) = (
         env_or("GRTP_BENCH_THREADS", 2),
         env_or("GRTP_BENCH_ROUNDS", 3).max(1),

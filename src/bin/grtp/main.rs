@@ -336,7 +336,7 @@ fn parse_seconds(s: &str) -> Result<f64, String> {
 }
 
 fn main() -> ExitCode {
-    grtp::cpu::restart_with_spin_limit();
+    grtp::cpu::configure_process();
     let cli = Cli::parse();
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
