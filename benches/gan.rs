@@ -158,7 +158,7 @@ fn main() -> anyhow::Result<()> {
         &batch_file,
     )?;
     let machine = machine();
-    println!("{machine}");
+    println!("machine: {machine}");
     println!(
         "default recipe, {batch_size} scenes per batch ({} vehicles), {threads} threads, {rounds} rounds of {ITERATIONS} iterations",
         b.conditions.size()[0]

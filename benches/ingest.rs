@@ -136,7 +136,7 @@ fn main() {
         peak(&g_rss)
     );
     let mut json = serde_json::json!({
-        "file": file, "rows": rows, "runs": RUNS,
+        "machine": grtp::cpu::Cpu::this().to_string(), "file": file, "rows": rows, "runs": RUNS,
         "grtp_ingest_s": g_wall, "grtp_peak_rss_mib": peak(&g_rss),
     });
     if py.is_some() {

@@ -88,7 +88,7 @@ fn main() -> anyhow::Result<()> {
         return grtp_case();
     }
     let rounds = env_or("GRTP_BENCH_ROUNDS", 3).max(1);
-    println!("{}", machine());
+    println!("machine: {}", machine());
     println!("MDN fit, CKLD defaults, {CONDITIONS} conditions, {threads} threads, {rounds} rounds of {EPOCHS} epochs");
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/bench/pytorch_mdn.py");
     let py = std::env::var("GRTP_PYTHON").unwrap_or_else(|_| "python3".into());

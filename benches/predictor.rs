@@ -88,7 +88,7 @@ fn main() -> anyhow::Result<()> {
     );
     tch::set_num_threads(threads as i32);
     let bf16 = grtp::cpu::Cpu::this().native_bf16();
-    println!("{}", machine());
+    println!("machine: {}", machine());
     if !bf16 {
         println!("no native bf16 on this CPU: the bf16 inference cases are skipped");
     }

@@ -26,9 +26,10 @@ pub fn us_dense_task(minutes: f64, dir: &std::path::Path) -> anyhow::Result<Task
     Ok(Task { manifest, scenes })
 }
 
-/// The machine, for the first line of a benchmark's output.
+/// The machine (CPU model, threads, vector extensions), for a benchmark's first line
+/// and its JSON.
 pub fn machine() -> String {
-    format!("machine: {}", grtp::cpu::Cpu::this())
+    grtp::cpu::Cpu::this().to_string()
 }
 
 /// Peak resident memory of this process so far, in MB.
