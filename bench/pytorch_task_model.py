@@ -96,7 +96,7 @@ def main():
             return done / (time.perf_counter() - t)
 
     scenes_s = scenes_per_s(torch.float32)
-    scenes_bf16 = scenes_per_s(torch.bfloat16) if a.bf16 else float("nan")
+    scenes_bf16 = scenes_per_s(torch.bfloat16) if a.bf16 else None
     print(json.dumps({"train_steps_per_s": train_steps, "inference_scenes_per_s": scenes_s,
                       "inference_bf16_scenes_per_s": scenes_bf16,
                       "torch": torch.__version__, "threads": a.threads}))

@@ -80,6 +80,15 @@ fn infer_rate(model: &TaskModel, batches: &[Batch]) -> f64 {
     })
 }
 
+/// A bf16 rate, or "skipped" where the CPU has no native bf16 (the rate is NaN).
+fn bf16_cell(rate: f64) -> String {
+    if rate.is_nan() {
+        "skipped (no native bf16)".into()
+    } else {
+        format!("{rate:.0}")
+    }
+}
+
 fn main() -> anyhow::Result<()> {
     grtp::cpu::configure_process();
     let (threads, rounds) = (
@@ -164,19 +173,19 @@ fn main() -> anyhow::Result<()> {
     println!("| task model (small preset), {threads} threads, median of {rounds} | training steps/s (batch {BATCH}) | inference scenes/s f32 | inference scenes/s bf16 |");
     println!("|---|---:|---:|---:|");
     println!(
-        "| grtp (tch, batches gathered from the task store) | {:.1} | {:.0} | {:.0} |",
+        "| grtp (tch, batches gathered from the task store) | {:.1} | {:.0} | {} |",
         col(&g, 0),
         col(&g, 1),
-        col(&g, 2)
+        bf16_cell(col(&g, 2))
     );
     let mut json = serde_json::json!({ "machine": machine(), "threads": threads, "rounds": g,
         "grtp": [col(&g, 0), col(&g, 1), col(&g, 2)], "grtp_peak_rss_mb": peak_rss_mb() });
     if !p.is_empty() {
         println!(
-            "| PyTorch {torch_version} (synthetic tensors) | {:.1} | {:.0} | {:.0} |",
+            "| PyTorch {torch_version} (synthetic tensors) | {:.1} | {:.0} | {} |",
             col(&p, 0),
             col(&p, 1),
-            col(&p, 2)
+            bf16_cell(col(&p, 2))
         );
         json["pytorch"] = serde_json::json!({ "version": torch_version, "rounds": p, "median": [col(&p, 0), col(&p, 1), col(&p, 2)] });
     }

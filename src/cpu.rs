@@ -40,9 +40,12 @@ pub fn configure_process() {
     let Ok(exe) = std::env::current_exe() else {
         return;
     };
-    // `exec` only returns on failure.
+    let mut args = std::env::args_os();
+    let arg0 = args.next().unwrap_or_else(|| exe.clone().into_os_string());
+    // `exec` only returns on failure. The program name stays as typed (usage lines).
     let _ = std::process::Command::new(exe)
-        .args(std::env::args_os().skip(1))
+        .arg0(arg0)
+        .args(args)
         .env("GOMP_SPINCOUNT", GOMP_SPIN_COUNT.to_string())
         .exec();
 }
