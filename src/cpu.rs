@@ -72,8 +72,11 @@ const LISTED: [&str; 6] = [
 ];
 
 /// Sets the flush-to-zero and denormals-are-zero bits of this thread's SSE control
-/// register (new threads inherit it); nothing on other architectures.
-fn flush_subnormals() {
+/// register; threads it starts later inherit them, libtorch's OpenMP workers among them
+/// when this thread has not run a parallel operation yet. [`configure_process`] calls
+/// it; code that runs grtp's library on its own threads (tests, for one) can call it
+/// first on each. Nothing on other architectures.
+pub fn flush_subnormals() {
     #[cfg(target_arch = "x86_64")]
     // SAFETY: reading and writing MXCSR only changes how this thread rounds subnormal
     // floats. The intrinsics are deprecated for code that expects the compiler to keep

@@ -13,13 +13,15 @@ use std::sync::{Mutex, MutexGuard};
 /// libtorch's random generator is global: tests that seed it run one at a time.
 static TORCH_RNG: Mutex<()> = Mutex::new(());
 
-/// Holds libtorch for the calling test alone, on one CPU thread. Its random generator is
-/// global, and with several threads its MKL and OpenMP kernels may add up in another
-/// order from one call to the next on some CPUs (in CI a resumed GAN run once ended with
-/// other weights than the uninterrupted one), so runs agree bit for bit only on one thread.
+/// Holds libtorch for the calling test alone, on one CPU thread, with subnormal floats
+/// flushed as the grtp binary has them. Its random generator is global, and with several
+/// threads its MKL and OpenMP kernels may add up in another order from one call to the
+/// next on some CPUs (in CI a resumed GAN run once ended with other weights than the
+/// uninterrupted one), so runs agree bit for bit only on one thread.
 pub fn exclusive_torch() -> MutexGuard<'static, ()> {
     let guard = TORCH_RNG.lock().unwrap_or_else(|e| e.into_inner());
     tch::set_num_threads(1);
+    grtp::cpu::flush_subnormals();
     guard
 }
 
