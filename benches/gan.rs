@@ -17,7 +17,7 @@
 
 mod common;
 
-use common::{env_or, machine, peak_rss_mb, us_dense_task};
+use common::{env_or, machine, median, peak_rss_mb, run_case, us_dense_task};
 use grtp::generative::iteration::GanTrainer;
 use grtp::generative::options::GanOptions;
 use grtp::generative::scenes::{GanBatchLayout, GanScenes};
@@ -36,10 +36,6 @@ const CONTENTION_ITERATIONS: usize = 6;
 
 /// libgomp's own spin count, for the contention case's "before" row.
 const LIBGOMP_DEFAULT_SPIN: u32 = 300_000;
-
-fn median(mut v: Vec<f64>) -> f64 {
-    grtp::numeric::quantile(&mut v, 0.5).unwrap_or(f64::NAN)
-}
 
 /// The child process: times grtp's iteration on the batch saved in `batch` and prints
 /// one JSON line.
@@ -104,29 +100,6 @@ fn contention(exe: &Path, batch: &Path, spin: u32) -> anyhow::Result<(f64, [f64;
     });
     let (a, b) = (a.ok().flatten(), b.ok().flatten());
     Ok((alone, [ms(a), ms(b)]))
-}
-
-/// Runs one case in a child process and reads its JSON line.
-fn run_case(mut cmd: Command, name: &str) -> Option<Value> {
-    let out = match cmd.output() {
-        Ok(o) => o,
-        Err(e) => {
-            println!("{name}: could not start ({e})");
-            return None;
-        }
-    };
-    let last = |b: &[u8]| {
-        String::from_utf8_lossy(b)
-            .lines()
-            .last()
-            .unwrap_or("")
-            .to_string()
-    };
-    if !out.status.success() {
-        println!("{name} failed: {}", last(&out.stderr));
-        return None;
-    }
-    serde_json::from_str(&last(&out.stdout)).ok()
 }
 
 fn main() -> anyhow::Result<()> {

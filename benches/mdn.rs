@@ -11,10 +11,10 @@
 
 mod common;
 
-use common::{env_or, machine, peak_rss_mb};
+use common::{env_or, machine, median, peak_rss_mb, run_case};
 use grtp::divergence::mdn::{fit, MdnConfig};
 use grtp::divergence::DivergenceOptions;
-use serde_json::{json, Value};
+use serde_json::json;
 use std::process::Command;
 use std::time::Instant;
 use tch::{Device, Kind, Tensor};
@@ -24,10 +24,6 @@ const INPUTS: i64 = 47;
 const OUTPUTS: i64 = 50;
 /// Timed epochs per case and round (after one warm-up epoch).
 const EPOCHS: usize = 20;
-
-fn median(mut v: Vec<f64>) -> f64 {
-    grtp::numeric::quantile(&mut v, 0.5).unwrap_or(f64::NAN)
-}
 
 /// The child process: times grtp's fit and prints one JSON line.
 fn grtp_case() -> anyhow::Result<()> {
@@ -64,22 +60,6 @@ fn grtp_case() -> anyhow::Result<()> {
     Ok(())
 }
 
-fn run(mut cmd: Command, name: &str) -> Option<Value> {
-    let out = cmd.output().ok()?;
-    let last = |b: &[u8]| {
-        String::from_utf8_lossy(b)
-            .lines()
-            .last()
-            .unwrap_or("")
-            .to_string()
-    };
-    if !out.status.success() {
-        println!("{name} failed: {}", last(&out.stderr));
-        return None;
-    }
-    serde_json::from_str(&last(&out.stdout)).ok()
-}
-
 fn main() -> anyhow::Result<()> {
     grtp::cpu::configure_process();
     let threads = env_or("GRTP_BENCH_THREADS", 2);
@@ -97,7 +77,7 @@ fn main() -> anyhow::Result<()> {
     for _ in 0..rounds {
         let mut c = Command::new(std::env::current_exe()?);
         c.env("GRTP_BENCH_MDN_CASE", "1");
-        if let Some(v) = run(c, "grtp") {
+        if let Some(v) = run_case(c, "grtp") {
             g.push(v["epoch_ms"].as_f64().unwrap_or(f64::NAN));
             g_rss = g_rss.max(v["peak_rss_mb"].as_f64().unwrap_or(0.0));
         }
@@ -111,7 +91,7 @@ fn main() -> anyhow::Result<()> {
             "--epochs",
             &EPOCHS.to_string(),
         ]);
-        if let Some(v) = run(c, "PyTorch") {
+        if let Some(v) = run_case(c, "PyTorch") {
             p.push(v["epoch_ms"].as_f64().unwrap_or(f64::NAN));
             p_rss = p_rss.max(v["peak_rss_mb"].as_f64().unwrap_or(0.0));
             torch = v["torch"].as_str().unwrap_or("?").to_string();

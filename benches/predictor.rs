@@ -14,7 +14,7 @@
 
 mod common;
 
-use common::{env_or, machine, peak_rss_mb, us_dense_task};
+use common::{env_or, machine, median, peak_rss_mb, us_dense_task};
 use grtp::optim::Adam;
 use grtp::predictor::model::{ModelConfig, TaskModel};
 use grtp::samples::{Batch, Samples};
@@ -26,10 +26,6 @@ use tch::{nn::VarStore, Device, Kind};
 
 const BATCH: usize = 128;
 const CHUNK: usize = 4096;
-
-fn median(mut v: Vec<f64>) -> f64 {
-    grtp::numeric::quantile(&mut v, 0.5).unwrap_or(f64::NAN)
-}
 
 /// Median steps/s over 40 timed training steps (after 5 warm-up steps).
 fn train_rate(

@@ -39,8 +39,11 @@ impl Precision {
     /// AVX-512-BF16) falls back to f32 with a one-line note, because libtorch would
     /// compute it with a scalar loop many times slower than f32.
     pub fn on(self, device: Device) -> Precision {
+        if self != Precision::Bf16 || device != Device::Cpu {
+            return self;
+        }
         let cpu = crate::cpu::Cpu::this();
-        if self == Precision::Bf16 && device == Device::Cpu && !cpu.native_bf16() {
+        if !cpu.native_bf16() {
             eprintln!(
                 "--precision bf16: this CPU ({}) has no native bf16, using f32",
                 cpu.model
