@@ -35,8 +35,10 @@ impl Gmm {
         }
     }
 
-    /// Mean negative log-density of one point `y` `[B, D]` per mixture (the training
-    /// loss), computed component-wise without cancellation.
+    /// Mean negative log-density of one point `y` `[B, D]` per mixture, computed
+    /// component-wise without cancellation: the reference formula the tests hold
+    /// `Mdn::nll` (the fit's loss, which makes fewer passes) to.
+    #[cfg(test)]
     pub fn nll(&self, y: &Tensor) -> Tensor {
         let kind = self.mean.kind();
         let z = (y.unsqueeze(1) - &self.mean) / &self.sigma;

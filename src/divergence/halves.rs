@@ -1,7 +1,7 @@
 //! The two halves of a task, and the CKLD between MDNs fitted on them: the floor a
 //! perfect copy of the task would score, so the resolution of the CKLD matrix.
 
-use super::{check, ckld_conditions, ckld_matrix, task_mdn, CkldReport};
+use super::{check, ckld_conditions, ckld_matrix, mdn, task_mdn, CkldReport};
 use crate::scenes::Split;
 use crate::store::Task;
 use anyhow::Result;
@@ -103,7 +103,7 @@ impl CkldReport {
     ) -> Result<()> {
         let opts = &self.options;
         check(tasks, opts)?;
-        let bar = crate::progress::bar(1, "MDN {prefix} [{bar:30}] epoch {pos}/{len} {msg}", quiet);
+        let bar = crate::progress::bar(1, mdn::FIT_BAR, quiet);
         let mut entries = Vec::new();
         for (i, task) in tasks.iter().enumerate() {
             let (mut models, mut cards, mut fit_seconds) = (Vec::new(), Vec::new(), 0.0);

@@ -10,6 +10,8 @@ use serde::{Deserialize, Serialize};
 use tch::nn::{self, Module};
 use tch::{Device, Kind, Tensor};
 
+mod gradient;
+
 /// Shape of an MDN.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct MdnConfig {
@@ -72,7 +74,9 @@ impl Mdn {
         }
     }
 
-    /// Sum of the L2 norms of the three heads' parameters (the reference's penalty).
+    /// Sum of the L2 norms of the three heads' parameters (the reference's penalty;
+    /// the fit takes its gradient by hand).
+    #[cfg(test)]
     fn head_norm(&self) -> Tensor {
         let norms: Vec<Tensor> = [&self.weight_head, &self.sigma_head, &self.mean_head]
             .iter()
@@ -136,11 +140,16 @@ pub fn mean_nll(mdn: &Mdn, x: &Tensor, y: &Tensor, device: Device) -> f64 {
                 x.narrow(0, start, len).to_device(device),
                 y.narrow(0, start, len).to_device(device),
             );
-            total += mdn.forward(&xb).nll(&yb).double_value(&[]) * len as f64;
+            total += mdn.nll(&xb, &yb).double_value(&[]) * len as f64;
         }
     });
     total / n.max(1) as f64
 }
+
+/// The progress bar of a fit (its prefix names the fit): the epoch, the NLL, and the
+/// time so far and at most still to come (should no epoch end the fit early).
+pub const FIT_BAR: &str =
+    "MDN {prefix} [{bar:30}] epoch {pos}/{len} {msg} ({elapsed}; at most {eta} more)";
 
 /// Fits a fresh MDN on `train` (conditions, targets), keeping the weights of the best
 /// validation epoch (or the last epoch when `val` is None). Returns the weights and
@@ -164,11 +173,12 @@ pub fn fit(
     let mut mdn = Mdn::new(&vs.root(), config);
     let mut best_vs = nn::VarStore::new(device);
     let _ = Mdn::new(&best_vs.root(), config);
+    mdn.define_gradients();
     let mut adam = Adam::new(&vs, opts.learning_rate);
     let mut log: Vec<FitEpoch> = Vec::new();
     let mut best = f64::INFINITY;
     bar.set_length(opts.epochs as u64);
-    bar.set_position(0);
+    bar.reset();
     for epoch in 1..=opts.epochs {
         let mut order: Vec<i64> = (0..n as i64).collect();
         order.shuffle(&mut rand_chacha::ChaCha8Rng::seed_from_u64(
@@ -186,18 +196,11 @@ pub fn fit(
             let idx = Tensor::from_slice(ids);
             let x = train.0.index_select(0, &idx).to_device(device);
             let y = train.1.index_select(0, &idx).to_device(device);
-            let nll = mdn.forward(&x).nll(&y);
-            let loss = if opts.head_l2 > 0.0 {
-                &nll + mdn.head_norm() * opts.head_l2
-            } else {
-                nll.shallow_clone()
-            };
+            let nll = mdn.loss_gradient(&x, &y, opts.head_l2);
             let value = nll.double_value(&[]);
             if !value.is_finite() {
                 return Err(crate::error::failure(format!("the MDN fit diverged (NLL {value} in epoch {epoch}); try a lower --mdn-learning-rate")));
             }
-            adam.zero_grad();
-            loss.backward();
             if opts.clip_norm > 0.0 {
                 adam.clip_grad_norm(opts.clip_norm);
             }

@@ -486,7 +486,7 @@ pub fn divergence(
     quiet: bool,
 ) -> Result<CkldReport> {
     check(tasks, opts)?;
-    let bar = crate::progress::bar(1, "MDN {prefix} [{bar:30}] epoch {pos}/{len} {msg}", quiet);
+    let bar = crate::progress::bar(1, mdn::FIT_BAR, quiet);
     let (mut models, mut entries) = (Vec::new(), Vec::new());
     let mut fit_seconds = 0.0;
     let mut conditions = Vec::new();
