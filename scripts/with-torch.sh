@@ -31,4 +31,10 @@ else
   lib="$("$py" -c "import os, torch; print(os.path.join(os.path.dirname(torch.__file__), 'lib'))")"
 fi
 export LD_LIBRARY_PATH="$lib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
+# libgomp's waiting threads spin (300 000 rounds by default) and collapse processes or
+# test threads sharing the cores; grtp limits the spin to what the binary restarts itself
+# with (src/cpu.rs), set here so test binaries get it too and the binary needs no restart.
+if [ -z "${GOMP_SPINCOUNT:-}" ] && [ -z "${OMP_WAIT_POLICY:-}" ]; then
+  export GOMP_SPINCOUNT=10000
+fi
 exec "$@"
