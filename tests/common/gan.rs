@@ -49,13 +49,17 @@ pub fn task(dir: &Path, preset: &str, name: &str) -> Task {
     Task { manifest, scenes }
 }
 
-/// GAN settings small enough for a test: `epochs` epochs of 128 scenes of the
-/// displacement generator with a weight average and a constant learning rate (the
-/// settings these tests were written for; the recommended recipe is tested apart).
+/// GAN settings small enough for a test: `epochs` epochs of 128 scenes of a narrow
+/// displacement generator (32-wide GRUs on a 16-wide path embedding, a sixteenth of the
+/// default's recurrent work) with a weight average and a constant learning rate. These
+/// tests check bookkeeping (selection, resume, evolution), which does not depend on the
+/// width; the recommended recipe is tested apart.
 pub fn small(epochs: usize) -> GanOptions {
     GanOptions {
         generator: GeneratorConfig {
             output: GeneratorOutput::Displacements,
+            hidden: 32,
+            embedding: 16,
             ..Kinematics::None.apply(GeneratorConfig::default())
         },
         discriminator: DiscriminatorConfig::default(),
