@@ -13,7 +13,8 @@ pub struct Gmm {
     pub sigma: Tensor,
 }
 
-const HALF_LN_2PI: f64 = 0.918_938_533_204_672_8;
+/// ½ ln 2π.
+pub(super) const HALF_LN_2PI: f64 = 0.918_938_533_204_672_8;
 
 impl Gmm {
     /// Number of mixtures (conditions).

@@ -4,11 +4,9 @@
 //! makes, and those passes are most of a fit's time.
 
 use super::Mdn;
+use crate::divergence::gmm::HALF_LN_2PI;
 use tch::nn::Module;
 use tch::{Kind, Tensor};
-
-/// ½ ln 2π.
-const HALF_LN_2PI: f64 = 0.918_938_533_204_672_8;
 
 /// The forward pass's tensors that the gradient reuses.
 struct Forward {
@@ -78,10 +76,10 @@ impl Mdn {
             let f = self.forward_terms(x, y);
             let (m, d) = (self.config.components, self.config.output);
             let batch = x.size()[0] as f64;
-            // Responsibilities over the batch size: ∂NLL/∂ℓ = −r/B.
-            let r = (&f.log_density - &f.total).exp() / batch; // [B, M]
-                                                               // ∂/∂ logits = (w − r·B)/B; ∂/∂μ = −(r/B)·z/σ; ∂/∂σ = (r/B)(1 − z²)/σ, and
-                                                               // σ = softplus(s) + floor gives ∂σ/∂s = sigmoid(s).
+            // Responsibilities over the batch size, [B, M]: ∂NLL/∂ℓ = −r/B.
+            // ∂/∂ logits = (w − r·B)/B; ∂/∂μ = −(r/B)·z/σ; ∂/∂σ = (r/B)(1 − z²)/σ, and
+            // σ = softplus(s) + floor gives ∂σ/∂s = sigmoid(s).
+            let r = (&f.log_density - &f.total).exp() / batch;
             let g_logits = f.log_w.exp() / batch - &r;
             let mut p = r.unsqueeze(2) / &f.sigma; // r/(Bσ)
             let minus_g_mean = &f.z * &p;
