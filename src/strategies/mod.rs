@@ -1,6 +1,6 @@
 //! Continual-learning strategies: how the task model is trained at each stage of a task
 //! chain and what it keeps between stages. The paper's (JT, FM, FT, GRTP-D, GRTP-T) and
-//! stronger baselines (ER, EWC, DER++, MIR with a memory budget equal to the GRTP
+//! stronger baselines (ER, EWC, DER++, MIR, A-GEM with a memory budget equal to the GRTP
 //! generator's bytes, and GRTP with real current-task data, `+R`).
 //!
 //! A stage writes into its own directory: the task model in `model/` and the state the
@@ -61,11 +61,15 @@ pub enum Strategy {
     /// Maximally interfered retrieval from a reservoir buffer.
     #[serde(rename = "MIR")]
     Mir,
+    /// Averaged gradient episodic memory: the new batch's gradient projected so that
+    /// it does not raise the loss of a reference batch from a reservoir buffer.
+    #[serde(rename = "A-GEM")]
+    AGem,
 }
 
 impl Strategy {
     /// Every strategy, in report order.
-    pub const ALL: [Strategy; 11] = [
+    pub const ALL: [Strategy; 12] = [
         Strategy::Jt,
         Strategy::Fm,
         Strategy::Ft,
@@ -77,6 +81,7 @@ impl Strategy {
         Strategy::Ewc,
         Strategy::DerPp,
         Strategy::Mir,
+        Strategy::AGem,
     ];
 
     /// The name used in configs and reports.
@@ -93,7 +98,21 @@ impl Strategy {
             Strategy::Ewc => "EWC",
             Strategy::DerPp => "DER++",
             Strategy::Mir => "MIR",
+            Strategy::AGem => "A-GEM",
         }
+    }
+
+    /// The strategy called `name` (as in configs and reports).
+    pub fn from_name(name: &str) -> Result<Strategy> {
+        Strategy::ALL
+            .into_iter()
+            .find(|s| s.name() == name)
+            .ok_or_else(|| {
+                anyhow::anyhow!(
+                    "unknown strategy '{name}' (one of {})",
+                    Strategy::ALL.map(Strategy::name).join(", ")
+                )
+            })
     }
 
     /// Directory name of the strategy inside a run.
@@ -106,7 +125,7 @@ impl Strategy {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct StrategySettings {
-    /// Replay-buffer bytes of ER, DER++ and MIR; None = the GRTP generator's memory
+    /// Replay-buffer bytes of ER, DER++, MIR and A-GEM; None = the GRTP generator's memory
     /// (weights + condition bank), the fair match.
     pub memory_bytes: Option<u64>,
     /// EWC penalty weight λ (the penalty is λ/2 Σ F (θ − θ*)²).
@@ -167,7 +186,7 @@ pub struct Stage<'a> {
     pub settings: &'a StrategySettings,
     /// GRTP settings.
     pub grtp: &'a CheckedGan,
-    /// Replay-buffer bytes of ER, DER++ and MIR.
+    /// Replay-buffer bytes of ER, DER++, MIR and A-GEM.
     pub memory_budget: u64,
     /// Compute device.
     pub device: Device,
@@ -291,7 +310,9 @@ pub fn run_stage(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
             memory: "none".into(),
         }),
         Strategy::Ewc => ewc::run(stage),
-        Strategy::Er | Strategy::DerPp | Strategy::Mir => rehearsal::run(strategy, stage),
+        Strategy::Er | Strategy::DerPp | Strategy::Mir | Strategy::AGem => {
+            rehearsal::run(strategy, stage)
+        }
         Strategy::GrtpD | Strategy::GrtpT | Strategy::GrtpDReal | Strategy::GrtpTReal => {
             generative_replay::run(strategy, stage)
         }

@@ -1,8 +1,10 @@
 //! Replay from a buffer of real scenes of earlier tasks, filled by reservoir sampling
 //! over every training scene seen and capped at the memory budget in bytes:
 //! ER (random replay), DER++ (Buzzega et al. 2020: replay with the model's outputs
-//! stored when the scene entered the buffer) and MIR (Aljundi et al. 2019: replay the
-//! buffer scenes whose loss a virtual update on the new batch would increase most).
+//! stored when the scene entered the buffer), MIR (Aljundi et al. 2019: replay the
+//! buffer scenes whose loss a virtual update on the new batch would increase most) and
+//! A-GEM (Chaudhry et al. 2019: the new batch's gradient, projected so that it does not
+//! raise the loss of a reference batch from the buffer).
 
 use super::{load_weights, Stage, StageOutcome, Strategy};
 use crate::optim::trainable;
@@ -198,6 +200,11 @@ impl Regime for Rehearsal {
                 let replay = scene_losses(model, &labels).mean(Kind::Float);
                 &plain + logits * self.alpha + replay * self.beta
             }
+            Strategy::AGem => {
+                let ids = self.draw(self.batch_size, buffer.len());
+                let reference = scene_losses(model, &buffer.batch(&ids, device)).mean(Kind::Float);
+                projected_loss(plain, &reference, vs)
+            }
             Strategy::Mir => {
                 let ids = self.most_interfered(model, vs, &plain, &buffer);
                 // The virtual step changed the weights in place (then restored them),
@@ -215,6 +222,41 @@ impl Regime for Rehearsal {
         self.buffer = Some(buffer);
         total
     }
+}
+
+/// A-GEM's projection of the gradient `g` away from the reference gradient `g_ref`:
+/// `g − (g·g_ref / g_ref·g_ref) g_ref` where `g·g_ref < 0`, else `g` unchanged. The
+/// result never raises the reference loss to first order: `g̃·g_ref ≥ 0`.
+fn project(g: &[Tensor], g_ref: &[Tensor]) -> Vec<Tensor> {
+    let dot = |a: &[Tensor], b: &[Tensor]| -> f64 {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x * y).sum(Kind::Double).double_value(&[]))
+            .sum()
+    };
+    let (along, norm) = (dot(g, g_ref), dot(g_ref, g_ref));
+    if along >= 0.0 || norm == 0.0 {
+        return g.iter().map(Tensor::shallow_clone).collect();
+    }
+    let c = along / norm;
+    g.iter().zip(g_ref).map(|(x, r)| x - r * c).collect()
+}
+
+/// A loss whose value is `plain`'s and whose gradient is A-GEM's [`project`]ion of
+/// `plain`'s gradient against `reference`'s (both graphs are consumed).
+fn projected_loss(plain: Tensor, reference: &Tensor, vs: &VarStore) -> Tensor {
+    let vars = trainable(vs);
+    let refs: Vec<&Tensor> = vars.iter().map(|v| &v.1).collect();
+    let g = Tensor::run_backward(&[&plain], &refs, false, false);
+    let g_ref = Tensor::run_backward(&[reference], &refs, false, false);
+    let projected = project(&g, &g_ref);
+    // Σ θ·g̃ has gradient g̃; subtracting its value leaves plain's value to report.
+    let surrogate = refs
+        .iter()
+        .zip(&projected)
+        .map(|(v, g)| (*v * g).sum(Kind::Float))
+        .fold(Tensor::zeros([], (Kind::Float, vs.device())), |a, b| a + b);
+    plain.detach() + (&surrogate - surrogate.detach())
 }
 
 fn read_reservoir(dir: &Path) -> Result<Reservoir> {
@@ -323,4 +365,68 @@ pub(super) fn run(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
         memory_bytes: next.bytes(&train, with_outputs),
         memory: format!("{} buffered scenes", next.items.len()),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn random(seed: i64) -> Vec<Tensor> {
+        tch::manual_seed(seed);
+        vec![
+            Tensor::randn([3, 4], (Kind::Float, Device::Cpu)),
+            Tensor::randn([5], (Kind::Float, Device::Cpu)),
+        ]
+    }
+
+    fn dot(a: &[Tensor], b: &[Tensor]) -> f64 {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x * y).sum(Kind::Double).double_value(&[]))
+            .sum()
+    }
+
+    #[test]
+    fn agem_projection_never_raises_the_reference_loss_to_first_order() {
+        let mut projected_some = 0;
+        for seed in 0..50 {
+            let (g, g_ref) = (random(2 * seed), random(2 * seed + 1));
+            let p = project(&g, &g_ref);
+            let scale = dot(&g, &g).sqrt() * dot(&g_ref, &g_ref).sqrt();
+            assert!(dot(&p, &g_ref) >= -1e-5 * scale, "seed {seed}");
+            if dot(&g, &g_ref) >= 0.0 {
+                assert_eq!(dot(&p, &p), dot(&g, &g), "an agreeing gradient is kept");
+            } else {
+                projected_some += 1;
+                // Only the component along g_ref is removed.
+                let removed: Vec<Tensor> = g.iter().zip(&p).map(|(a, b)| a - b).collect();
+                let cos = dot(&removed, &g_ref)
+                    / (dot(&removed, &removed).sqrt() * dot(&g_ref, &g_ref).sqrt());
+                assert!((cos.abs() - 1.0).abs() < 1e-4, "seed {seed}: {cos}");
+            }
+        }
+        assert!(projected_some > 10, "{projected_some} of 50 conflicted");
+    }
+
+    #[test]
+    fn the_projected_loss_has_the_projected_gradient_and_the_plain_value() {
+        let vs = VarStore::new(Device::Cpu);
+        let w = vs.root().var("w", &[4], tch::nn::Init::Const(0.5));
+        let target = Tensor::from_slice(&[1.0f32, -2.0, 0.0, 3.0]);
+        let plain = (&w - &target).square().sum(Kind::Float);
+        // A reference loss pulling the other way.
+        let reference = (&w + &target).square().sum(Kind::Float);
+        let value = plain.double_value(&[]);
+        let g = vec![(&w - &target) * 2.0];
+        let g_ref = vec![(&w + &target) * 2.0];
+        assert!(dot(&g, &g_ref) < 0.0);
+        let want = project(&g, &g_ref);
+        let loss = projected_loss(plain, &reference, &vs);
+        assert!((loss.double_value(&[]) - value).abs() < 1e-9);
+        loss.backward();
+        let got = w.grad();
+        let diff = (&got - &want[0]).abs().max().double_value(&[]);
+        assert!(diff < 1e-5, "gradient off by {diff}");
+        assert!(dot(&[got], &g_ref) >= -1e-4);
+    }
 }
