@@ -22,6 +22,9 @@ pub enum Format {
     Commonroad,
     /// Column-mapped CSV (`--columns`, `--units`, `--rate`).
     Csv,
+    /// SUMO floating-car data (`sumo --fcd-output`, metres, any step length).
+    #[serde(rename = "sumo-fcd")]
+    SumoFcd,
 }
 
 /// Format-specific reader settings.
@@ -43,6 +46,7 @@ impl ReaderOptions {
             Format::Highd => data::highd::read(path),
             Format::Interaction => data::interaction::read(path),
             Format::Commonroad => data::commonroad::read(path),
+            Format::SumoFcd => data::sumo::read(path),
             Format::Csv => data::columns::read(
                 path,
                 self.csv.as_ref().context("--format csv needs --columns")?,

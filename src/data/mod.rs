@@ -1,5 +1,5 @@
-//! Raw recordings: readers for NGSIM, highD, INTERACTION, CommonRoad and column-mapped
-//! CSV files, all producing one internal [`Recording`] model in metres and seconds.
+//! Raw recordings: readers for NGSIM, highD, INTERACTION, CommonRoad, SUMO FCD and
+//! column-mapped CSV files, all producing one internal [`Recording`] model in metres and seconds.
 
 mod assemble;
 pub mod columns;
@@ -8,6 +8,7 @@ pub mod highd;
 pub mod interaction;
 pub mod ngsim;
 mod recording;
+pub mod sumo;
 mod table;
 
 pub use assemble::{RowOrder, TrackRow, TrackRows};

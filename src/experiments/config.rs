@@ -60,7 +60,7 @@ pub struct TaskSpec {
     /// Raw recordings (instead of `store`).
     #[serde(default)]
     pub files: Vec<PathBuf>,
-    /// Their format: ngsim, highd or interaction.
+    /// Their format: ngsim, highd, interaction, commonroad or sumo-fcd.
     pub format: Option<String>,
     /// NGSIM DOT export: the location to keep (e.g. us-101).
     pub location: Option<String>,
@@ -176,7 +176,8 @@ impl TaskSpec {
         let name = self.format.as_deref().unwrap_or_default();
         let format = Format::from_str(name, true).map_err(|_| {
             anyhow::anyhow!(
-                "task '{}': unknown format '{name}' (ngsim, highd or interaction)",
+                "task '{}': unknown format '{name}' (ngsim, highd, interaction, commonroad or \
+                 sumo-fcd)",
                 self.name
             )
         })?;
