@@ -109,6 +109,7 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
     let first = results(&run);
     let names = [
         "JT", "FM", "FT", "GRTP-D", "GRTP-T", "GRTP-D+R", "GRTP-T+R", "ER", "EWC", "DER++", "MIR",
+        "A-GEM",
     ];
     let untrained: Vec<f64> = first["untrained"]
         .as_array()
@@ -154,7 +155,7 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
     );
     // Memory: replay buffers within the generator's budget, JT keeps all its data.
     let budget = first["memory_budget_bytes"].as_u64().unwrap();
-    for name in ["ER", "DER++", "MIR"] {
+    for name in ["ER", "DER++", "MIR", "A-GEM"] {
         let m = strategy(name)["memory_bytes"].as_u64().unwrap();
         assert!(m > 0 && m <= budget, "{name}: {m} bytes, budget {budget}");
     }
@@ -179,22 +180,61 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
         assert!(report.contains(part), "report lacks {part}");
     }
 
+    let same_as_first = |again: &serde_json::Value| {
+        assert_eq!(again["final_rmse"], first["final_rmse"]);
+        for (a, b) in again["strategies"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .zip(first["strategies"].as_array().unwrap())
+        {
+            assert_eq!(a["error_matrix_m"], b["error_matrix_m"], "{}", a["name"]);
+            assert_eq!(a["memory_bytes"], b["memory_bytes"], "{}", a["name"]);
+        }
+        assert_eq!(again["ckld"]["matrix"], first["ckld"]["matrix"]);
+    };
     // Lose one whole stage and one stage result: the re-run redoes them and ends with
     // the same numbers.
-    std::fs::remove_dir_all(run.join("strategies/MIR/stage-2")).unwrap();
-    std::fs::remove_file(run.join("strategies/DERpp/stage-2/result.json")).unwrap();
+    std::fs::remove_dir_all(run.join("strategies/A-GEM/stage-2")).unwrap();
+    std::fs::remove_file(run.join("strategies/EWC/stage-2/result.json")).unwrap();
     std::fs::remove_file(run.join("results.json")).unwrap();
     run_chain();
-    let again = results(&run);
-    assert_eq!(again["final_rmse"], first["final_rmse"]);
-    for (a, b) in again["strategies"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .zip(first["strategies"].as_array().unwrap())
-    {
-        assert_eq!(a["error_matrix_m"], b["error_matrix_m"], "{}", a["name"]);
-        assert_eq!(a["memory_bytes"], b["memory_bytes"], "{}", a["name"]);
+    same_as_first(&results(&run));
+
+    // The same as separate jobs: `--only` redoes one strategy's lost stages, and the
+    // report waits for every job.
+    std::fs::remove_dir_all(run.join("strategies/MIR/stage-2")).unwrap();
+    std::fs::remove_file(run.join("strategies/DERpp/stage-2/result.json")).unwrap();
+    std::fs::remove_dir_all(run.join("ckld")).unwrap();
+    std::fs::remove_file(run.join("results.json")).unwrap();
+    let job = |extra: &[&str]| {
+        let mut args = vec!["-q", "lifelong", "--config", cfg_s, "--out", run_s];
+        args.extend_from_slice(&["--threads", "1"]);
+        args.extend_from_slice(extra);
+        grtp(&args)
+    };
+    let told = ok(job(&["--only", "MIR"]));
+    assert!(told.contains("--report-only"), "{told}");
+    assert!(!run.join("results.json").exists());
+    let refused = job(&["--report-only"]);
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert_eq!(refused.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("DER++ stage 2 (autobahn)") && err.contains("--only DER++"),
+        "{err}"
+    );
+    ok(job(&["--only", "DER++"]));
+    let table = ok(job(&["--report-only"]));
+    assert!(table.contains("| MIR |"), "{table}");
+    same_as_first(&results(&run));
+    for (only, message) in [
+        ("XYZ", "unknown strategy 'XYZ'"),
+        ("MIR,MIR", "--only names MIR twice"),
+    ] {
+        let o = job(&["--only", only]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(err.contains(message), "{err}");
     }
 
     // Another config in the same run directory is refused.

@@ -6,16 +6,18 @@
 use super::config::ChainConfig;
 use super::metrics::ChainMetrics;
 use crate::divergence::{self, CkldReport};
+use crate::generative::options::CheckedGan;
 use crate::metrics::ErrorReport;
 use crate::predictor::checkpoint::load_model;
 use crate::predictor::inference::errors;
 use crate::predictor::model::TaskModel;
+use crate::predictor::settings::TrainOptions;
 use crate::predictor::Precision;
 use crate::samples::Samples;
 use crate::scenes::Split;
 use crate::store::{self, Task};
 use crate::strategies::{self, run_stage, Stage, StageOutcome, Strategy};
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, ensure, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -78,77 +80,120 @@ pub struct LifelongResults {
     pub model_bytes: u64,
 }
 
-/// Runs (or resumes) the chain of `config` in `out`.
-pub fn run(
-    config: &ChainConfig,
-    out: &Path,
-    device: Device,
-    quiet: bool,
-) -> Result<LifelongResults> {
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    check_same_config(config, out)?;
-    let tasks = load_tasks(config, out, quiet)?;
-    let names: Vec<String> = tasks.iter().map(|t| t.manifest.name.clone()).collect();
-    let train = config.train_options()?;
-    let grtp = config.grtp()?;
+/// Which part of a chain one `grtp lifelong` command runs. A chain can be split
+/// across jobs (a cluster array, say): each job runs some strategies against the same
+/// run directory, and a last one merges their stage results into the report.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Scope {
+    /// Every strategy of the config, then the report.
+    All,
+    /// These strategies' stages only (no CKLD table, no report).
+    Only(Vec<Strategy>),
+    /// No training: the CKLD table (computed when missing) and the report from the
+    /// stage results every strategy's jobs left; refused while any is missing.
+    ReportOnly,
+}
 
-    let ckld = if config.divergence.enabled && tasks.len() >= 2 {
-        Some(ckld_table(
-            config,
-            &tasks,
-            &out.join("ckld"),
+impl Scope {
+    /// Checks that an `Only` list names strategies of `config`, each once.
+    pub fn check(&self, config: &ChainConfig) -> Result<()> {
+        if let Scope::Only(list) = self {
+            ensure!(!list.is_empty(), "--only names no strategy");
+            for (i, s) in list.iter().enumerate() {
+                ensure!(
+                    config.strategies.contains(s),
+                    "--only {}: not one of the chain config's strategies ({})",
+                    s.name(),
+                    config
+                        .strategies
+                        .iter()
+                        .map(|s| s.name())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                );
+                ensure!(!list[..i].contains(s), "--only names {} twice", s.name());
+            }
+        }
+        Ok(())
+    }
+}
+
+/// What every strategy's stages share: the tasks, the settings and the test sets.
+struct Chain {
+    tasks: Vec<Task>,
+    names: Vec<String>,
+    train: TrainOptions,
+    grtp: CheckedGan,
+    memory_budget: u64,
+    tests: Vec<Samples>,
+}
+
+impl Chain {
+    fn load(config: &ChainConfig, out: &Path, quiet: bool) -> Result<Chain> {
+        let tasks = load_tasks(config, out, quiet)?;
+        let names: Vec<String> = tasks.iter().map(|t| t.manifest.name.clone()).collect();
+        let train = config.train_options()?;
+        let grtp = config.grtp()?;
+        let memory_budget = match config.baselines.memory_bytes {
+            Some(b) => b,
+            None => strategies::generator_memory_bytes(&grtp, &tasks[0])?,
+        };
+        let tests: Vec<Samples> = tasks
+            .iter()
+            .map(|t| Samples::from_tasks(&[t], Split::Test, train.model.normalisation))
+            .collect::<Result<_>>()?;
+        for (t, s) in tasks.iter().zip(&tests) {
+            if s.is_empty() {
+                bail!("task {} has no test scenes to evaluate on", t.manifest.name);
+            }
+        }
+        Ok(Chain {
+            tasks,
+            names,
+            train,
+            grtp,
+            memory_budget,
+            tests,
+        })
+    }
+
+    fn stage<'a>(
+        &'a self,
+        config: &'a ChainConfig,
+        out: &Path,
+        strategy: Strategy,
+        index: usize,
+        device: Device,
+        quiet: bool,
+    ) -> Stage<'a> {
+        Stage {
+            tasks: &self.tasks,
+            index,
+            root: out.join("strategies").join(strategy.dir_name()),
+            gan_root: out.join("gan"),
+            train: &self.train,
+            settings: &config.baselines,
+            grtp: &self.grtp,
+            memory_budget: self.memory_budget,
             device,
             quiet,
-        )?)
-    } else {
-        None
-    };
-    let memory_budget = match config.baselines.memory_bytes {
-        Some(b) => b,
-        None => strategies::generator_memory_bytes(&grtp, &tasks[0])?,
-    };
-    let tests: Vec<Samples> = tasks
-        .iter()
-        .map(|t| Samples::from_tasks(&[t], Split::Test, train.model.normalisation))
-        .collect::<Result<_>>()?;
-    for (t, s) in tasks.iter().zip(&tests) {
-        if s.is_empty() {
-            bail!("task {} has no test scenes to evaluate on", t.manifest.name);
         }
     }
-    let (untrained, model_bytes) = {
-        tch::manual_seed(train.seed as i64);
-        let vs = VarStore::new(device);
-        let model = TaskModel::new(&vs.root(), train.model);
-        let e = evaluate_all(&model, &tasks, &tests, device)?;
-        let bytes = crate::generative::store::weight_bytes(&vs);
-        (e, bytes)
-    };
 
-    let total = (config.strategies.len() * tasks.len()) as u64;
-    let bar = crate::progress::bar(
-        total,
-        "lifelong [{bar:30}] {pos}/{len} stages {msg} ({elapsed})",
-        quiet,
-    );
-    let mut results = Vec::new();
-    for &strategy in &config.strategies {
-        let root = out.join("strategies").join(strategy.dir_name());
+    /// Runs `strategy`'s stages that have no result yet; returns every stage's result.
+    fn run_strategy(
+        &self,
+        config: &ChainConfig,
+        out: &Path,
+        strategy: Strategy,
+        device: Device,
+        bar: &indicatif::ProgressBar,
+        quiet: bool,
+    ) -> Result<Vec<StageResult>> {
         let mut stages = Vec::new();
-        for (index, name) in names.iter().enumerate() {
+        for (index, name) in self.names.iter().enumerate() {
             bar.set_message(format!("{} on {name}", strategy.name()));
-            let stage = Stage {
-                tasks: &tasks,
-                index,
-                root: root.clone(),
-                gan_root: out.join("gan"),
-                train: &train,
-                settings: &config.baselines,
-                grtp: &grtp,
-                memory_budget,
-                device,
-                quiet,
-            };
+            let stage = self.stage(config, out, strategy, index, device, quiet);
             let done = stage.dir().join(RESULT_FILE);
             let result = match read_result(&done)? {
                 Some(r) => r,
@@ -157,15 +202,10 @@ pub fn run(
                     let outcome =
                         bar.suspend(|| run_stage(strategy, &stage))
                             .with_context(|| {
-                                format!(
-                                    "{} stage {} ({})",
-                                    strategy.name(),
-                                    index + 1,
-                                    names[index]
-                                )
+                                format!("{} stage {} ({name})", strategy.name(), index + 1)
                             })?;
                     let (_vs, model, _) = load_model(&outcome.model, device, Precision::F32)?;
-                    let errors = evaluate_all(&model, &tasks, &tests, device)?;
+                    let errors = evaluate_all(&model, &self.tasks, &self.tests, device)?;
                     let r = StageResult {
                         stage: index + 1,
                         outcome,
@@ -181,10 +221,128 @@ pub fn run(
             stages.push(result);
             bar.inc(1);
         }
-        results.push(stages);
+        Ok(stages)
     }
-    bar.finish_and_clear();
 
+    /// Every strategy's stage results, read from `out`; refused, naming what is
+    /// missing and the job that makes it, when a stage has none.
+    fn read_all(
+        &self,
+        config: &ChainConfig,
+        out: &Path,
+        device: Device,
+    ) -> Result<Vec<Vec<StageResult>>> {
+        let mut missing: Vec<(Strategy, String)> = Vec::new();
+        let mut all = Vec::new();
+        for &strategy in &config.strategies {
+            let mut stages = Vec::new();
+            for (index, name) in self.names.iter().enumerate() {
+                let stage = self.stage(config, out, strategy, index, device, true);
+                match read_result(&stage.dir().join(RESULT_FILE))? {
+                    Some(r) => stages.push(r),
+                    None => missing.push((
+                        strategy,
+                        format!("{} stage {} ({name})", strategy.name(), index + 1),
+                    )),
+                }
+            }
+            all.push(stages);
+        }
+        if !missing.is_empty() {
+            let mut jobs: Vec<&str> = missing.iter().map(|m| m.0.name()).collect();
+            jobs.dedup();
+            bail!(
+                "{}: the run is not complete, {} stage(s) have no result: {}; run `grtp lifelong \
+                 --only {}` with this config and --out first",
+                out.display(),
+                missing.len(),
+                missing
+                    .iter()
+                    .map(|m| m.1.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                jobs.join(",")
+            );
+        }
+        Ok(all)
+    }
+}
+
+/// Runs (or resumes) the part `scope` of the chain of `config` in `out`; returns the
+/// run's results, except for [`Scope::Only`], which reports nothing.
+pub fn run(
+    config: &ChainConfig,
+    out: &Path,
+    scope: &Scope,
+    device: Device,
+    quiet: bool,
+) -> Result<Option<LifelongResults>> {
+    scope.check(config)?;
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    check_same_config(config, out)?;
+    let chain = Chain::load(config, out, quiet)?;
+    let results = match scope {
+        Scope::All | Scope::Only(_) => {
+            let strategies = match scope {
+                Scope::Only(list) => list.as_slice(),
+                _ => config.strategies.as_slice(),
+            };
+            let total = (strategies.len() * chain.tasks.len()) as u64;
+            let bar = crate::progress::bar(
+                total,
+                "lifelong [{bar:30}] {pos}/{len} stages {msg} ({elapsed})",
+                quiet,
+            );
+            let results = strategies
+                .iter()
+                .map(|&s| chain.run_strategy(config, out, s, device, &bar, quiet))
+                .collect::<Result<Vec<_>>>()?;
+            bar.finish_and_clear();
+            if matches!(scope, Scope::Only(_)) {
+                return Ok(None);
+            }
+            results
+        }
+        Scope::ReportOnly => chain.read_all(config, out, device)?,
+    };
+    let ckld = if config.divergence.enabled && chain.tasks.len() >= 2 {
+        Some(ckld_table(
+            config,
+            &chain.tasks,
+            &out.join("ckld"),
+            device,
+            quiet,
+        )?)
+    } else {
+        None
+    };
+    let (untrained, model_bytes) = {
+        tch::manual_seed(chain.train.seed as i64);
+        let vs = VarStore::new(device);
+        let model = TaskModel::new(&vs.root(), chain.train.model);
+        let e = evaluate_all(&model, &chain.tasks, &chain.tests, device)?;
+        let bytes = crate::generative::store::weight_bytes(&vs);
+        (e, bytes)
+    };
+    Ok(Some(assemble(
+        config,
+        chain,
+        ckld,
+        untrained,
+        model_bytes,
+        results,
+    )))
+}
+
+/// The run's results from every strategy's stage results.
+fn assemble(
+    config: &ChainConfig,
+    chain: Chain,
+    ckld: Option<CkldReport>,
+    untrained: Vec<ErrorReport>,
+    model_bytes: u64,
+    results: Vec<Vec<StageResult>>,
+) -> LifelongResults {
     let last = |r: &ErrorReport| r.rmse_m.last().copied().unwrap_or(f64::NAN);
     let matrix = |stages: &[StageResult]| -> Vec<Vec<f64>> {
         stages
@@ -214,6 +372,7 @@ pub fn run(
             }
         })
         .collect();
+    let names = chain.names;
     let final_rmse = strategies
         .iter()
         .map(|s| {
@@ -221,18 +380,18 @@ pub fn run(
             (s.name.clone(), names.iter().cloned().zip(row).collect())
         })
         .collect();
-    Ok(LifelongResults {
+    LifelongResults {
         created_by: format!("grtp {}", env!("CARGO_PKG_VERSION")),
         config: config.clone(),
         horizons_s: untrained[0].horizons_s.clone(),
         tasks: names,
-        memory_budget_bytes: memory_budget,
+        memory_budget_bytes: chain.memory_budget,
         untrained,
         ckld,
         strategies,
         final_rmse,
         model_bytes,
-    })
+    }
 }
 
 fn evaluate_all(

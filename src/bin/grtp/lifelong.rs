@@ -5,7 +5,9 @@ use anyhow::Result;
 use clap::Args;
 use grtp::experiments::config::ChainConfig;
 use grtp::experiments::demo::{self, DemoSize};
-use grtp::experiments::{runner, write_report};
+use grtp::experiments::runner::{self, Scope};
+use grtp::experiments::write_report;
+use grtp::strategies::Strategy;
 use std::path::{Path, PathBuf};
 
 #[derive(Args)]
@@ -16,6 +18,14 @@ pub struct LifelongArgs {
     /// Run directory (resumed when it holds an unfinished run of the same config).
     #[arg(long)]
     out: PathBuf,
+    /// Run only these strategies' stages (comma-separated, e.g. `ER,A-GEM`), as one of
+    /// several jobs on the same --out; no report (merge with --report-only).
+    #[arg(long, value_delimiter = ',', conflicts_with = "report_only")]
+    only: Vec<String>,
+    /// Train nothing: write the report from the stage results that --only jobs left
+    /// in --out (refused, naming them, while any stage is missing).
+    #[arg(long)]
+    report_only: bool,
     #[command(flatten)]
     device: DeviceArgs,
 }
@@ -48,11 +58,35 @@ pub fn run(a: LifelongArgs, quiet: bool) -> Result<()> {
         .device
         .f32_device("grtp lifelong trains in f32; drop --precision")?;
     let config = ChainConfig::read(&a.config)?;
-    run_chain(&config, &a.out, device, quiet)
+    let scope = if a.report_only {
+        Scope::ReportOnly
+    } else if a.only.is_empty() {
+        Scope::All
+    } else {
+        Scope::Only(
+            a.only
+                .iter()
+                .map(|n| Strategy::from_name(n).map_err(|e| anyhow::anyhow!("--only: {e}")))
+                .collect::<Result<_>>()?,
+        )
+    };
+    run_chain(&config, &a.out, &scope, device, quiet)
 }
 
-fn run_chain(config: &ChainConfig, out: &Path, device: tch::Device, quiet: bool) -> Result<()> {
-    let results = runner::run(config, out, device, quiet)?;
+fn run_chain(
+    config: &ChainConfig,
+    out: &Path,
+    scope: &Scope,
+    device: tch::Device,
+    quiet: bool,
+) -> Result<()> {
+    let Some(results) = runner::run(config, out, scope, device, quiet)? else {
+        println!(
+            "stages done in {}; merge every job's with `grtp lifelong --report-only`",
+            out.display()
+        );
+        return Ok(());
+    };
     let files = write_report(&results, out, device)?;
     println!("| strategy | final mean RMSE@5s (m) | BWT (m, + = forgetting) | memory (kB) |");
     println!("|---|---:|---:|---:|");
@@ -93,5 +127,5 @@ pub fn run_demo(a: DemoArgs, quiet: bool) -> Result<()> {
     if !quiet {
         eprintln!("{table}");
     }
-    run_chain(&config, &a.out, device, quiet)
+    run_chain(&config, &a.out, &Scope::All, device, quiet)
 }
