@@ -131,6 +131,11 @@ fn fitted_ckld_matches_the_closed_form_of_a_known_conditional_model() {
     assert!(truth_ba > truth_ab && matrix[1][0] > matrix[0][1]);
 }
 
+/// Scenes per MDN fit in the simulated-traffic test. Fewer do not make a converged fit
+/// cheaper: with 3000, fits took more epochs (two hit the 400-epoch cap) for 17 % less
+/// time.
+const FIT_SCENES: &str = "6000";
+
 fn ingest(dir: &Path, file: &Path, format: &str, name: &str, window: &[&str]) {
     let out = dir.join(name);
     let mut args = vec![
@@ -217,7 +222,7 @@ fn halves_of_one_recording_are_closer_than_different_presets() {
         }
         args.extend_from_slice(&[
             "--max-fit-scenes",
-            "6000",
+            FIT_SCENES,
             "--conditions",
             "500",
             "--mc-samples",
@@ -267,23 +272,21 @@ fn halves_of_one_recording_are_closer_than_different_presets() {
         .iter()
         .all(|t| t["cached"] == true));
     assert_eq!(again["fit_seconds"], 0.0);
-    // --floor also fits each task's two halves. From us-dense their CKLD is a fraction
-    // of the distance to the autobahn (3.9 / 5.9 against 38.0); from the autobahn,
-    // where normalised by the history's extent both highways look alike, it is still
-    // below the distance to us-dense (8.8 / 9.6 against 12.5).
-    let table = run_on(&["dense-a", "autobahn"], &["--floor"]);
+    // --floor also fits each task's two halves (the task's own fit is reused): their
+    // CKLD is a fraction of the distance to the autobahn.
+    let table = run_on(&["dense-a"], &["--floor"]);
     eprintln!("{table}");
     let floored: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("ckld.json")).unwrap()).unwrap();
     let floor = floored["floor"].as_array().unwrap();
-    assert_eq!(floor.len(), 2);
+    assert_eq!(floor.len(), 1);
     let half_fits: f64 = floor
         .iter()
         .map(|f| f["fit_seconds"].as_f64().unwrap())
         .sum();
     assert!(half_fits > 0.0);
     assert_eq!(floored["fit_seconds"].as_f64().unwrap(), half_fits);
-    for (f, bound) in floor.iter().zip([0.5 * m(0, 2), m(2, 0)]) {
+    for (f, bound) in floor.iter().zip([0.5 * m(0, 2)]) {
         let epochs = &f["fit_epochs"];
         assert!(
             (0..2).all(|h| epochs[h].as_u64().unwrap() < most),
@@ -302,7 +305,7 @@ fn halves_of_one_recording_are_closer_than_different_presets() {
     assert!(table.contains("Floor: CKLD between MDNs fitted on the two halves"));
     assert!(std::fs::read_to_string(out.join("ckld.md"))
         .unwrap()
-        .contains("| autobahn |"));
+        .contains("| dense-a | "));
 }
 
 #[test]

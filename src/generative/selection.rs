@@ -105,7 +105,7 @@ pub fn score_epoch(
     let rmse_m = scored_predictor(&generated, 0, real_val, opts, seed, dir, device)?;
     let ckld = match real_mdn {
         Some(real) => {
-            let fitted = selection_mdn(&generated, mdn_cache, device)?;
+            let fitted = selection_mdn(&generated, opts, mdn_cache, device)?;
             let d = DivergenceOptions::default();
             Some(divergence::ckld_on_split(real, &fitted, task, Split::Val, &d, device)?.0)
         }
@@ -116,12 +116,22 @@ pub fn score_epoch(
 
 /// The MDN of `task`'s scenes with selection's CKLD settings, from `mdn_cache` when
 /// fitted there before: of the real task once per run (the one CKLD selection compares
-/// generators with), and of each scoring's generated scenes.
-pub fn selection_mdn(task: &Task, mdn_cache: &Path, device: Device) -> Result<Mdn> {
+/// generators with), and of each scoring's generated scenes. Both fit on at most the
+/// scenes a scoring draws (`opts.scenes`), so real and generated MDNs have the same
+/// resolution.
+pub fn selection_mdn(
+    task: &Task,
+    opts: &SelectionOptions,
+    mdn_cache: &Path,
+    device: Device,
+) -> Result<Mdn> {
     let hidden = ProgressBar::hidden();
     // `grtp divergence`'s defaults (5000 scenes per fit: a fit of 5000 generated
     // autobahn scenes took about 3 min on one thread).
-    let d = DivergenceOptions::default();
+    let mut d = DivergenceOptions::default();
+    if opts.scenes > 0 {
+        d.max_fit_scenes = d.max_fit_scenes.min(opts.scenes);
+    }
     Ok(divergence::task_mdn(task, FitScenes::All, &d, mdn_cache, device, &hidden)?.0)
 }
 

@@ -112,6 +112,7 @@ pub fn train_gan(
             }
             Some(selection::selection_mdn(
                 task,
+                sel,
                 &out.join(SELECTION_MDN_DIR),
                 device,
             )?)
