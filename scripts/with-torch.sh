@@ -5,7 +5,8 @@
 #
 # libtorch comes from, in order: $LIBTORCH (an unpacked libtorch 2.13.0); a Python whose
 # torch is 2.13.0 ($GRTP_PYTHON, else .venv/bin/python, else python3); or, when none has
-# it, torch==2.13.0 installed from PyPI into the project-local .venv (about 5 GB, once).
+# it, torch==2.13.0 installed from PyPI into the project-local .venv (about 5 GB, once,
+# with numpy and safetensors for the Python package's tests).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 want="2.13.0"
@@ -25,6 +26,11 @@ else
     [ -x "$root/.venv/bin/python" ] || python3 -m venv "$root/.venv"
     "$root/.venv/bin/pip" install --quiet "torch==$want"
     py="$root/.venv/bin/python"
+  fi
+  # The project's .venv also serves the Python package's tests (python/grtp_tasks).
+  if [ "$py" = "$root/.venv/bin/python" ] && ! "$py" -c "import numpy, safetensors" 2>/dev/null; then
+    echo "with-torch: installing numpy and safetensors into $root/.venv (once)" >&2
+    "$root/.venv/bin/pip" install --quiet numpy safetensors
   fi
   export PATH="$(dirname "$py"):$PATH"
   export LIBTORCH_USE_PYTORCH=1

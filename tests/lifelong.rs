@@ -165,6 +165,31 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
     let bwt = strategy("FT")["metrics"]["bwt_m"].as_f64().unwrap();
     assert_eq!(bwt, matrix("FT")[1][0] - matrix("FT")[0][0]);
 
+    // The Python package reads the same matrices and one record per (strategy, stage,
+    // task, horizon).
+    if let Some(mut py) = common::python("every_strategy_runs_the_chain (Python results)") {
+        let script = "import json, sys, grtp_tasks\n\
+                      r = grtp_tasks.read_results(sys.argv[1])\n\
+                      print(json.dumps({'matrices': {s: r.error_matrix(s).tolist() for s in r.strategies}, \
+                      'records': len(r.records()), 'ft_bwt': r.metrics('FT')['bwt_m']}))";
+        let out = py.args(["-c", script, run_s]).output().unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let read: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        for name in names {
+            assert_eq!(
+                read["matrices"][name],
+                strategy(name)["error_matrix_m"],
+                "{name}"
+            );
+        }
+        assert_eq!(read["records"], names.len() * 2 * 2 * 5);
+        assert_eq!(read["ft_bwt"], strategy("FT")["metrics"]["bwt_m"]);
+    }
+
     for file in [
         "report.md",
         "rmse_through_chain.png",

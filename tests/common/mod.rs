@@ -54,6 +54,37 @@ pub fn simulated_us_dense(
     grtp::store::Task { manifest, scenes }
 }
 
+/// The Python package's source folder.
+pub fn python_package() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("python")
+}
+
+/// `python3` with the package importable, or None (with a SKIPPED line) when numpy,
+/// safetensors or torch are missing; in CI their absence is a failure.
+pub fn python(test: &str) -> Option<Command> {
+    let probe = Command::new("python3")
+        .args(["-c", "import numpy, safetensors, torch"])
+        .output();
+    if !probe.as_ref().is_ok_and(|o| o.status.success()) {
+        let why = probe.map_or_else(
+            |e| e.to_string(),
+            |o| String::from_utf8_lossy(&o.stderr).trim().to_string(),
+        );
+        let message = format!(
+            "{test}: python3 cannot import numpy, safetensors and torch ({why}); run the tests \
+             through scripts/with-torch.sh, or pip install ./python[torch]"
+        );
+        if std::env::var("CI").is_ok_and(|v| v == "true") {
+            panic!("{message}");
+        }
+        eprintln!("SKIPPED {message}");
+        return None;
+    }
+    let mut c = Command::new("python3");
+    c.env("PYTHONPATH", python_package());
+    Some(c)
+}
+
 /// Runs the grtp binary with `args`.
 pub fn grtp(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_grtp"))
