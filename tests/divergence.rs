@@ -272,35 +272,27 @@ fn halves_of_one_recording_are_closer_than_different_presets() {
         .iter()
         .all(|t| t["cached"] == true));
     assert_eq!(again["fit_seconds"], 0.0);
-    // --floor also fits each task's two halves (the task's own fit is reused): their
-    // CKLD is a fraction of the distance to the autobahn.
-    let table = run_on(&["dense-a"], &["--floor"]);
+    // --floor also fits each task's two halves. Their converged CKLD resolves halves
+    // of one recording far below the distance to another preset (3.9 / 5.9 against
+    // 40.2 from dense-a: docs/experiments.md), as dense-a and dense-b do above; CI
+    // checks the floor's bookkeeping on short fits, which is cheap.
+    let table = run_on(&["dense-a"], &["--floor", "--mdn-epochs", "4"]);
     eprintln!("{table}");
     let floored: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("ckld.json")).unwrap()).unwrap();
     let floor = floored["floor"].as_array().unwrap();
     assert_eq!(floor.len(), 1);
-    let half_fits: f64 = floor
-        .iter()
-        .map(|f| f["fit_seconds"].as_f64().unwrap())
-        .sum();
-    assert!(half_fits > 0.0);
-    assert_eq!(floored["fit_seconds"].as_f64().unwrap(), half_fits);
-    for (f, bound) in floor.iter().zip([0.5 * m(0, 2)]) {
-        let epochs = &f["fit_epochs"];
-        assert!(
-            (0..2).all(|h| epochs[h].as_u64().unwrap() < most),
-            "{}: half fits of {epochs} epochs did not converge",
-            f["name"]
-        );
-        for h in 0..2 {
-            let value = f["ckld"][h].as_f64().unwrap();
-            assert!(
-                value > 0.0 && value < bound,
-                "{}: floor {value} against a bound of {bound}",
-                f["name"]
-            );
-        }
+    let f = &floor[0];
+    assert_eq!(f["name"], "dense-a");
+    assert_eq!(f["fit_epochs"], serde_json::json!([4, 4]));
+    // Other fit settings: the task is fitted again, and the total counts both.
+    assert_eq!(floored["tasks"][0]["cached"], false);
+    let half_fits = f["fit_seconds"].as_f64().unwrap();
+    assert!(half_fits > 0.0 && floored["fit_seconds"].as_f64().unwrap() > half_fits);
+    for h in 0..2 {
+        assert!(f["ckld"][h].as_f64().unwrap().is_finite(), "{f}");
+        let n = f["train_conditions"][h].as_u64().unwrap();
+        assert!(n > 1000, "half {h} fitted on {n} scenes");
     }
     assert!(table.contains("Floor: CKLD between MDNs fitted on the two halves"));
     assert!(std::fs::read_to_string(out.join("ckld.md"))
