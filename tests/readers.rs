@@ -8,6 +8,7 @@ use grtp::ingest::{ingest, Format, ReaderOptions};
 use grtp::scenes::{extract, SceneParams};
 use grtp::store;
 use std::fmt::Write as _;
+use std::path::Path;
 
 fn reader(format: Format) -> ReaderOptions {
     ReaderOptions {
@@ -516,4 +517,133 @@ fn damaged_sumo_fcd_is_refused_naming_file_and_line() {
         assert!(err.contains(&want), "want '{want}' in: {err}");
         assert!(err.contains("fcd.xml"), "{err}");
     }
+}
+
+/// `program --version` runs: a SUMO tool on PATH (the `eclipse-sumo` Python package
+/// puts them in its environment's bin folder).
+fn sumo_tool(program: &str) -> bool {
+    std::process::Command::new(program)
+        .arg("--version")
+        .output()
+        .is_ok_and(|o| o.status.success())
+}
+
+#[test]
+fn fcd_written_by_sumo_itself_ingests() {
+    if !(sumo_tool("sumo") && sumo_tool("netconvert")) {
+        eprintln!(
+            "SKIPPED fcd_written_by_sumo_itself_ingests: sumo and netconvert are not on PATH \
+             (pip install eclipse-sumo; .ci/run tries to)"
+        );
+        return;
+    }
+    let d = tempfile::tempdir().unwrap();
+    let p = |f: &str| d.path().join(f).display().to_string();
+    // A 1.5 km two-lane road heading east-north-east, cars and trucks for 2 minutes.
+    std::fs::write(
+        p("n.nod.xml"),
+        "<nodes><node id=\"a\" x=\"0\" y=\"0\"/><node id=\"b\" x=\"1500\" y=\"400\"/></nodes>",
+    )
+    .unwrap();
+    std::fs::write(
+        p("e.edg.xml"),
+        "<edges><edge id=\"road\" from=\"a\" to=\"b\" numLanes=\"2\" speed=\"30\"/></edges>",
+    )
+    .unwrap();
+    std::fs::write(
+        p("r.rou.xml"),
+        "<routes>\n<vType id=\"car\" vClass=\"passenger\" length=\"4.5\" sigma=\"0.5\"/>\n\
+         <vType id=\"truck\" vClass=\"truck\" length=\"12\" maxSpeed=\"25\"/>\n\
+         <flow id=\"cars\" type=\"car\" begin=\"0\" end=\"120\" vehsPerHour=\"2400\" from=\"road\" \
+         to=\"road\" departLane=\"random\" departSpeed=\"random\"/>\n\
+         <flow id=\"trucks\" type=\"truck\" begin=\"0\" end=\"120\" vehsPerHour=\"400\" from=\"road\" \
+         to=\"road\" departLane=\"0\" departSpeed=\"random\"/>\n</routes>\n",
+    )
+    .unwrap();
+    let run = |program: &str, args: &[String]| {
+        let o = std::process::Command::new(program)
+            .args(args)
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "{program}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    };
+    run(
+        "netconvert",
+        &[
+            "--node-files".into(),
+            p("n.nod.xml"),
+            "--edge-files".into(),
+            p("e.edg.xml"),
+            "-o".into(),
+            p("net.net.xml"),
+        ],
+    );
+    run(
+        "sumo",
+        &[
+            "-n".into(),
+            p("net.net.xml"),
+            "-r".into(),
+            p("r.rou.xml"),
+            "--fcd-output".into(),
+            p("fcd.xml"),
+            "--step-length".into(),
+            "0.1".into(),
+            "--end".into(),
+            "180".into(),
+            "--seed".into(),
+            "1".into(),
+            "--no-step-log".into(),
+        ],
+    );
+    let rec = data::sumo::read(Path::new(&p("fcd.xml"))).unwrap();
+    assert!((rec.frame_rate_hz - 10.0).abs() < 1e-9);
+    assert!(rec.tracks.len() > 50, "{} tracks", rec.tracks.len());
+    assert!(rec
+        .tracks
+        .iter()
+        .any(|t| t.class == data::VehicleClass::Truck));
+    // Heading east-north-east: atan2(400, 1500).
+    let heading = 400f32.atan2(1500.0);
+    let mid = &rec.tracks[rec.tracks.len() / 2];
+    assert!((mid.heading[mid.heading.len() / 2] - heading).abs() < 0.02);
+    let out = common::grtp(&[
+        "-q",
+        "ingest",
+        "--format",
+        "sumo-fcd",
+        &p("fcd.xml"),
+        "--out",
+        &p("task"),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let task = store::read_task(Path::new(&p("task"))).unwrap();
+    assert!(task.scenes.len() > 1000, "{} scenes", task.scenes.len());
+    assert_eq!(task.manifest.sources[0].format, "sumo-fcd");
+    // Neighbours on both sides of targets in the other lane, each on its own side.
+    let s = &task.scenes;
+    let (mut left, mut right) = (0, 0);
+    for i in 0..s.len() {
+        for r in s.rows(i).skip(1) {
+            let (x, _) = s.position(i, r, 15, 16);
+            match s.row_grid[r] / 13 {
+                0 => left += usize::from(x < 0.0),
+                2 => right += usize::from(x > 0.0),
+                _ => {}
+            }
+        }
+    }
+    let sides = s.row_grid.iter().filter(|&&g| g / 13 != 1).count();
+    assert!(
+        left > 0 && right > 0 && left + right == sides,
+        "{left} + {right} of {sides}"
+    );
 }
