@@ -28,7 +28,7 @@ pub fn markdown(r: &LifelongResults, figures: &[(&str, String)]) -> String {
         s,
         "# Lifelong trajectory prediction: {} tasks, {} strategies\n\n\
          Chain: {}. Seed {}. RMSE in metres on each task's real test split. \
-         Replay-buffer budget of ER/DER++/MIR: {} (the GRTP generator's weights + condition bank \
+         Replay-buffer budget of ER/DER++/MIR/A-GEM: {} (the GRTP generator's weights + condition bank \
          unless set). Task model: {} parameters.\n",
         r.tasks.len(),
         r.strategies.len(),
