@@ -126,7 +126,8 @@ pub fn read(path: &Path) -> Result<Recording> {
                         ))
                     }
                     (1, b"timestep") => {
-                        let t = attribute(e, b"time", path, line)?.ok_or_else(|| {
+                        let [t] = attributes(e, [b"time"], path, line)?;
+                        let t = t.ok_or_else(|| {
                             input_error(path, Some(line), "<timestep> without a time attribute")
                         })?;
                         let t = parse_number(t.as_bytes(), path, line, "timestep time")?;
@@ -239,19 +240,28 @@ fn step_length(rows: &[Row], path: &Path) -> Result<f64> {
     Ok(step)
 }
 
-/// The value of attribute `key` of `e`, unescaped.
-fn attribute(e: &BytesStart, key: &[u8], path: &Path, line: u64) -> Result<Option<String>> {
+/// The values of attributes `keys` of `e`, unescaped, in one pass over its attributes.
+fn attributes<const N: usize>(
+    e: &BytesStart,
+    keys: [&[u8]; N],
+    path: &Path,
+    line: u64,
+) -> Result<[Option<String>; N]> {
+    let malformed = |err: &dyn std::fmt::Display| {
+        input_error(path, Some(line), format!("malformed attribute: {err}"))
+    };
+    let mut values = [const { None }; N];
     for a in e.attributes() {
-        let a =
-            a.map_err(|err| input_error(path, Some(line), format!("malformed attribute: {err}")))?;
-        if a.key.as_ref() == key {
-            let v = a.unescape_value().map_err(|err| {
-                input_error(path, Some(line), format!("malformed attribute: {err}"))
-            })?;
-            return Ok(Some(v.into_owned()));
+        let a = a.map_err(|err| malformed(&err))?;
+        if let Some(i) = keys.iter().position(|k| *k == a.key.as_ref()) {
+            values[i] = Some(
+                a.unescape_value()
+                    .map_err(|err| malformed(&err))?
+                    .into_owned(),
+            );
         }
     }
-    Ok(None)
+    Ok(values)
 }
 
 fn vehicle(
@@ -261,9 +271,16 @@ fn vehicle(
     path: &Path,
     line: u64,
 ) -> Result<Row> {
-    let get = |key: &[u8]| attribute(e, key, path, line);
-    let need = |key: &str| -> Result<f64> {
-        let v = get(key.as_bytes())?.ok_or_else(|| {
+    let [name, x, y, angle, lane, length, width, kind] = attributes(
+        e,
+        [
+            b"id", b"x", b"y", b"angle", b"lane", b"length", b"width", b"type",
+        ],
+        path,
+        line,
+    )?;
+    let need = |v: Option<String>, key: &str| -> Result<f64> {
+        let v = v.ok_or_else(|| {
             input_error(
                 path,
                 Some(line),
@@ -272,17 +289,16 @@ fn vehicle(
         })?;
         parse_number(v.as_bytes(), path, line, key)
     };
-    let name =
-        get(b"id")?.ok_or_else(|| input_error(path, Some(line), "<vehicle> without an id"))?;
+    let name = name.ok_or_else(|| input_error(path, Some(line), "<vehicle> without an id"))?;
     let next = ids.len() as i64;
     let id = *ids.entry(name.into_bytes()).or_insert(next);
-    let optional = |key: &str| -> Result<f32> {
-        match get(key.as_bytes())? {
+    let optional = |v: Option<String>, key: &str| -> Result<f32> {
+        match v {
             Some(v) => Ok(parse_number(v.as_bytes(), path, line, key)? as f32),
             None => Ok(0.0),
         }
     };
-    let lane = match get(b"lane")? {
+    let lane = match lane {
         Some(l) => lane_number(&l).ok_or_else(|| {
             input_error(
                 path,
@@ -296,12 +312,12 @@ fn vehicle(
         line,
         time,
         id,
-        x: need("x")?,
-        y: need("y")?,
-        angle: need("angle")?,
+        x: need(x, "x")?,
+        y: need(y, "y")?,
+        angle: need(angle, "angle")?,
         lane,
-        length: optional("length")?,
-        width: optional("width")?,
-        class: get(b"type")?.map(|t| class_of(&t)).unwrap_or_default(),
+        length: optional(length, "length")?,
+        width: optional(width, "width")?,
+        class: kind.map(|t| class_of(&t)).unwrap_or_default(),
     })
 }
