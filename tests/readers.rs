@@ -453,25 +453,7 @@ fn sumo_fcd_at_any_step_length_gives_lanes_headings_and_rotated_scenes() {
             scenes.lane_changes.iter().any(|&c| c > 0),
             "b's change is seen"
         );
-        // Neighbours in the left grid row are to the target's left (negative lateral).
-        let mut sides = [0, 0];
-        for i in 0..scenes.len() {
-            for r in scenes.rows(i).skip(1) {
-                let (x, _) = scenes.position(i, r, 15, 16);
-                match scenes.row_grid[r] / 13 {
-                    0 => {
-                        assert!(x < 0.0, "left row at {x}");
-                        sides[0] += 1;
-                    }
-                    2 => {
-                        assert!(x > 0.0, "right row at {x}");
-                        sides[1] += 1;
-                    }
-                    _ => {}
-                }
-            }
-        }
-        assert!(sides[0] > 0 && sides[1] > 0, "{sides:?}");
+        assert_neighbours_on_their_sides(&scenes);
     }
 }
 
@@ -517,6 +499,29 @@ fn damaged_sumo_fcd_is_refused_naming_file_and_line() {
         assert!(err.contains(&want), "want '{want}' in: {err}");
         assert!(err.contains("fcd.xml"), "{err}");
     }
+}
+
+/// Every neighbour in the left grid row is to the target's left (negative lateral) at
+/// the current step, every one in the right row to its right, and both rows are used.
+fn assert_neighbours_on_their_sides(s: &grtp::scenes::SceneSet) {
+    let mut sides = [0, 0];
+    for i in 0..s.len() {
+        for r in s.rows(i).skip(1) {
+            let (x, _) = s.position(i, r, 15, 16);
+            match s.row_grid[r] / 13 {
+                0 => {
+                    assert!(x < 0.0, "left row at {x}");
+                    sides[0] += 1;
+                }
+                2 => {
+                    assert!(x > 0.0, "right row at {x}");
+                    sides[1] += 1;
+                }
+                _ => {}
+            }
+        }
+    }
+    assert!(sides[0] > 0 && sides[1] > 0, "{sides:?}");
 }
 
 /// `program --version` runs: a SUMO tool on PATH (the `eclipse-sumo` Python package
@@ -628,22 +633,6 @@ fn fcd_written_by_sumo_itself_ingests() {
     let task = store::read_task(Path::new(&p("task"))).unwrap();
     assert!(task.scenes.len() > 1000, "{} scenes", task.scenes.len());
     assert_eq!(task.manifest.sources[0].format, "sumo-fcd");
-    // Neighbours on both sides of targets in the other lane, each on its own side.
-    let s = &task.scenes;
-    let (mut left, mut right) = (0, 0);
-    for i in 0..s.len() {
-        for r in s.rows(i).skip(1) {
-            let (x, _) = s.position(i, r, 15, 16);
-            match s.row_grid[r] / 13 {
-                0 => left += usize::from(x < 0.0),
-                2 => right += usize::from(x > 0.0),
-                _ => {}
-            }
-        }
-    }
-    let sides = s.row_grid.iter().filter(|&&g| g / 13 != 1).count();
-    assert!(
-        left > 0 && right > 0 && left + right == sides,
-        "{left} + {right} of {sides}"
-    );
+    // Neighbours on both sides of targets, each on its own side.
+    assert_neighbours_on_their_sides(&task.scenes);
 }
