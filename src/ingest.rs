@@ -99,10 +99,7 @@ pub fn ingest(
         bar.set_message(format!("{name}: reading"));
         // Hash the file while it is parsed.
         let (rec, hash) = std::thread::scope(|s| {
-            let hash = s.spawn(|| -> Result<(String, u64)> {
-                let bytes = data::map_file(path)?;
-                Ok((store::blake3_hex(&bytes), bytes.len() as u64))
-            });
+            let hash = s.spawn(|| data::hash_input(path));
             (reader.read(path), hash.join().expect("hash thread"))
         });
         let (rec, (blake3, bytes)) = (rec?, hash?);

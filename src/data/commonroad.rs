@@ -5,7 +5,7 @@
 use super::{
     input_error, parse_number, CoordFrame, Recording, RowOrder, TrackRow, TrackRows, VehicleClass,
 };
-use anyhow::{Context, Result};
+use anyhow::Result;
 use quick_xml::events::Event;
 use std::path::Path;
 
@@ -31,8 +31,8 @@ struct State {
 
 /// Reads the dynamic obstacles of one CommonRoad XML file.
 pub fn read(path: &Path) -> Result<Recording> {
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let text = String::from_utf8(super::read_input(path)?)
+        .map_err(|e| input_error(path, None, format!("not UTF-8 text: {e}")))?;
     let mut reader = quick_xml::Reader::from_str(&text);
     // Events arrive in file order, so line numbers are counted incrementally.
     let (mut seen_pos, mut seen_line) = (0usize, 1u64);

@@ -28,16 +28,71 @@ pub fn input_error(path: &Path, line: Option<u64>, msg: impl Display) -> anyhow:
     }
 }
 
-/// Maps a whole file into memory (read-only). Cheaper than reading it for large files:
-/// no copy, no zeroed buffer. The file must not be changed while it is mapped.
-pub fn map_file(path: &Path) -> anyhow::Result<memmap2::Mmap> {
-    use anyhow::Context;
-    let file =
-        std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
-    // SAFETY: the map is read-only and lives only while one file is parsed or hashed;
-    // grtp never writes its inputs.
-    unsafe { memmap2::MmapOptions::new().populate().map(&file) }
-        .with_context(|| format!("cannot read {}", path.display()))
+/// The largest input file grtp reads (bytes); larger ones are refused, not read.
+pub const MAX_INPUT_BYTES: u64 = 32 << 30;
+
+/// Reads a whole file of at most `max` bytes into memory. Anything but a regular file
+/// (a FIFO, a device such as `/dev/zero`, a directory) is refused before reading, as
+/// is a larger file or one whose size changes while it is read.
+pub fn read_bounded(path: &Path, max: u64) -> anyhow::Result<Vec<u8>> {
+    use std::io::Read;
+    let file = open_input(path)?;
+    let meta = file
+        .metadata()
+        .map_err(|e| input_error(path, None, format!("cannot read: {e}")))?;
+    if meta.len() > max {
+        return Err(input_error(
+            path,
+            None,
+            format!(
+                "{} bytes is more than the {max} bytes grtp reads from such a file",
+                meta.len()
+            ),
+        ));
+    }
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    // One byte more than expected shows a file that grew.
+    file.take(meta.len() + 1)
+        .read_to_end(&mut bytes)
+        .map_err(|e| input_error(path, None, format!("cannot read: {e}")))?;
+    if bytes.len() as u64 != meta.len() {
+        return Err(input_error(
+            path,
+            None,
+            format!(
+                "changed while it was read ({} bytes, then {})",
+                meta.len(),
+                bytes.len()
+            ),
+        ));
+    }
+    Ok(bytes)
+}
+
+/// Opens an input file for streaming, refusing anything but a regular file.
+pub fn open_input(path: &Path) -> anyhow::Result<std::fs::File> {
+    let meta = std::fs::metadata(path)
+        .map_err(|e| input_error(path, None, format!("cannot read: {e}")))?;
+    if !meta.is_file() {
+        return Err(input_error(path, None, "not a regular file"));
+    }
+    std::fs::File::open(path).map_err(|e| input_error(path, None, format!("cannot open: {e}")))
+}
+
+/// The BLAKE3 hash (hex) and size of an input file, streamed (constant memory).
+pub fn hash_input(path: &Path) -> anyhow::Result<(String, u64)> {
+    let mut hasher = blake3::Hasher::new();
+    let bytes = hasher
+        .update_reader(open_input(path)?)
+        .map_err(|e| input_error(path, None, format!("cannot read: {e}")))?
+        .count();
+    Ok((hasher.finalize().to_hex().to_string(), bytes))
+}
+
+/// Reads a whole input file (see [`read_bounded`], at most [`MAX_INPUT_BYTES`]).
+/// Read, not mapped: a file truncated meanwhile gives an error, not SIGBUS.
+pub fn read_input(path: &Path) -> anyhow::Result<Vec<u8>> {
+    read_bounded(path, MAX_INPUT_BYTES)
 }
 
 /// Parses one numeric cell, rejecting empty cells, non-numbers, NaN and infinities.

@@ -42,7 +42,7 @@ pub const CLASSIC_COLUMNS: [&str; 18] = [
 /// Reads an NGSIM file in either layout; `location` selects one site of a DOT export
 /// (`us-101`, `i-80`, `lankershim`, `peachtree`).
 pub fn read(path: &Path, location: Option<&str>) -> Result<Recording> {
-    let bytes = super::map_file(path)?;
+    let bytes = super::read_input(path)?;
     let first_line = bytes
         .split(|&b| b == b'\n')
         .find(|l| !l.iter().all(u8::is_ascii_whitespace))

@@ -5,7 +5,7 @@
 
 use super::VehicleClass;
 use super::{input_error, parse_number, CoordFrame, Recording, RowOrder, TrackRow, TrackRows};
-use anyhow::{Context, Result};
+use anyhow::Result;
 use quick_xml::events::{BytesStart, Event};
 use std::collections::HashMap;
 use std::io::{BufRead, BufReader};
@@ -91,8 +91,7 @@ fn class_of(kind: &str) -> VehicleClass {
 
 /// Reads one SUMO FCD XML file.
 pub fn read(path: &Path) -> Result<Recording> {
-    let file =
-        std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+    let file = super::open_input(path)?;
     let mut reader = quick_xml::Reader::from_reader(LineCounter {
         inner: BufReader::with_capacity(1 << 16, file),
         newlines: 0,

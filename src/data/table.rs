@@ -1,7 +1,7 @@
 //! A header-addressed CSV reader shared by the CSV-based formats.
 
 use super::{input_error, parse_integer, parse_number};
-use anyhow::{Context, Result};
+use anyhow::Result;
 use std::path::{Path, PathBuf};
 
 /// A CSV file opened with its header; columns are found case-insensitively.
@@ -16,8 +16,7 @@ pub struct Table {
 impl Table {
     /// Opens `path` and reads its header row.
     pub fn open(path: &Path) -> Result<Table> {
-        let file =
-            std::fs::File::open(path).with_context(|| format!("cannot open {}", path.display()))?;
+        let file = super::open_input(path)?;
         let mut reader = csv::ReaderBuilder::new()
             .flexible(true)
             .trim(csv::Trim::All)

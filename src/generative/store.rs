@@ -1,7 +1,7 @@
 //! Generator directories: `generator.safetensors` + `generator.json` (card) +
 //! `bank.safetensors` (condition bank) for use, and `checkpoint/` (generator, its
-//! weight average when kept, discriminator, both Adam states, the selected generator
-//! and the run state of the last epoch, replaced as one directory) for resuming.
+//! weight average when kept, discriminator, both Adam states and the run state of the
+//! last epoch) for resuming. Each epoch publishes the whole directory as one unit.
 
 use super::bank::ConditionBank;
 use super::generator::Generator;
@@ -23,7 +23,6 @@ const DISCRIMINATOR_FILE: &str = "discriminator.safetensors";
 const AVERAGE_FILE: &str = "generator-average.safetensors";
 const G_ADAM_FILE: &str = "generator-adam.safetensors";
 const D_ADAM_FILE: &str = "discriminator-adam.safetensors";
-const SELECTED_FILE: &str = "generator-selected.safetensors";
 
 /// One epoch of GAN training.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -139,45 +138,18 @@ pub struct Networks<'a> {
     pub publish: bool,
 }
 
-/// Writes the checkpoint of the last epoch and the generator files.
+/// Writes the epoch as one publish of `out`: the checkpoint of the last epoch and the
+/// generator files (this epoch's generator when `n.publish`, else the earlier selected
+/// one, carried over), so the published generator and the state that says how far
+/// the run got always belong together.
 pub fn save(out: &Path, n: &Networks, bank: &ConditionBank, state: &RunState) -> Result<()> {
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let state_json = serde_json::to_vec_pretty(state)?;
     let published = n.average.unwrap_or(n.generator);
-    let checkpoint = out.join(CHECKPOINT_DIR);
-    let kept = checkpoint.join(SELECTED_FILE);
-    // Read before the checkpoint directory is replaced.
-    let kept_bytes = if n.publish {
-        None
-    } else {
-        Some(std::fs::read(&kept).with_context(|| {
-            format!(
-                "{}: the selected generator of an earlier epoch is missing",
-                kept.display()
-            )
-        })?)
-    };
-    crate::atomic::write_dir(&checkpoint, true, |tmp| {
-        n.generator.save(tmp.join(GENERATOR_FILE))?;
-        if let Some(average) = n.average {
-            average.save(tmp.join(AVERAGE_FILE))?;
-        }
-        match &kept_bytes {
-            Some(bytes) => std::fs::write(tmp.join(SELECTED_FILE), bytes)?,
-            None => published.save(tmp.join(SELECTED_FILE))?,
-        }
-        n.discriminator.save(tmp.join(DISCRIMINATOR_FILE))?;
-        n.generator_adam.save(&tmp.join(G_ADAM_FILE))?;
-        n.discriminator_adam.save(&tmp.join(D_ADAM_FILE))?;
-        std::fs::write(tmp.join(STATE_FILE), &state_json)?;
-        Ok(())
-    })?;
-    crate::atomic::write_via(&out.join(GENERATOR_FILE), |tmp| {
-        std::fs::copy(&kept, tmp)
-            .with_context(|| format!("cannot copy {} to {}", kept.display(), tmp.display()))?;
-        Ok(())
-    })?;
-    crate::atomic::write_via(&out.join(BANK_FILE), |tmp| bank.save(tmp))?;
+    if !n.publish && !out.join(GENERATOR_FILE).exists() {
+        bail!(
+            "{}: the selected generator of an earlier epoch is missing",
+            out.join(GENERATOR_FILE).display()
+        );
+    }
     let card = GeneratorCard {
         created_by: format!("grtp {}", env!("CARGO_PKG_VERSION")),
         options: state.options,
@@ -195,7 +167,55 @@ pub fn save(out: &Path, n: &Networks, bank: &ConditionBank, state: &RunState) ->
             .map_or(state.log.len(), |i| i + 1),
         validation_real_rmse_m: state.validation_real_rmse_m,
     };
-    crate::atomic::write_file(&out.join(CARD_FILE), &serde_json::to_vec_pretty(&card)?)
+    crate::atomic::publish_dir(out, |tmp| {
+        let checkpoint = tmp.join(CHECKPOINT_DIR);
+        std::fs::create_dir(&checkpoint)?;
+        n.generator.save(checkpoint.join(GENERATOR_FILE))?;
+        if let Some(average) = n.average {
+            average.save(checkpoint.join(AVERAGE_FILE))?;
+        }
+        n.discriminator.save(checkpoint.join(DISCRIMINATOR_FILE))?;
+        n.generator_adam.save(&checkpoint.join(G_ADAM_FILE))?;
+        n.discriminator_adam.save(&checkpoint.join(D_ADAM_FILE))?;
+        std::fs::write(
+            checkpoint.join(STATE_FILE),
+            serde_json::to_vec_pretty(state)?,
+        )?;
+        if n.publish {
+            published.save(tmp.join(GENERATOR_FILE))?;
+        }
+        bank.save(&tmp.join(BANK_FILE))?;
+        std::fs::write(tmp.join(CARD_FILE), serde_json::to_vec_pretty(&card)?)?;
+        Ok(())
+    })
+}
+
+/// Refuses an `out` that holds anything but a GAN run's own entries (each epoch
+/// replaces the directory as a whole); `own` are the names of the run's caches.
+pub fn check_out(out: &Path, own: &[&str]) -> Result<()> {
+    if out.exists() && !out.is_dir() {
+        bail!(
+            "{} is a file, not a generator directory; choose another --out",
+            out.display()
+        );
+    }
+    let Ok(entries) = std::fs::read_dir(out) else {
+        return Ok(());
+    };
+    let mine = [CHECKPOINT_DIR, CARD_FILE, GENERATOR_FILE, BANK_FILE];
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if !(mine.contains(&name.as_str())
+            || own.contains(&name.as_str())
+            || name.contains(".grtp-tmp"))
+        {
+            bail!(
+                "{} holds {name}, which is not part of a `grtp gan train` run; choose a new or empty --out",
+                out.display()
+            );
+        }
+    }
+    Ok(())
 }
 
 /// The state of an earlier run in `out` with the same settings and tasks (None when

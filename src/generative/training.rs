@@ -80,6 +80,14 @@ pub fn train_gan(
     };
     let mut log: Vec<GanEpoch> = Vec::new();
     let mut real_reference = None;
+    genstore::check_out(
+        out,
+        &[
+            SELECTION_DIR,
+            SELECTION_MDN_DIR,
+            super::evolve::TEMPORARY_DIR,
+        ],
+    )?;
     if let Some(state) = genstore::resume_state(out, opts, covers, evolution)? {
         genstore::load_last(
             out,

@@ -1,6 +1,7 @@
 //! Model directories: `model.safetensors` + `model.json` (the best epoch's weights and
 //! model card), `last.safetensors` + `last-adam.safetensors` + `state.json` (the last
-//! epoch, for resuming). Every file is written atomically.
+//! epoch, for resuming). Each epoch publishes the directory as one unit, so the files
+//! always belong to one epoch.
 
 use super::model::{ModelConfig, TaskModel};
 use super::settings::TrainOptions;
@@ -99,36 +100,63 @@ pub struct Checkpoint<'a> {
     pub best: bool,
 }
 
-fn save_weights(vs: &VarStore, path: &Path) -> Result<()> {
-    crate::atomic::write_via(path, |tmp| {
-        vs.save(tmp)
-            .with_context(|| format!("cannot write {}", tmp.display()))
-    })
-}
-
-fn save_json<T: Serialize>(value: &T, path: &Path) -> Result<()> {
-    crate::atomic::write_file(path, &serde_json::to_vec_pretty(value)?)
-}
-
-/// Writes the last-epoch files and, when it is the best, the model files.
+/// Writes the epoch's checkpoint as one publish of `out`: the last-epoch files, the
+/// run state and, when it is the best, the model files (otherwise the best weights
+/// stay and their card gains the new log lines).
 pub fn save(out: &Path, c: &Checkpoint) -> Result<()> {
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    save_weights(c.vs, &out.join(LAST_FILE))?;
-    crate::atomic::write_via(&out.join(ADAM_FILE), |tmp| c.adam.save(tmp))?;
-    if c.best {
-        save_weights(c.vs, &out.join(MODEL_FILE))?;
-        save_json(c.card, &out.join(CARD_FILE))?;
-    } else if let Ok(mut card) = read_card(out) {
-        // The best weights stay; their card gains the new log lines.
-        card.log = c.card.log.clone();
-        save_json(&card, &out.join(CARD_FILE))?;
-    }
+    let card = if c.best {
+        c.card.clone()
+    } else {
+        match read_card(out) {
+            Ok(card) => ModelCard {
+                log: c.card.log.clone(),
+                ..card
+            },
+            Err(_) => c.card.clone(),
+        }
+    };
     let state = RunState {
         options: c.card.options.clone(),
         data: c.card.data.clone(),
         log: c.card.log.clone(),
     };
-    save_json(&state, &out.join(STATE_FILE))
+    crate::atomic::publish_dir(out, |tmp| {
+        let weights = |name: &str| {
+            let path = tmp.join(name);
+            c.vs.save(&path)
+                .with_context(|| format!("cannot write {}", path.display()))
+        };
+        weights(LAST_FILE)?;
+        c.adam.save(&tmp.join(ADAM_FILE))?;
+        if c.best {
+            weights(MODEL_FILE)?;
+        }
+        std::fs::write(tmp.join(CARD_FILE), serde_json::to_vec_pretty(&card)?)?;
+        std::fs::write(tmp.join(STATE_FILE), serde_json::to_vec_pretty(&state)?)?;
+        Ok(())
+    })
+}
+
+/// Refuses an `out` that exists, is not empty and holds no run of `grtp train` (each
+/// epoch replaces the directory as a whole).
+pub fn check_out(out: &Path) -> Result<()> {
+    let foreign = out.is_dir()
+        && !out.join(STATE_FILE).exists()
+        && !out.join(CARD_FILE).exists()
+        && std::fs::read_dir(out).is_ok_and(|mut d| d.next().is_some());
+    if foreign {
+        bail!(
+            "{} exists and is not a model directory of `grtp train`; choose a new or empty --out",
+            out.display()
+        );
+    }
+    if out.exists() && !out.is_dir() {
+        bail!(
+            "{} is a file, not a model directory; choose another --out",
+            out.display()
+        );
+    }
+    Ok(())
 }
 
 /// The state of an earlier run in `out` with the same settings and data, or None when
