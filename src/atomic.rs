@@ -332,6 +332,23 @@ pub fn sweep(root: &Path) -> Result<usize> {
     Ok(removed)
 }
 
+/// Removes what a killed run left of the output directory `dir`: its temporary
+/// sibling (a version being built, or the replaced one not yet removed) and every
+/// temporary inside it. Run at the start of each command that writes `dir`.
+pub fn clean(dir: &Path) -> Result<usize> {
+    let parent = parent_of(dir);
+    let mut removed = 0;
+    if parent.as_os_str().is_empty() || parent.is_dir() {
+        let _lock = DirLock::of(parent)?;
+        let tmp = temp_sibling(dir);
+        if fs::symlink_metadata(&tmp).is_ok() {
+            remove_any(&tmp)?;
+            removed += 1;
+        }
+    }
+    Ok(removed + sweep(dir)?)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

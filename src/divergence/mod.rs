@@ -537,11 +537,10 @@ pub fn divergence(
     })
 }
 
-/// Writes `ckld.json`, `ckld.md` (the table) and `ckld.png` (the heat map) into `out`.
+/// Writes `ckld.md` (the table), `ckld.png` (the heat map) and, last, `ckld.json` into
+/// `out`: a run that finds `ckld.json` finds the other two as well.
 pub fn write_report(report: &CkldReport, out: &Path) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let json = out.join("ckld.json");
-    crate::atomic::write_file(&json, &serde_json::to_vec_pretty(report)?)?;
     let md = out.join("ckld.md");
     let text = format!(
         "# CKLD between tasks\n\nCKLD(p1 ‖ p2) in nats, conditions drawn from the test split of p1 \
@@ -553,6 +552,8 @@ pub fn write_report(report: &CkldReport, out: &Path) -> Result<Vec<PathBuf>> {
     let png = out.join("ckld.png");
     let labels: Vec<String> = report.tasks.iter().map(|t| t.name.clone()).collect();
     crate::report::heatmap::heatmap(&labels, &report.matrix, "CKLD(p1 ‖ p2), nats", &png)?;
+    let json = out.join("ckld.json");
+    crate::atomic::write_file(&json, &serde_json::to_vec_pretty(report)?)?;
     Ok(vec![json, md, png])
 }
 

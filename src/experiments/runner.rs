@@ -278,6 +278,7 @@ pub fn run(
     quiet: bool,
 ) -> Result<Option<LifelongResults>> {
     scope.check(config)?;
+    crate::atomic::clean(out)?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     check_same_config(config, out)?;
     let chain = Chain::load(config, out, quiet)?;

@@ -80,6 +80,7 @@ pub fn train_gan(
     };
     let mut log: Vec<GanEpoch> = Vec::new();
     let mut real_reference = None;
+    crate::atomic::clean(out)?;
     genstore::check_out(
         out,
         &[

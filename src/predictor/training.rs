@@ -143,6 +143,7 @@ pub fn train_with(
     regime.prepare(&mut vs)?;
     let mut adam = Adam::new(&vs, opts.learning_rate);
     let mut log: Vec<EpochLog> = Vec::new();
+    crate::atomic::clean(out)?;
     checkpoint::check_out(out)?;
     if let Some(state) = checkpoint::resume_state(out, opts, &data)? {
         checkpoint::load_last(out, &mut vs, &mut adam)?;
