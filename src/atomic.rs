@@ -272,10 +272,10 @@ fn place(from: &Path, to: &Path) -> Result<()> {
     result.map_err(|e| {
         fs::remove_dir_all(from).ok();
         if e.kind() == std::io::ErrorKind::AlreadyExists {
-            failure(format!(
+            anyhow::anyhow!(
                 "{} was created by another process meanwhile; choose another --out or pass --force",
                 to.display()
-            ))
+            )
         } else {
             failure(format!("cannot rename into {}: {e}", to.display()))
         }

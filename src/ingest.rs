@@ -65,6 +65,7 @@ pub fn ingest(
     quiet: bool,
 ) -> Result<(Manifest, SceneSet)> {
     params.validate()?;
+    store::check_task_name(name).context("choose another --name")?;
     if files.is_empty() {
         bail!("no input file given");
     }

@@ -24,7 +24,7 @@ from ._blake3 import blake3_hex
 __all__ = ["load", "Task", "Split", "Scene", "read_results", "Results", "StoreError", "blake3_hex"]
 
 #: The store layout version this package reads (grtp's `STORE_VERSION`).
-STORE_VERSION = 1
+STORE_VERSION = 2
 SPLITS = ("train", "val", "test")
 _TENSORS = {
     "track_offsets": "uint32",
@@ -210,8 +210,23 @@ def load(task_dir, check_hash=True) -> Task:
             raise StoreError(f"{tpath}: tensor {name!r} missing")
         if tensors[name].dtype != np.dtype(dtype):
             raise StoreError(f"{tpath}: tensor {name!r} has dtype {tensors[name].dtype}, expected {dtype}")
+    _check_record(data, manifest, tpath, mpath)
     _check(tensors, manifest, tpath, mpath)
     return Task(task_dir, manifest, tensors)
+
+
+def _check_record(data, manifest, tpath, mpath):
+    """The tensor file records the manifest's counts and scene parameters (so that its
+    hash covers them); they must agree."""
+    try:
+        size = int.from_bytes(data[:8], "little")
+        header = json.loads(data[8 : 8 + size])
+        record = json.loads(header["__metadata__"]["grtp_manifest"])
+    except (ValueError, KeyError, TypeError) as e:
+        raise StoreError(f"{tpath}: no record of its manifest ({e})") from e
+    mine = {"counts": manifest.get("counts"), "scene_params": manifest.get("scene_params")}
+    if record != mine:
+        raise StoreError(f"{mpath}: keys counts and scene_params differ from what {tpath} records (the manifest was edited)")
 
 
 def _check(t, manifest, tpath, mpath):

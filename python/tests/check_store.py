@@ -72,14 +72,14 @@ def main(task_dir, reference, hashes):
         expect_refusal(bad, "do not match the manifest's hash")
         shutil.copy(os.path.join(task_dir, "scenes.safetensors"), os.path.join(bad, "scenes.safetensors"))
         manifest = json.load(open(os.path.join(bad, "manifest.json")))
-        manifest["store_version"] = 2
+        manifest["store_version"] = 99
         json.dump(manifest, open(os.path.join(bad, "manifest.json"), "w"))
-        expect_refusal(bad, "store version 2 is not supported")
-        manifest["store_version"] = 1
+        expect_refusal(bad, "store version 99 is not supported")
+        manifest["store_version"] = 2
         manifest["counts"]["train"] -= 1
         manifest["counts"]["val"] += 1
         json.dump(manifest, open(os.path.join(bad, "manifest.json"), "w"))
-        expect_refusal(bad, "the split tensor holds")
+        expect_refusal(bad, "keys counts and scene_params differ")
     print("damaged stores refused")
 
 

@@ -4,6 +4,67 @@ use super::{input_error, CoordFrame, Recording, Track, VehicleClass};
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
+/// Native frame rates grtp reads (Hz): a step from 1 ms to 10 s.
+pub const FRAME_RATE_RANGE_HZ: (f64, f64) = (0.1, 1000.0);
+/// The largest frame number (about 35 years at 1000 Hz).
+const MAX_FRAME: i64 = 1 << 40;
+/// The largest coordinate (m) from a recording's origin.
+const MAX_COORDINATE_M: f64 = 1.0e7;
+/// The largest vehicle length and width (m).
+const MAX_SIZE_M: (f32, f32) = (100.0, 30.0);
+/// The largest lane id (in absolute value).
+const MAX_LANE: i32 = 1000;
+/// The highest speed between two consecutive frames of a vehicle (m/s, 540 km/h):
+/// faster is a broken row, not traffic.
+const MAX_SPEED_MPS: f64 = 150.0;
+
+/// Checks a native frame rate read from `path` (at `line`, when known), or named by
+/// `what` (a flag or attribute).
+pub fn check_frame_rate(
+    rate: f64,
+    path: &Path,
+    line: Option<u64>,
+    what: &str,
+) -> anyhow::Result<()> {
+    let (lo, hi) = FRAME_RATE_RANGE_HZ;
+    if !(rate.is_finite() && (lo..=hi).contains(&rate)) {
+        return Err(input_error(
+            path,
+            line,
+            format!("{what} gives a frame rate of {rate} Hz; grtp reads {lo} to {hi} Hz (a step from 1 ms to 10 s)"),
+        ));
+    }
+    Ok(())
+}
+
+/// Checks that one row's numbers are within what a recording of road traffic holds.
+fn check_row(path: &Path, r: &TrackRow) -> anyhow::Result<()> {
+    let bad = |what: String| Err(input_error(path, Some(r.line), what));
+    if r.frame.abs() > MAX_FRAME {
+        return bad(format!("frame {} is beyond ±{MAX_FRAME}", r.frame));
+    }
+    if !(r.x.abs() <= MAX_COORDINATE_M && r.y.abs() <= MAX_COORDINATE_M) {
+        return bad(format!(
+            "position ({}, {}) m is more than {MAX_COORDINATE_M} m from the origin",
+            r.x, r.y
+        ));
+    }
+    let (max_l, max_w) = MAX_SIZE_M;
+    if !((0.0..=max_l).contains(&r.length) && (0.0..=max_w).contains(&r.width)) {
+        return bad(format!(
+            "vehicle {} is {} m long and {} m wide; grtp reads sizes up to {max_l} × {max_w} m",
+            r.id, r.length, r.width
+        ));
+    }
+    if r.lane != i32::MIN && r.lane.abs() > MAX_LANE {
+        return bad(format!("lane {} is beyond ±{MAX_LANE}", r.lane));
+    }
+    if !(r.heading.is_nan() || r.heading.is_finite()) {
+        return bad(format!("heading {} is not finite", r.heading));
+    }
+    Ok(())
+}
+
 /// One row of a raw file, already converted to metres.
 #[derive(Debug, Clone, Copy)]
 pub struct TrackRow {
@@ -89,6 +150,10 @@ impl TrackRows {
         if self.rows.is_empty() {
             return Err(input_error(&path, None, "no data rows"));
         }
+        check_frame_rate(frame_rate_hz, &path, None, "the file")?;
+        for r in &self.rows {
+            check_row(&path, r)?;
+        }
         match self.order {
             RowOrder::GroupedByVehicle => check_grouped(&path, &self.rows)?,
             RowOrder::Any => {
@@ -118,6 +183,7 @@ impl TrackRows {
                 (p.group, p.id) != (r.group, r.id) || r.frame != p.frame + 1
             };
             if split {
+                check_speeds(&path, &self.rows[start..i], frame_rate_hz)?;
                 tracks.push(make_track(&self.rows[start..i], has_lane, has_heading));
                 start = i;
             }
@@ -132,6 +198,27 @@ impl TrackRows {
             rows: self.rows.len() as u64,
         })
     }
+}
+
+/// Refuses a jump between consecutive frames of one track faster than road traffic.
+fn check_speeds(path: &Path, rows: &[TrackRow], frame_rate_hz: f64) -> anyhow::Result<()> {
+    for w in rows.windows(2) {
+        let speed = (w[1].x - w[0].x).hypot(w[1].y - w[0].y) * frame_rate_hz;
+        if speed > MAX_SPEED_MPS {
+            return Err(input_error(
+                path,
+                Some(w[1].line),
+                format!(
+                    "vehicle {} moves {:.1} m in one frame ({speed:.0} m/s, above {MAX_SPEED_MPS} m/s) \
+                     after line {}: a broken row",
+                    w[1].id,
+                    speed / frame_rate_hz,
+                    w[0].line
+                ),
+            ));
+        }
+    }
+    Ok(())
 }
 
 fn check_grouped(path: &Path, rows: &[TrackRow]) -> anyhow::Result<()> {

@@ -134,9 +134,7 @@ fn class_from_text(text: &[u8]) -> VehicleClass {
 
 /// Reads a column-mapped CSV file.
 pub fn read(path: &Path, opts: &CsvOptions) -> Result<Recording> {
-    if !(opts.rate_hz.is_finite() && opts.rate_hz > 0.0) {
-        bail!("--rate must be a positive number of Hz");
-    }
+    super::assemble::check_frame_rate(opts.rate_hz, path, None, "--rate")?;
     let mut table = Table::open(path)?;
     let m = &opts.columns;
     let optional = |t: &Table, name: &Option<String>| -> Result<Option<usize>> {

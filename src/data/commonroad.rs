@@ -160,7 +160,20 @@ pub fn read(path: &Path) -> Result<Recording> {
                     _ => {}
                 }
             }
-            Event::Eof => break,
+            Event::Eof => {
+                if let Some(open) = stack.last() {
+                    return Err(input_error(
+                        path,
+                        Some(pos),
+                        format!(
+                            "the file ends inside <{}> ({} elements open): truncated",
+                            String::from_utf8_lossy(open),
+                            stack.len()
+                        ),
+                    ));
+                }
+                break;
+            }
             _ => {}
         }
     }
@@ -171,13 +184,7 @@ pub fn read(path: &Path) -> Result<Recording> {
             "no timeStepSize attribute on <commonRoad>: not a CommonRoad scenario",
         )
     })?;
-    if step <= 0.0 {
-        return Err(input_error(
-            path,
-            None,
-            format!("timeStepSize {step} must be positive"),
-        ));
-    }
+    super::assemble::check_frame_rate(1.0 / step, path, None, &format!("timeStepSize {step} s"))?;
     let mut rows = TrackRows::new(path, RowOrder::Any);
     for o in obstacles.iter().filter(|o| o.dynamic) {
         for s in &o.states {

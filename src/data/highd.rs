@@ -149,13 +149,7 @@ fn read_frame_rate(path: &Path) -> Result<f64> {
         return Err(input_error(path, None, "no data row"));
     }
     let rate = t.number(c)?;
-    if rate <= 0.0 {
-        return Err(input_error(
-            path,
-            Some(t.line()),
-            format!("frameRate {rate} must be positive"),
-        ));
-    }
+    super::assemble::check_frame_rate(rate, path, Some(t.line()), "frameRate")?;
     Ok(rate)
 }
 

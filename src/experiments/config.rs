@@ -104,15 +104,12 @@ impl ChainConfig {
         ensure!(!self.tasks.is_empty(), "no [[task]] given");
         ensure!(!self.strategies.is_empty(), "`strategies` is empty");
         let mut names = std::collections::HashSet::new();
-        for t in &self.tasks {
+        for (i, t) in self.tasks.iter().enumerate() {
+            crate::store::check_task_name(&t.name)
+                .with_context(|| format!("[[task]] {} key name", i + 1))?;
             ensure!(
                 names.insert(t.name.as_str()),
                 "task name '{}' appears twice",
-                t.name
-            );
-            ensure!(
-                !t.name.is_empty() && !t.name.contains(['/', '\\']),
-                "task name '{}' must be non-empty and contain no slash",
                 t.name
             );
             match (&t.store, t.files.is_empty()) {

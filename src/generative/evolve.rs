@@ -12,9 +12,6 @@ use anyhow::{ensure, Result};
 use std::path::Path;
 use tch::Device;
 
-/// Where in a merge's directory LTM trains its temporary generator when none is given.
-pub const TEMPORARY_DIR: &str = "temporary";
-
 /// How a new task enters an existing generator.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub enum Evolution {
@@ -67,7 +64,7 @@ pub fn evolve(
         (Evolution::Ldm, _) => None,
         (Evolution::Ltm, Some(t)) => Some(t),
         (Evolution::Ltm, None) => {
-            let dir = out.join(TEMPORARY_DIR);
+            let dir = out.join(super::store::TEMPORARY_DIR);
             if !quiet {
                 eprintln!(
                     "LTM: training the temporary generator of {} first",

@@ -188,6 +188,11 @@ pub fn generated_manifest(
     reader: serde_json::Value,
 ) -> Result<Manifest> {
     let count = |k: u8| scenes.split.iter().filter(|&&s| s == k).count() as u64;
+    let counts = Counts {
+        train: count(Split::Train as u8),
+        val: count(Split::Val as u8),
+        test: count(Split::Test as u8),
+    };
     Ok(Manifest {
         store_version: store::STORE_VERSION,
         name: name.to_string(),
@@ -196,14 +201,10 @@ pub fn generated_manifest(
         reader,
         scene_params: p.clone(),
         units: store::standard_units(),
-        counts: Counts {
-            train: count(Split::Train as u8),
-            val: count(Split::Val as u8),
-            test: count(Split::Test as u8),
-        },
+        counts,
         summary: Summary::of(scenes, p),
         tensor_layout: store::tensor_layout(),
-        tensors_blake3: store::blake3_hex(&store::encode_scenes(scenes)?),
+        tensors_blake3: store::blake3_hex(&store::encode_scenes(scenes, &counts, p)?),
     })
 }
 

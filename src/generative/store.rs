@@ -14,6 +14,8 @@ use serde::{Deserialize, Serialize};
 use std::path::Path;
 use tch::{nn::VarStore, Device};
 
+/// Where in a merge's directory LTM trains its temporary generator when none is given.
+pub const TEMPORARY_DIR: &str = "temporary";
 const GENERATOR_FILE: &str = "generator.safetensors";
 const CARD_FILE: &str = "generator.json";
 const BANK_FILE: &str = "bank.safetensors";

@@ -83,11 +83,7 @@ pub fn train_gan(
     crate::atomic::clean(out)?;
     genstore::check_out(
         out,
-        &[
-            SELECTION_DIR,
-            SELECTION_MDN_DIR,
-            super::evolve::TEMPORARY_DIR,
-        ],
+        &[SELECTION_DIR, SELECTION_MDN_DIR, genstore::TEMPORARY_DIR],
     )?;
     if let Some(state) = genstore::resume_state(out, opts, covers, evolution)? {
         genstore::load_last(

@@ -56,6 +56,13 @@ impl Precision {
 
 /// The device for `choice`, with `threads` CPU threads for libtorch (0 = its default).
 pub fn device(choice: DeviceChoice, threads: usize) -> Result<Device> {
+    let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+    anyhow::ensure!(
+        threads <= 4 * cpus,
+        "--threads {threads} is more than four per CPU this process may use ({cpus}); \
+         use at most {} (0: libtorch's default)",
+        4 * cpus
+    );
     if threads > 0 {
         tch::set_num_threads(threads as i32);
     }

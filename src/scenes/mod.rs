@@ -81,8 +81,9 @@ impl SceneParams {
     pub fn validate(&self) -> anyhow::Result<()> {
         use anyhow::ensure;
         ensure!(
-            self.rate_hz > 0.0 && self.rate_hz.is_finite(),
-            "the scene rate must be positive"
+            self.rate_hz.is_finite() && (0.1..=100.0).contains(&self.rate_hz),
+            "the scene rate must be 0.1 to 100 Hz (got {})",
+            self.rate_hz
         );
         ensure!(
             self.history >= 2 && self.future >= 1,

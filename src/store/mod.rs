@@ -14,11 +14,28 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// Version of the store layout written by this build.
-pub const STORE_VERSION: u32 = 1;
+pub const STORE_VERSION: u32 = 2;
 /// Name of the tensor file inside a task directory.
 pub const TENSORS_FILE: &str = "scenes.safetensors";
 /// Name of the manifest inside a task directory.
 pub const MANIFEST_FILE: &str = "manifest.json";
+/// The largest manifest read (bytes).
+const MAX_MANIFEST_BYTES: u64 = 64 << 20;
+
+/// Checks a task name: 1 to 64 ASCII letters, digits, `-`, `_` or `.`, not starting
+/// with `.` (a name is a folder name in runs and a label in reports).
+pub fn check_task_name(name: &str) -> Result<()> {
+    ensure!(
+        (1..=64).contains(&name.len())
+            && !name.starts_with('.')
+            && name
+                .bytes()
+                .all(|b| b.is_ascii_alphanumeric() || b"-_.".contains(&b)),
+        "task name {name:?} is not allowed: use 1 to 64 ASCII letters, digits, '-', '_' or '.', \
+         not starting with '.'"
+    );
+    Ok(())
+}
 
 /// One raw input file of a task.
 #[derive(Debug, Clone, Serialize, Deserialize)]
@@ -154,8 +171,20 @@ pub const TENSOR_LAYOUT: [(&str, &str, &str); 14] = [
     ("row_grid", "u8", "[V]"),
 ];
 
-/// Serialises the scenes (which must be grouped by split) to safetensors bytes.
-pub fn encode_scenes(s: &SceneSet) -> Result<Vec<u8>> {
+/// The key of the tensor file's metadata that records the manifest's counts and scene
+/// parameters, so that the tensors' hash covers them.
+const RECORD_KEY: &str = "grtp_manifest";
+
+/// What the tensor file records of its manifest (JSON of counts and scene parameters).
+fn record(counts: &Counts, params: &SceneParams) -> Result<String> {
+    Ok(serde_json::to_string(
+        &serde_json::json!({ "counts": counts, "scene_params": params }),
+    )?)
+}
+
+/// Serialises the scenes (which must be grouped by split) to safetensors bytes, with
+/// `counts` and `params` recorded in the file's metadata.
+pub fn encode_scenes(s: &SceneSet, counts: &Counts, params: &SceneParams) -> Result<Vec<u8>> {
     use safetensors::tensor::TensorView;
     let (t, p, n, v) = (s.tracks(), s.track_xy.len() / 2, s.len(), s.row_track.len());
     let data: Vec<(&str, Dtype, Vec<usize>, Vec<u8>)> = vec![
@@ -233,7 +262,9 @@ pub fn encode_scenes(s: &SceneSet) -> Result<Vec<u8>> {
         .iter()
         .map(|(name, dt, shape, bytes)| Ok((*name, TensorView::new(*dt, shape.clone(), bytes)?)))
         .collect::<Result<Vec<_>, safetensors::SafeTensorError>>()?;
-    Ok(safetensors::serialize(views, None)?)
+    let metadata =
+        std::collections::HashMap::from([(RECORD_KEY.to_string(), record(counts, params)?)]);
+    Ok(safetensors::serialize(views, Some(metadata))?)
 }
 
 /// Writes a task directory atomically.
@@ -243,7 +274,7 @@ pub fn write_task(
     scenes: &SceneSet,
     overwrite: bool,
 ) -> Result<()> {
-    let bytes = encode_scenes(scenes)?;
+    let bytes = encode_scenes(scenes, &manifest.counts, &manifest.scene_params)?;
     manifest.tensors_blake3 = blake3_hex(&bytes);
     let json = serde_json::to_vec_pretty(manifest)?;
     crate::atomic::write_dir(dir, overwrite, |tmp| {
@@ -265,7 +296,7 @@ pub fn read_manifest(dir: &Path) -> Result<Manifest> {
             dir.display()
         );
     }
-    let text = std::fs::read(&mpath).with_context(|| format!("cannot read {}", mpath.display()))?;
+    let text = crate::data::read_bounded(&mpath, MAX_MANIFEST_BYTES)?;
     let manifest: Manifest = serde_json::from_slice(&text)
         .with_context(|| format!("{}: not a valid grtp task manifest", mpath.display()))?;
     ensure!(
@@ -274,6 +305,23 @@ pub fn read_manifest(dir: &Path) -> Result<Manifest> {
         mpath.display(),
         manifest.store_version
     );
+    check_task_name(&manifest.name).with_context(|| format!("{}: key name", mpath.display()))?;
+    manifest
+        .scene_params
+        .validate()
+        .with_context(|| format!("{}: key scene_params", mpath.display()))?;
+    let c = manifest.counts;
+    ensure!(
+        c.train
+            .checked_add(c.val)
+            .and_then(|n| n.checked_add(c.test))
+            .is_some_and(|n| n <= u32::MAX as u64),
+        "{}: key counts: {} + {} + {} scenes is more than a store holds",
+        mpath.display(),
+        c.train,
+        c.val,
+        c.test
+    );
     Ok(manifest)
 }
 
@@ -281,11 +329,21 @@ pub fn read_manifest(dir: &Path) -> Result<Manifest> {
 pub fn read_task(dir: &Path) -> Result<Task> {
     let manifest = read_manifest(dir)?;
     let tpath = dir.join(TENSORS_FILE);
-    let bytes =
-        std::fs::read(&tpath).with_context(|| format!("cannot read {}", tpath.display()))?;
+    let bytes = crate::data::read_input(&tpath)?;
     ensure!(
         blake3_hex(&bytes) == manifest.tensors_blake3,
         "{}: contents do not match the manifest's hash (file damaged or replaced)",
+        tpath.display()
+    );
+    let (_, meta) = SafeTensors::read_metadata(&bytes)
+        .with_context(|| format!("{}: not a safetensors file", tpath.display()))?;
+    let recorded = meta.metadata().as_ref().and_then(|m| m.get(RECORD_KEY));
+    ensure!(
+        recorded.map(String::as_str)
+            == Some(record(&manifest.counts, &manifest.scene_params)?.as_str()),
+        "{}: keys counts and scene_params differ from what {} records (the manifest was edited); \
+         ingest the task again",
+        dir.join(MANIFEST_FILE).display(),
         tpath.display()
     );
     let st = SafeTensors::deserialize(&bytes)
@@ -381,11 +439,23 @@ pub fn read_task(dir: &Path) -> Result<Task> {
     check_indices(&scenes, &manifest.scene_params)
         .with_context(|| format!("{}: inconsistent tensors", tpath.display()))?;
     let c = manifest.counts;
+    let held = |k: Split| scenes.split.iter().filter(|&&s| s == k as u8).count() as u64;
+    let tensors = Counts {
+        train: held(Split::Train),
+        val: held(Split::Val),
+        test: held(Split::Test),
+    };
     ensure!(
-        (c.train + c.val + c.test) as usize == n,
-        "{}: manifest counts {} scenes, tensors hold {n}",
+        tensors == c && (tensors.train + tensors.val + tensors.test) as usize == n,
+        "{}: key counts says {} train, {} val, {} test scenes; the split tensor holds {}, {}, {} \
+         of {n}",
         dir.join(MANIFEST_FILE).display(),
-        c.train + c.val + c.test
+        c.train,
+        c.val,
+        c.test,
+        tensors.train,
+        tensors.val,
+        tensors.test
     );
     Ok(Task { manifest, scenes })
 }
@@ -419,10 +489,11 @@ fn check_indices(s: &SceneSet, p: &SceneParams) -> Result<()> {
                 s.tracks()
             );
             let first = s.track_first_step[t];
-            let last = first + (s.track_offsets[t + 1] - s.track_offsets[t]) as i64 - 1;
+            let last =
+                first.saturating_add((s.track_offsets[t + 1] - s.track_offsets[t]) as i64 - 1);
             let k = s.scene_step[sc];
             ensure!(
-                k - h + 1 >= first && k + f <= last,
+                k.saturating_sub(h - 1) >= first && k.saturating_add(f) <= last,
                 "scene {sc}: window outside track {t}"
             );
         }

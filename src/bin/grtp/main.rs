@@ -202,8 +202,8 @@ struct PlotArgs {
     #[arg(long)]
     out: PathBuf,
     /// Scenes to draw (1–12), spread evenly over the test split.
-    #[arg(long, default_value_t = 6)]
-    scenes: usize,
+    #[arg(long, default_value_t = 6, value_parser = clap::value_parser!(u64).range(1..=12))]
+    scenes: u64,
 }
 
 #[derive(Args)]
@@ -336,6 +336,13 @@ fn parse_seconds(s: &str) -> Result<f64, String> {
 }
 
 fn main() -> ExitCode {
+    // A closed pipe (`grtp inspect | head -1`) ends the process quietly, as it does
+    // other Unix tools, instead of failing the next print.
+    #[cfg(unix)]
+    // SAFETY: restores the default action of one signal before any thread starts.
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
     grtp::cpu::configure_process();
     let cli = Cli::parse();
     match run(cli) {
@@ -381,7 +388,8 @@ fn run(cli: Cli) -> Result<()> {
         }
         Command::Plot(a) => {
             let (device, _vs, model, task) = a.on.load()?;
-            let drawn = grtp::report::plot::predictions(&model, &task, device, a.scenes, &a.out)?;
+            let drawn =
+                grtp::report::plot::predictions(&model, &task, device, a.scenes as usize, &a.out)?;
             let json = a.out.with_extension("json");
             grtp::atomic::write_file(&json, &serde_json::to_vec_pretty(&drawn)?)?;
             println!(

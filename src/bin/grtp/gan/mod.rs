@@ -61,9 +61,9 @@ pub struct GanSampleArgs {
     /// Generator directory.
     #[arg(long)]
     gen: PathBuf,
-    /// Scenes to draw.
-    #[arg(long)]
-    n: usize,
+    /// Scenes to draw (1 to 5 000 000).
+    #[arg(long, value_parser = clap::value_parser!(u64).range(1..=5_000_000))]
+    n: u64,
     /// Task directory to write.
     #[arg(long)]
     out: PathBuf,
@@ -204,7 +204,8 @@ fn run_sample(a: GanSampleArgs) -> Result<()> {
             .map(|n| n.to_string_lossy().to_string())
             .unwrap_or_else(|| "generated".to_string())
     });
-    let (mut manifest, scenes) = sample_task(&gen, conditions, a.n, &name, a.seed, device)?;
+    let (mut manifest, scenes) =
+        sample_task(&gen, conditions, a.n as usize, &name, a.seed, device)?;
     store::write_task(&a.out, &mut manifest, &scenes, a.force)?;
     let c = manifest.counts;
     println!(
