@@ -118,7 +118,13 @@ fn numbers_beyond_the_readers_range_are_refused_with_file_and_line() {
         &xml,
         &["timeStepSize", "Hz"],
     );
-    ingest_refused(p, "time.xml", &cr("0.1", "1e308"), &xml, &["frame", "beyond"]);
+    ingest_refused(
+        p,
+        "time.xml",
+        &cr("0.1", "1e308"),
+        &xml,
+        &["frame", "beyond"],
+    );
     // Truncated between two elements: well-formed so far, but not finished.
     let whole = String::from_utf8(cr("0.1", "1")).unwrap();
     let cut = &whole[..whole.find("<trajectory>").unwrap()];

@@ -30,7 +30,8 @@ fn options(epochs: usize) -> TrainOptions {
         clip_norm: 10.0,
         patience: 3,
         seed: 5,
-        max_train_scenes: 0,
+        // Bookkeeping (determinism, resume) needs no more; the full split is 30 000.
+        max_train_scenes: 6000,
     }
 }
 
