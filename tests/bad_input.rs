@@ -3,26 +3,8 @@
 
 mod common;
 
+use common::{ngsim_rows, NGSIM_ROW};
 use std::path::Path;
-
-const NGSIM_ROW: &str =
-    "1 10 3 1118846980000 16.0 100.0 6451149.7 1873296.9 15.0 6.0 2 40.0 0.0 2 0 0 0.0 0.0";
-
-fn ngsim_rows(vehicles: usize, frames: usize) -> String {
-    let mut s = String::new();
-    for v in 1..=vehicles {
-        for f in 1..=frames {
-            s.push_str(&format!(
-                "{v} {f} {frames} {} {:.3} {:.3} 0 0 15.0 6.0 2 40.0 0.0 {} 0 0 0.0 0.0\n",
-                1118846978900u64 + 100 * f as u64,
-                6.0 + 12.0 * (v % 5) as f64,
-                4.0 * f as f64 + 30.0 * v as f64,
-                1 + v % 5
-            ));
-        }
-    }
-    s
-}
 
 /// Runs `grtp ingest` on one file with `content` and checks the failure.
 fn expect_failure(dir: &Path, file: &str, content: &str, extra: &[&str], expect: &[&str]) {

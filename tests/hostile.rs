@@ -5,28 +5,9 @@
 
 mod common;
 
+use common::{ngsim_rows, NGSIM_ROW};
 use std::path::Path;
 use std::process::{Command, Stdio};
-
-const NGSIM_ROW: &str =
-    "1 10 3 1118846980000 16.0 100.0 6451149.7 1873296.9 15.0 6.0 2 40.0 0.0 2 0 0 0.0 0.0";
-
-/// `vehicles` vehicles of `frames` frames each in the classic NGSIM text layout (feet).
-fn ngsim_rows(vehicles: usize, frames: usize) -> String {
-    let mut s = String::new();
-    for v in 1..=vehicles {
-        for f in 1..=frames {
-            s.push_str(&format!(
-                "{v} {f} {frames} {} {:.3} {:.3} 0 0 15.0 6.0 2 40.0 0.0 {} 0 0 0.0 0.0\n",
-                1118846978900u64 + 100 * f as u64,
-                6.0 + 12.0 * (v % 5) as f64,
-                4.0 * f as f64 + 30.0 * v as f64,
-                1 + v % 5
-            ));
-        }
-    }
-    s
-}
 
 /// Runs grtp with `args`; it must exit 2 with every `expect` in its message and no panic.
 fn refused(args: &[&str], expect: &[&str]) {
@@ -434,25 +415,19 @@ fn two_writers_on_one_out_never_replace_each_other() {
     std::fs::write(&b, ngsim_rows(5, 200)).unwrap();
     for round in 0..4 {
         let out = p.join(format!("task-{round}"));
-        let spawn = |file: &Path| {
-            Command::new(env!("CARGO_BIN_EXE_grtp"))
-                .args([
-                    "ingest",
-                    "-q",
-                    "--format",
-                    "ngsim",
-                    "--name",
-                    "shared",
-                    "--out",
-                    out.to_str().unwrap(),
-                    file.to_str().unwrap(),
-                ])
+        let spawn = |file: &Path, force: bool| {
+            let mut c = Command::new(env!("CARGO_BIN_EXE_grtp"));
+            c.args(["ingest", "-q", "--format", "ngsim", "--name", "shared"]);
+            if force {
+                c.arg("--force");
+            }
+            c.args(["--out", out.to_str().unwrap(), file.to_str().unwrap()])
                 .stdout(Stdio::null())
                 .stderr(Stdio::piped())
                 .spawn()
                 .unwrap()
         };
-        let (first, second) = (spawn(&a), spawn(&b));
+        let (first, second) = (spawn(&a, false), spawn(&b, false));
         let results = [
             first.wait_with_output().unwrap(),
             second.wait_with_output().unwrap(),
@@ -466,37 +441,12 @@ fn two_writers_on_one_out_never_replace_each_other() {
             err.contains("already exists") || err.contains("meanwhile"),
             "{err}"
         );
-        // The winner's task is there, whole.
+        // The winner's task is there, whole, and it is the winner's.
         let task = grtp::store::read_task(&out).unwrap();
-        let vehicles = if won[0] == 0 { 4 } else { 5 };
-        assert_eq!(
-            task.manifest.sources[0].path,
-            if won[0] == 0 { a.clone() } else { b.clone() },
-            "{vehicles}"
-        );
+        let winner = if won[0] == 0 { &a } else { &b };
+        assert_eq!(&task.manifest.sources[0].path, winner);
         // With --force both replace, one after the other, and the task stays whole.
-        let forced: Vec<_> = [&a, &b]
-            .iter()
-            .map(|f| {
-                Command::new(env!("CARGO_BIN_EXE_grtp"))
-                    .args([
-                        "ingest",
-                        "-q",
-                        "--force",
-                        "--format",
-                        "ngsim",
-                        "--name",
-                        "shared",
-                        "--out",
-                        out.to_str().unwrap(),
-                        f.to_str().unwrap(),
-                    ])
-                    .stdout(Stdio::null())
-                    .stderr(Stdio::null())
-                    .spawn()
-                    .unwrap()
-            })
-            .collect();
+        let forced = [spawn(&a, true), spawn(&b, true)];
         for c in forced {
             assert!(c.wait_with_output().unwrap().status.success());
         }
