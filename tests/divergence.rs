@@ -47,15 +47,15 @@ impl LinearGaussian {
 
 fn fitted(config: MdnConfig, data: &(Tensor, Tensor), val: &(Tensor, Tensor)) -> Mdn {
     let opts = FitOptions {
-        epochs: 150,
-        patience: 20,
+        epochs: 400,
+        patience: 40,
         batch_size: 512,
         learning_rate: 3e-3,
         head_l2: 0.0,
         clip_norm: 0.0,
         seed: 4,
     };
-    let (vs, _log) = mdn::fit(
+    let (vs, log) = mdn::fit(
         config,
         &opts,
         (&data.0, &data.1),
@@ -64,6 +64,11 @@ fn fitted(config: MdnConfig, data: &(Tensor, Tensor), val: &(Tensor, Tensor)) ->
         &ProgressBar::hidden(),
     )
     .expect("fit");
+    eprintln!(
+        "fit: {} epochs, last {:?}",
+        log.len(),
+        log.last().map(|l| format!("{l:?}"))
+    );
     let mut copy = VarStore::new(Device::Cpu);
     let m = Mdn::new(&copy.root(), config);
     copy.copy(&vs).unwrap();
@@ -91,8 +96,8 @@ fn fitted_ckld_matches_the_closed_form_of_a_known_conditional_model() {
         min_sigma: 1e-3,
     };
     let models = [
-        fitted(config, &a.draw(8000), &a.draw(2000)),
-        fitted(config, &b.draw(8000), &b.draw(2000)),
+        fitted(config, &a.draw(20000), &a.draw(4000)),
+        fitted(config, &b.draw(20000), &b.draw(4000)),
     ];
     let xa = Tensor::rand([2000, 3], (Kind::Float, Device::Cpu)) * 2.0 - 1.0;
     let xb = Tensor::rand([2000, 3], (Kind::Float, Device::Cpu)) * 2.0 - 1.0;
