@@ -274,6 +274,7 @@ pub fn write_task(
     scenes: &SceneSet,
     overwrite: bool,
 ) -> Result<()> {
+    check_task_name(&manifest.name)?;
     let bytes = encode_scenes(scenes, &manifest.counts, &manifest.scene_params)?;
     manifest.tensors_blake3 = blake3_hex(&bytes);
     let json = serde_json::to_vec_pretty(manifest)?;
