@@ -42,11 +42,6 @@ fn commit_point() {
     }
 }
 
-/// Commit points passed so far in this process.
-pub fn commit_points() -> usize {
-    COMMITS.load(Ordering::SeqCst)
-}
-
 /// An exclusive advisory lock on a directory, held while writing in it.
 struct DirLock(fs::File);
 
@@ -203,14 +198,8 @@ fn build_dir(dir: &Path, existing: Existing, fill: impl FnOnce(&Path) -> Result<
         return Err(e);
     }
     commit_point();
-    if dir.exists() {
-        if existing == Existing::Refuse {
-            fs::remove_dir_all(&tmp).ok();
-            anyhow::bail!(
-                "{} was created by another process meanwhile; choose another --out or pass --force",
-                dir.display()
-            );
-        }
+    // Without overwrite, `place` refuses a `dir` that appeared meanwhile.
+    if existing != Existing::Refuse && dir.exists() {
         exchange(&tmp, dir)?;
         commit_point();
         remove_any(&tmp)?;
@@ -335,18 +324,13 @@ pub fn sweep(root: &Path) -> Result<usize> {
 /// Removes what a killed run left of the output directory `dir`: its temporary
 /// sibling (a version being built, or the replaced one not yet removed) and every
 /// temporary inside it. Run at the start of each command that writes `dir`.
-pub fn clean(dir: &Path) -> Result<usize> {
+pub fn clean(dir: &Path) -> Result<()> {
     let parent = parent_of(dir);
-    let mut removed = 0;
     if parent.as_os_str().is_empty() || parent.is_dir() {
         let _lock = DirLock::of(parent)?;
-        let tmp = temp_sibling(dir);
-        if fs::symlink_metadata(&tmp).is_ok() {
-            remove_any(&tmp)?;
-            removed += 1;
-        }
+        remove_any(&temp_sibling(dir))?;
     }
-    Ok(removed + sweep(dir)?)
+    sweep(dir).map(|_| ())
 }
 
 #[cfg(test)]

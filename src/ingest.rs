@@ -142,7 +142,6 @@ pub fn ingest(
         );
     }
     let scenes = all.grouped_by_split();
-    let count = |s: u8| scenes.split.iter().filter(|&&x| x == s).count() as u64;
     let manifest = Manifest {
         store_version: store::STORE_VERSION,
         name: name.to_string(),
@@ -151,11 +150,7 @@ pub fn ingest(
         reader: serde_json::to_value(reader)?,
         scene_params: params.clone(),
         units: store::standard_units(),
-        counts: Counts {
-            train: count(0),
-            val: count(1),
-            test: count(2),
-        },
+        counts: Counts::of(&scenes),
         summary: Summary::of(&scenes, params),
         tensor_layout: store::tensor_layout(),
         tensors_blake3: String::new(),

@@ -11,9 +11,12 @@ use std::collections::HashMap;
 use std::io::{BufRead, BufReader};
 use std::path::Path;
 
-/// Shortest and longest step lengths accepted (s): SUMO's own range of sensible
-/// `--step-length` values, with room on both sides.
-const STEP_RANGE_S: (f64, f64) = (1e-3, 10.0);
+/// Shortest and longest step lengths accepted (s): those of the frame rates every
+/// reader accepts (1 ms to 10 s, which holds SUMO's sensible `--step-length` values).
+const STEP_RANGE_S: (f64, f64) = (
+    1.0 / super::assemble::FRAME_RATE_RANGE_HZ.1,
+    1.0 / super::assemble::FRAME_RATE_RANGE_HZ.0,
+);
 
 /// A buffered reader that counts the newlines of the bytes the XML parser consumed, so
 /// errors can name the line without holding the text.

@@ -187,12 +187,7 @@ pub fn generated_manifest(
     scenes: &SceneSet,
     reader: serde_json::Value,
 ) -> Result<Manifest> {
-    let count = |k: u8| scenes.split.iter().filter(|&&s| s == k).count() as u64;
-    let counts = Counts {
-        train: count(Split::Train as u8),
-        val: count(Split::Val as u8),
-        test: count(Split::Test as u8),
-    };
+    let counts = Counts::of(scenes);
     Ok(Manifest {
         store_version: store::STORE_VERSION,
         name: name.to_string(),

@@ -69,6 +69,18 @@ pub struct Counts {
     pub test: u64,
 }
 
+impl Counts {
+    /// The scenes of each split in `scenes`, as its `split` tensor labels them.
+    pub fn of(scenes: &SceneSet) -> Counts {
+        let held = |k: Split| scenes.split.iter().filter(|&&s| s == k as u8).count() as u64;
+        Counts {
+            train: held(Split::Train),
+            val: held(Split::Val),
+            test: held(Split::Test),
+        }
+    }
+}
+
 /// The self-description of a task.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Manifest {
@@ -440,12 +452,7 @@ pub fn read_task(dir: &Path) -> Result<Task> {
     check_indices(&scenes, &manifest.scene_params)
         .with_context(|| format!("{}: inconsistent tensors", tpath.display()))?;
     let c = manifest.counts;
-    let held = |k: Split| scenes.split.iter().filter(|&&s| s == k as u8).count() as u64;
-    let tensors = Counts {
-        train: held(Split::Train),
-        val: held(Split::Val),
-        test: held(Split::Test),
-    };
+    let tensors = Counts::of(&scenes);
     ensure!(
         tensors == c && (tensors.train + tensors.val + tensors.test) as usize == n,
         "{}: key counts says {} train, {} val, {} test scenes; the split tensor holds {}, {}, {} \
