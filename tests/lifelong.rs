@@ -165,6 +165,62 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
     let bwt = strategy("FT")["metrics"]["bwt_m"].as_f64().unwrap();
     assert_eq!(bwt, matrix("FT")[1][0] - matrix("FT")[0][0]);
 
+    // The report's summary is computed from the error matrices and the CV baseline.
+    let summary = &first["summary"];
+    let last = |r: &Value| {
+        r["rmse_m"]
+            .as_array()
+            .unwrap()
+            .last()
+            .unwrap()
+            .as_f64()
+            .unwrap()
+    };
+    let cv: Vec<f64> = first["cv"].as_array().unwrap().iter().map(last).collect();
+    let jt = matrix("JT");
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
+    let (closest, closest_mean) = names[1..]
+        .iter()
+        .map(|n| (*n, mean(matrix(n).last().unwrap())))
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .unwrap();
+    assert_eq!(summary["closest_to_jt"]["strategy"], closest);
+    assert_eq!(summary["closest_to_jt"]["mean_rmse_m"], closest_mean);
+    assert_eq!(summary["closest_to_jt"]["jt_mean_rmse_m"], mean(&jt[1]));
+    let ft = matrix("FT");
+    let forgot = &summary["ft_forgetting"];
+    assert_eq!(
+        (&forgot["task"], &forgot["after"], &forgot["after_stage"]),
+        (
+            &Value::from("dense"),
+            &Value::from("autobahn"),
+            &Value::from(2)
+        )
+    );
+    assert_eq!(forgot["rmse_m"], ft[1][0]);
+    assert_eq!(forgot["learned_rmse_m"], ft[0][0]);
+    assert_eq!(forgot["above_jt"], ft[1][0] / jt[1][0] - 1.0);
+    let worst = summary["grtp_worst_task"].as_array().unwrap();
+    assert_eq!(worst.len(), 4, "{worst:?}");
+    for w in worst {
+        let g = matrix(w["strategy"].as_str().unwrap());
+        let ratios: Vec<f64> = (0..2).map(|j| g[1][j] / jt[1][j] - 1.0).collect();
+        // Ties go to the later task, as `max_by` does.
+        let j = if ratios[1] >= ratios[0] { 1 } else { 0 };
+        assert_eq!(w["task"], ["dense", "autobahn"][j], "{w}");
+        assert_eq!(w["above_jt"], ratios[j], "{w}");
+    }
+    for (j, g) in summary["jt_vs_cv"].as_array().unwrap().iter().enumerate() {
+        assert_eq!(g["cv_rmse_m"], cv[j]);
+        assert_eq!(g["gain"], 1.0 - jt[1][j] / cv[j]);
+    }
+    let sentences = summary["sentences"].as_array().unwrap();
+    assert_eq!(sentences.len(), 4, "{sentences:?}");
+    assert!(
+        sentences[0].as_str().unwrap().starts_with(closest),
+        "{sentences:?}"
+    );
+
     // The Python package reads the same matrices and one record per (strategy, stage,
     // task, horizon).
     if let Some(mut py) = common::python("every_strategy_runs_the_chain (Python results)") {
@@ -201,9 +257,13 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
         assert!(run.join(file).exists(), "{file} missing");
     }
     let report = std::fs::read_to_string(run.join("report.md")).unwrap();
-    for part in ["Table I", "Table III", "BWT", "| DER++ |"] {
+    for part in ["Table I", "Table III", "BWT", "| DER++ |", "| *CV* |", "**"] {
         assert!(report.contains(part), "report lacks {part}");
     }
+    // The report opens with the summary's sentences, then Table III.
+    let opening = summary["sentences"][0].as_str().unwrap();
+    let at = |p: &str| report.find(p).unwrap_or_else(|| panic!("report lacks {p}"));
+    assert!(at(opening) < at("## Table III") && at("## Table III") < at("## Table I:"));
 
     let same_as_first = |again: &serde_json::Value| {
         assert_eq!(again["final_rmse"], first["final_rmse"]);

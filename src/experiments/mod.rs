@@ -1,6 +1,6 @@
 //! Experiments: the lifelong chain run (`grtp lifelong`, `grtp demo`) from a TOML
 //! chain config ([`config`], [`demo`]), its runner ([`runner`]), the continual-learning
-//! metrics ([`metrics`]) and its report ([`report`]); [`write_report`] writes what a
+//! metrics ([`metrics`]), its headline ([`summary`]) and its report ([`report`]); [`write_report`] writes what a
 //! run reports. [`compare`] is the paper's Table II (`grtp compare`).
 
 pub mod compare;
@@ -9,6 +9,7 @@ pub mod demo;
 pub mod metrics;
 pub mod report;
 pub mod runner;
+pub mod summary;
 
 use crate::predictor::checkpoint::load_model;
 use crate::predictor::Precision;

@@ -1,8 +1,9 @@
-//! The lifelong run's report: `report.md` (Table I CKLD, Table III RMSE after the last
-//! task, the continual-learning metrics, the error matrices) and the figure of RMSE
-//! through the chain per task (the paper's Fig. 7).
+//! The lifelong run's report: `report.md` (the headline sentences, Table III RMSE after
+//! the last task, the figure of RMSE through the chain per task (the paper's Fig. 7),
+//! Table I CKLD, the continual-learning metrics, the error matrices) and that figure.
 
 use super::runner::LifelongResults;
+use crate::report::LineStyle;
 use anyhow::Result;
 use plotters::prelude::*;
 use std::fmt::Write as _;
@@ -37,31 +38,19 @@ pub fn markdown(r: &LifelongResults, figures: &[(&str, String)]) -> String {
         bytes(r.memory_budget_bytes),
         bytes(r.model_bytes)
     );
+    if !r.summary.sentences.is_empty() {
+        let _ = writeln!(s, "{}\n", r.summary.sentences.join(" "));
+    }
+    table_iii(&mut s, r);
+    if let Some((title, path)) = figures.first() {
+        let _ = writeln!(s, "\n![{title}]({path})\n");
+    }
     if let Some(c) = &r.ckld {
         let _ = writeln!(
             s,
             "## Table I: CKLD between tasks\n\nCKLD(row ‖ column), nats, conditions from the row task's test split, ± standard error.\n\n{}",
             c.markdown_table()
         );
-    }
-    let _ = writeln!(s, "## Table III: RMSE (m) after the last task\n");
-    let mut head = String::from("| task | strategy |");
-    let mut rule = String::from("|---|---|");
-    for h in &r.horizons_s {
-        let _ = write!(head, " {h} s |");
-        rule.push_str("---:|");
-    }
-    let _ = writeln!(s, "{head}\n{rule}");
-    for (j, task) in r.tasks.iter().enumerate() {
-        for st in &r.strategies {
-            let last = st.stages.last().expect("every strategy has stages");
-            let cells: Vec<String> = last.errors[j]
-                .rmse_m
-                .iter()
-                .map(|v| format!("{v:.3}"))
-                .collect();
-            let _ = writeln!(s, "| {task} | {} | {} |", st.name, cells.join(" | "));
-        }
     }
     let _ = writeln!(
         s,
@@ -113,16 +102,106 @@ pub fn markdown(r: &LifelongResults, figures: &[(&str, String)]) -> String {
     s
 }
 
+/// Table III: every strategy's RMSE per task and horizon after the last task, the
+/// best entry other than JT's in bold, and the constant-velocity baseline below.
+fn table_iii(s: &mut String, r: &LifelongResults) {
+    let _ = writeln!(
+        s,
+        "## Table III: RMSE (m) after the last task\n\n\
+         Bold: the best strategy other than JT (which keeps every task's data) per task \
+         and horizon. CV: the constant-velocity Kalman baseline, for reference.\n"
+    );
+    let mut head = String::from("| task | strategy |");
+    let mut rule = String::from("|---|---|");
+    for h in &r.horizons_s {
+        let _ = write!(head, " {h} s |");
+        rule.push_str("---:|");
+    }
+    let _ = writeln!(s, "{head}\n{rule}");
+    let finals = |j: usize| {
+        r.strategies.iter().map(move |st| {
+            let last = st.stages.last().expect("every strategy has stages");
+            (st.name.as_str(), &last.errors[j].rmse_m)
+        })
+    };
+    for (j, task) in r.tasks.iter().enumerate() {
+        let best: Vec<f64> = (0..r.horizons_s.len())
+            .map(|h| {
+                finals(j)
+                    .filter(|(name, _)| *name != "JT")
+                    .map(|(_, v)| v[h])
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .collect();
+        for (name, values) in finals(j) {
+            let cells: Vec<String> = values
+                .iter()
+                .zip(&best)
+                .map(|(&v, &b)| {
+                    if name != "JT" && v == b {
+                        format!("**{v:.3}**")
+                    } else {
+                        format!("{v:.3}")
+                    }
+                })
+                .collect();
+            let _ = writeln!(s, "| {task} | {name} | {} |", cells.join(" | "));
+        }
+        if let Some(cv) = r.cv.get(j) {
+            let cells: Vec<String> = cv.rmse_m.iter().map(|v| format!("{v:.3}")).collect();
+            let _ = writeln!(s, "| {task} | *CV* | {} |", cells.join(" | "));
+        }
+    }
+}
+
+/// How a strategy's line is drawn in the chain figure: JT, FT, ER and the paper's GRTP
+/// rows bold and in colours of their own, the +R variants lighter, the other baselines
+/// thin and pale.
+fn strategy_style(name: &str, k: usize) -> LineStyle {
+    let bold = |r, g, b| LineStyle::solid(RGBColor(r, g, b).to_rgba(), 3);
+    match name {
+        "JT" => bold(0, 0, 0),
+        "FT" => bold(215, 25, 28),
+        "ER" => bold(30, 100, 220),
+        "GRTP-D" => bold(0, 150, 60),
+        "GRTP-T" => bold(150, 40, 190),
+        "GRTP-D+R" => LineStyle::solid(RGBColor(120, 200, 130).to_rgba(), 2),
+        "GRTP-T+R" => LineStyle::solid(RGBColor(200, 150, 230).to_rgba(), 2),
+        _ => LineStyle::solid(Palette99::pick(k).mix(0.45), 1),
+    }
+}
+
+/// The constant-velocity reference line.
+fn cv_style() -> LineStyle {
+    LineStyle {
+        colour: RGBColor(110, 110, 110).to_rgba(),
+        width: 2,
+        dashed: true,
+    }
+}
+
 /// RMSE at 5 s on each task after every stage, one panel per task and one line per
-/// strategy, from the stage the task arrives on.
+/// strategy, from the stage the task arrives on, with the constant-velocity baseline
+/// as a dashed line.
 pub fn chain_figure(r: &LifelongResults, out: &Path) -> Result<()> {
     let n = r.tasks.len();
-    let names: Vec<&str> = r.strategies.iter().map(|s| s.name.as_str()).collect();
-    crate::report::panel_figure(out, &names, n, |j, area| {
+    let mut labels: Vec<(&str, LineStyle)> = r
+        .strategies
+        .iter()
+        .enumerate()
+        .map(|(k, s)| (s.name.as_str(), strategy_style(&s.name, k)))
+        .collect();
+    labels.push(("CV", cv_style()));
+    let cv: Vec<f64> =
+        r.cv.iter()
+            .map(|e| e.rmse_m.last().copied().unwrap_or(f64::NAN))
+            .collect();
+    crate::report::panel_figure(out, &labels, n, |j, area| {
         let top = r
             .strategies
             .iter()
             .flat_map(|s| s.error_matrix_m.iter().skip(j).map(move |row| row[j]))
+            .chain(cv.get(j).copied())
             .filter(|v| v.is_finite())
             .fold(0f64, f64::max)
             * 1.1;
@@ -142,7 +221,15 @@ pub fn chain_figure(r: &LifelongResults, out: &Path) -> Result<()> {
             .x_desc("after stage")
             .y_desc("m")
             .draw()?;
-        for (k, st) in r.strategies.iter().enumerate() {
+        if let Some(&v) = cv.get(j).filter(|v| v.is_finite()) {
+            let line = vec![(0.8, v), (n as f64 + 0.2, v)];
+            crate::report::styled_line(&mut chart, line, &cv_style())?;
+        }
+        // The pale baselines first, so that the bold lines are drawn over them.
+        let mut order: Vec<usize> = (0..r.strategies.len()).collect();
+        order.sort_by_key(|&k| labels[k].1.width);
+        for k in order {
+            let st = &r.strategies[k];
             let points: Vec<(f64, f64)> = st
                 .error_matrix_m
                 .iter()
@@ -150,7 +237,7 @@ pub fn chain_figure(r: &LifelongResults, out: &Path) -> Result<()> {
                 .skip(j)
                 .map(|(i, row)| ((i + 1) as f64, row[j].min(top)))
                 .collect();
-            crate::report::dotted_line(&mut chart, points, k)?;
+            crate::report::styled_line(&mut chart, points, &labels[k].1)?;
         }
         Ok(())
     })

@@ -5,6 +5,8 @@
 
 use super::config::ChainConfig;
 use super::metrics::ChainMetrics;
+use super::summary::{MatrixOf, Summary};
+use crate::baseline::{self, CvParams, CvVariant};
 use crate::divergence::{self, CkldReport};
 use crate::generative::options::CheckedGan;
 use crate::metrics::ErrorReport;
@@ -70,6 +72,9 @@ pub struct LifelongResults {
     pub memory_budget_bytes: u64,
     /// Test errors of the untrained (seeded) model per task: the forward-transfer base.
     pub untrained: Vec<ErrorReport>,
+    /// Test errors of the constant-velocity baseline (Kalman) per task: the reference
+    /// a task model must beat.
+    pub cv: Vec<ErrorReport>,
     /// Table I: CKLD between the tasks (None when disabled or one task).
     pub ckld: Option<CkldReport>,
     /// Every strategy, in config order.
@@ -78,6 +83,9 @@ pub struct LifelongResults {
     pub final_rmse: BTreeMap<String, BTreeMap<String, f64>>,
     /// Parameter bytes of the task model.
     pub model_bytes: u64,
+    /// The headline: closest strategy to JT, GRTP's worst task, FT's forgetting, JT
+    /// against CV (the report's opening sentences).
+    pub summary: Summary,
 }
 
 /// Which part of a chain one `grtp lifelong` command runs. A chain can be split
@@ -325,14 +333,30 @@ pub fn run(
         let bytes = crate::generative::store::weight_bytes(&vs);
         (e, bytes)
     };
+    let cv = chain
+        .tasks
+        .iter()
+        .map(|t| baseline::evaluate(t, Split::Test, CvVariant::default(), &CvParams::default()))
+        .collect::<Result<Vec<_>>>()?;
     Ok(Some(assemble(
         config,
         chain,
         ckld,
-        untrained,
-        model_bytes,
+        Baselines {
+            untrained,
+            cv,
+            model_bytes,
+        },
         results,
     )))
+}
+
+/// What a run measures besides the strategies: the untrained model (and its size)
+/// and the constant-velocity baseline.
+struct Baselines {
+    untrained: Vec<ErrorReport>,
+    cv: Vec<ErrorReport>,
+    model_bytes: u64,
 }
 
 /// The run's results from every strategy's stage results.
@@ -340,10 +364,14 @@ fn assemble(
     config: &ChainConfig,
     chain: Chain,
     ckld: Option<CkldReport>,
-    untrained: Vec<ErrorReport>,
-    model_bytes: u64,
+    baselines: Baselines,
     results: Vec<Vec<StageResult>>,
 ) -> LifelongResults {
+    let Baselines {
+        untrained,
+        cv,
+        model_bytes,
+    } = baselines;
     let last = |r: &ErrorReport| r.rmse_m.last().copied().unwrap_or(f64::NAN);
     let matrix = |stages: &[StageResult]| -> Vec<Vec<f64>> {
         stages
@@ -381,6 +409,17 @@ fn assemble(
             (s.name.clone(), names.iter().cloned().zip(row).collect())
         })
         .collect();
+    let summary = Summary::of(
+        &names,
+        &strategies
+            .iter()
+            .map(|s| MatrixOf {
+                name: &s.name,
+                matrix: &s.error_matrix_m,
+            })
+            .collect::<Vec<_>>(),
+        &cv.iter().map(last).collect::<Vec<_>>(),
+    );
     LifelongResults {
         created_by: format!("grtp {}", env!("CARGO_PKG_VERSION")),
         config: config.clone(),
@@ -388,10 +427,12 @@ fn assemble(
         tasks: names,
         memory_budget_bytes: chain.memory_budget,
         untrained,
+        cv,
         ckld,
         strategies,
         final_rmse,
         model_bytes,
+        summary,
     }
 }
 

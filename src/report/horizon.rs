@@ -17,9 +17,15 @@ pub struct Panel {
 /// Draws `panels` into the PNG `out`, with a legend of the first panel's line labels
 /// (colours follow the line order, the same in every panel).
 pub fn figure(panels: &[Panel], out: &Path) -> Result<()> {
-    let labels: Vec<&str> = panels
+    let labels: Vec<(&str, super::LineStyle)> = panels
         .first()
-        .map(|p| p.lines.iter().map(|l| l.0.as_str()).collect())
+        .map(|p| {
+            p.lines
+                .iter()
+                .enumerate()
+                .map(|(k, l)| (l.0.as_str(), super::LineStyle::palette(k)))
+                .collect()
+        })
         .unwrap_or_default();
     super::panel_figure(out, &labels, panels.len(), |i, area| {
         let panel = &panels[i];
@@ -53,7 +59,7 @@ pub fn figure(panels: &[Panel], out: &Path) -> Result<()> {
                 .copied()
                 .zip(report.rmse_m.iter().copied())
                 .collect();
-            super::dotted_line(&mut chart, points, k)?;
+            super::styled_line(&mut chart, points, &super::LineStyle::palette(k))?;
         }
         Ok(())
     })

@@ -9,34 +9,66 @@ use plotters::coord::Shift;
 use plotters::prelude::*;
 use std::sync::Once;
 
-/// Draws `points` as a line with a dot on each, in `Palette99` colour `k`.
-pub(crate) fn dotted_line<DB: DrawingBackend>(
+/// How one line of a figure is drawn (and shown in its legend).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct LineStyle {
+    /// Colour.
+    pub colour: RGBAColor,
+    /// Stroke width (px).
+    pub width: u32,
+    /// Dashed, without dots (a reference line).
+    pub dashed: bool,
+}
+
+impl LineStyle {
+    /// A solid line in `Palette99` colour `k`, 2 px.
+    pub fn palette(k: usize) -> LineStyle {
+        LineStyle::solid(Palette99::pick(k).to_rgba(), 2)
+    }
+
+    /// A solid line of `colour`, `width` px.
+    pub fn solid(colour: RGBAColor, width: u32) -> LineStyle {
+        LineStyle {
+            colour,
+            width,
+            dashed: false,
+        }
+    }
+}
+
+/// Draws `points` as a line in `style`: solid with a dot on each point, or dashed.
+pub(crate) fn styled_line<DB: DrawingBackend>(
     chart: &mut ChartContext<'_, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>,
     points: Vec<(f64, f64)>,
-    k: usize,
+    style: &LineStyle,
 ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
-    let colour = Palette99::pick(k).to_rgba();
-    chart.draw_series(LineSeries::new(points.clone(), colour.stroke_width(2)))?;
+    let stroke = style.colour.stroke_width(style.width);
+    if style.dashed {
+        chart.draw_series(DashedLineSeries::new(points, 8, 5, stroke))?;
+        return Ok(());
+    }
+    chart.draw_series(LineSeries::new(points.clone(), stroke))?;
+    let radius = 1 + style.width as i32;
     chart.draw_series(
         points
             .into_iter()
-            .map(|p| Circle::new(p, 3, colour.filled())),
+            .map(|p| Circle::new(p, radius, style.colour.filled())),
     )?;
     Ok(())
 }
 
 /// Width in pixels that [`legend`] takes for `labels`.
-fn legend_width(labels: &[&str]) -> u32 {
+fn legend_width(labels: &[(&str, LineStyle)]) -> u32 {
     10 + labels
         .iter()
-        .map(|l| 26 + 8 * l.chars().count() as u32)
+        .map(|l| 36 + 8 * l.0.chars().count() as u32)
         .sum::<u32>()
 }
 
 /// Layout of a figure of `n` panels (at most three a row, 420 × 320 px each) under a
 /// 40 px legend of `labels`: rows, columns and the image size, at least as wide as the
 /// legend.
-pub(crate) fn panel_layout(n: usize, labels: &[&str]) -> (usize, usize, (u32, u32)) {
+pub(crate) fn panel_layout(n: usize, labels: &[(&str, LineStyle)]) -> (usize, usize, (u32, u32)) {
     let cols = n.clamp(1, 3);
     let rows = n.max(1).div_ceil(cols);
     let width = ((cols * 420) as u32).max(legend_width(labels));
@@ -56,10 +88,11 @@ pub(crate) fn caption_style() -> TextStyle<'static> {
 }
 
 /// Writes the PNG `out` (atomically): `count` panels laid out by [`panel_layout`]
-/// under a legend of `labels`, panel `i` drawn by `panel(i, area)`.
+/// under a legend of `labels` (each with its line's style), panel `i` drawn by
+/// `panel(i, area)`.
 pub(crate) fn panel_figure(
     out: &std::path::Path,
-    labels: &[&str],
+    labels: &[(&str, LineStyle)],
     count: usize,
     mut panel: impl FnMut(usize, &PanelArea) -> PanelResult,
 ) -> anyhow::Result<()> {
@@ -84,19 +117,26 @@ pub(crate) fn panel_figure(
     })
 }
 
-/// Draws a one-line legend into `area`: a square in `Palette99` colour `k` and the
-/// label, for each `k`-th label.
+/// Draws a one-line legend into `area`: a short stretch of each label's line, and the
+/// label.
 pub(crate) fn legend<DB: DrawingBackend>(
     area: &DrawingArea<DB, Shift>,
-    labels: &[&str],
+    labels: &[(&str, LineStyle)],
 ) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
-    let style = TextStyle::from(("sans-serif", 13).into_font());
+    let text = TextStyle::from(("sans-serif", 13).into_font());
     let mut x = 10;
-    for (k, label) in labels.iter().enumerate() {
-        let colour = Palette99::pick(k).to_rgba();
-        area.draw(&Rectangle::new([(x, 14), (x + 14, 26)], colour.filled()))?;
-        area.draw(&Text::new(label.to_string(), (x + 18, 13), style.clone()))?;
-        x += 26 + 8 * label.chars().count() as i32;
+    for (label, style) in labels {
+        let stroke = style.colour.stroke_width(style.width + 1);
+        if style.dashed {
+            for dash in [x, x + 10, x + 20] {
+                area.draw(&PathElement::new(vec![(dash, 20), (dash + 6, 20)], stroke))?;
+            }
+        } else {
+            area.draw(&PathElement::new(vec![(x, 20), (x + 26, 20)], stroke))?;
+            area.draw(&Circle::new((x + 13, 20), 3, style.colour.filled()))?;
+        }
+        area.draw(&Text::new(label.to_string(), (x + 30, 13), text.clone()))?;
+        x += 36 + 8 * label.chars().count() as i32;
     }
     Ok(())
 }

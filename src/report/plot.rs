@@ -133,26 +133,41 @@ pub fn predictions(
                 .draw()
                 .map_err(|e| anyhow!("cannot draw: {e}"))?;
             let line = |c: &RGBColor, w: u32| ShapeStyle::from(c).stroke_width(w);
-            for n in &nbrs {
-                chart
-                    .draw_series(LineSeries::new(
-                        n.clone(),
-                        line(&RGBColor(150, 150, 150), 2),
-                    ))
+            let grey = RGBColor(150, 150, 150);
+            for (i, n) in nbrs.iter().enumerate() {
+                let drawn = chart
+                    .draw_series(LineSeries::new(n.clone(), line(&grey, 2)))
                     .map_err(|e| anyhow!("{e}"))?;
+                if i == 0 {
+                    drawn.label("neighbours' history").legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 18, y)], line(&grey, 2))
+                    });
+                }
+            }
+            let green = RGBColor(0, 150, 0);
+            let orange = RGBColor(255, 140, 0);
+            for (path, colour, width, label) in [
+                (hist.clone(), BLUE, 3, "target's history"),
+                (truth, green, 3, "true future"),
+                (cv, orange, 2, "constant velocity"),
+                (model_path, RED, 2, "prediction"),
+            ] {
+                chart
+                    .draw_series(LineSeries::new(path, line(&colour, width)))
+                    .map_err(|e| anyhow!("{e}"))?
+                    .label(label)
+                    .legend(move |(x, y)| {
+                        PathElement::new(vec![(x, y), (x + 18, y)], line(&colour, width))
+                    });
             }
             chart
-                .draw_series(LineSeries::new(hist.clone(), line(&BLUE, 3)))
-                .map_err(|e| anyhow!("{e}"))?;
-            chart
-                .draw_series(LineSeries::new(truth, line(&RGBColor(0, 150, 0), 3)))
-                .map_err(|e| anyhow!("{e}"))?;
-            chart
-                .draw_series(LineSeries::new(cv, line(&RGBColor(255, 140, 0), 2)))
-                .map_err(|e| anyhow!("{e}"))?;
-            chart
-                .draw_series(LineSeries::new(model_path, line(&RED, 2)))
-                .map_err(|e| anyhow!("{e}"))?;
+                .configure_series_labels()
+                .position(SeriesLabelPosition::UpperLeft)
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .label_font(("sans-serif", 11))
+                .draw()
+                .map_err(|e| anyhow!("cannot draw: {e}"))?;
         }
         root.present()
             .map_err(|e| anyhow!("cannot write {}: {e}", tmp.display()))
