@@ -25,6 +25,7 @@ fn refused_merge(t: &Task, old: &LoadedGenerator, out: &Path, opts: &GanOptions)
         temporary: None,
         mix: ReplayMix::Paper,
         conditions: ConditionSource::Current,
+        start_from: None,
     };
     let covers = [old.card.covers[0].clone(), TaskRef::of(t)];
     let err = train_gan(t, Some(&replay), &covers, out, opts, Device::Cpu, true).unwrap_err();

@@ -172,6 +172,7 @@ fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
                 temporary: temp.as_ref().map(|t| &t.generator),
                 mix,
                 conditions,
+                start_from: None,
             };
             assert_eq!(replay.old_share(), 0.5);
             let dir = d.join(format!("{name}-{mix:?}"));
@@ -210,6 +211,7 @@ fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
         temporary: None,
         mix: ReplayMix::Balanced,
         conditions: ConditionSource::Current,
+        start_from: None,
     };
     assert_eq!(replay.old_share(), 0.75);
 }

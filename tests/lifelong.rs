@@ -144,9 +144,13 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
     let matrix = |name: &str| -> Vec<Vec<f64>> {
         serde_json::from_value(strategy(name)["error_matrix_m"].clone()).unwrap()
     };
-    // FM never trains again; JT and FM share their first stage (same seed, data).
+    // FM never trains again; every strategy but the paper's GRTP rows starts with the
+    // one shared fit of the first task.
     assert_eq!(matrix("FM")[0], matrix("FM")[1]);
-    assert_eq!(matrix("JT")[0], matrix("FM")[0]);
+    for name in names.iter().filter(|n| !["GRTP-D", "GRTP-T"].contains(n)) {
+        assert_eq!(matrix(name)[0], matrix("JT")[0], "{name}");
+    }
+    assert!(run.join("first-task-model/model.safetensors").exists());
     // Training on the first task beats the untrained model there.
     assert!(
         matrix("FT")[0][0] < untrained[0],

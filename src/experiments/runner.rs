@@ -27,6 +27,12 @@ use tch::{nn::VarStore, Device};
 
 const RESULT_FILE: &str = "result.json";
 
+/// The first task's plainly trained model, shared by the strategies that begin with it.
+const FIRST_MODEL_DIR: &str = "first-task-model";
+
+/// The shared first model's test errors on every task.
+const FIRST_MODEL_ERRORS: &str = "first-task-model.errors.json";
+
 /// What one stage of one strategy produced.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct StageResult {
@@ -179,6 +185,7 @@ impl Chain {
             index,
             root: out.join("strategies").join(strategy.dir_name()),
             gan_root: out.join("gan"),
+            first_model_dir: out.join(FIRST_MODEL_DIR),
             train: &self.train,
             settings: &config.baselines,
             grtp: &self.grtp,
@@ -212,8 +219,7 @@ impl Chain {
                             .with_context(|| {
                                 format!("{} stage {} ({name})", strategy.name(), index + 1)
                             })?;
-                    let (_vs, model, _) = load_model(&outcome.model, device, Precision::F32)?;
-                    let errors = evaluate_all(&model, &self.tasks, &self.tests, device)?;
+                    let errors = self.errors_of(&outcome.model, out, device)?;
                     let r = StageResult {
                         stage: index + 1,
                         outcome,
@@ -230,6 +236,27 @@ impl Chain {
             bar.inc(1);
         }
         Ok(stages)
+    }
+
+    /// The test errors of the model in `dir` on every task; those of the shared first
+    /// model are computed once and kept beside it.
+    fn errors_of(&self, dir: &Path, out: &Path, device: Device) -> Result<Vec<ErrorReport>> {
+        let shared = dir == out.join(FIRST_MODEL_DIR);
+        let cache = out.join(FIRST_MODEL_ERRORS);
+        if shared {
+            if let Some(errors) = std::fs::read(&cache)
+                .ok()
+                .and_then(|b| serde_json::from_slice(&b).ok())
+            {
+                return Ok(errors);
+            }
+        }
+        let (_vs, model, _) = load_model(dir, device, Precision::F32)?;
+        let errors = evaluate_all(&model, &self.tasks, &self.tests, device)?;
+        if shared {
+            crate::atomic::write_file(&cache, &serde_json::to_vec_pretty(&errors)?)?;
+        }
+        Ok(errors)
     }
 
     /// Every strategy's stage results, read from `out`; refused, naming what is

@@ -2,7 +2,7 @@
 //! strategies: a task learned alone, or learned into the long-term generator of the
 //! earlier tasks by LDM (real new scenes) or LTM (a temporary generator's scenes).
 
-use super::options::{CheckedGan, GanOptions};
+use super::options::{CheckedGan, GanOptions, MergeStart};
 use super::replay::Replay;
 use super::store::{load_generator, GeneratorCard, LoadedGenerator};
 use super::training::train_gan;
@@ -93,6 +93,7 @@ pub fn evolve(
         temporary: temporary.map(|t| &t.generator),
         mix: stage.mix,
         conditions: stage.conditions,
+        start_from: (stage.merge_start == MergeStart::Old).then_some(&merge.old.vs),
     };
     let long_term = GanOptions {
         selection: None,

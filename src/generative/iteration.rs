@@ -121,6 +121,16 @@ impl GanTrainer {
         }
     }
 
+    /// Starts the generator (and its weight average) at the weights of `g_vs`, a
+    /// generator of the same layout; the optimisers keep their fresh state.
+    pub fn start_from(&mut self, g_vs: &VarStore) -> Result<(), tch::TchError> {
+        self.g_vs.copy(g_vs)?;
+        if let Some(a) = &mut self.average {
+            a.vs.copy(g_vs)?;
+        }
+        Ok(())
+    }
+
     /// The generator that gets published: the weight average when there is one.
     pub fn published(&self) -> &Generator {
         self.average

@@ -31,6 +31,18 @@ pub enum ConditionSource {
     Bank,
 }
 
+/// Where a merge's long-term generator starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum MergeStart {
+    /// Freshly initialised weights, as the reference.
+    #[default]
+    Scratch,
+    /// The old generator's weights: the merge refines a generator that already draws
+    /// the earlier tasks' scenes.
+    Old,
+}
+
 /// A whole GAN configuration to start from; single settings override it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
@@ -302,6 +314,11 @@ pub struct GanSettings {
     #[arg(long, value_enum, default_value_t)]
     #[serde(alias = "conditions")]
     pub replay_conditions: ConditionSource,
+    /// Merges: the long-term generator starts from scratch (the reference) or from
+    /// the old generator's weights.
+    #[arg(long, value_enum, default_value_t)]
+    #[serde(default)]
+    pub merge_start: MergeStart,
 }
 
 /// A checked GAN stage: the options of every generator training and how merges replay.
@@ -313,6 +330,8 @@ pub struct CheckedGan {
     pub mix: ReplayMix,
     /// Conditions of replayed scenes.
     pub conditions: ConditionSource,
+    /// Where merged generators start.
+    pub merge_start: MergeStart,
 }
 
 impl GanSettings {
@@ -373,6 +392,7 @@ impl GanSettings {
             gan: options,
             mix: self.mix,
             conditions: self.replay_conditions,
+            merge_start: self.merge_start,
         })
     }
 }

@@ -8,7 +8,7 @@ use super::options::{ConditionSource, ReplayMix};
 use super::scenes::{GanBatchLayout, GanScenes};
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
-use tch::{Device, Tensor};
+use tch::{nn::VarStore, Device, Tensor};
 
 /// The memory a merge replays from.
 pub struct Replay<'a> {
@@ -24,6 +24,9 @@ pub struct Replay<'a> {
     pub mix: ReplayMix,
     /// Conditions of the replayed scenes.
     pub conditions: ConditionSource,
+    /// Weights the new long-term generator starts from (the old generator's), or None
+    /// for a fresh one.
+    pub start_from: Option<&'a VarStore>,
 }
 
 impl Replay<'_> {

@@ -99,6 +99,10 @@ pub fn train_gan(
         if !quiet {
             eprintln!("resuming {} after epoch {}", out.display(), log.len());
         }
+    } else if let Some(start) = replay.and_then(|r| r.start_from) {
+        t.start_from(start).map_err(|e| {
+            anyhow::anyhow!("the old generator's weights do not fit the new generator: {e}")
+        })?;
     }
     if let (Some(sel), Some(val), None) = (&opts.selection, &real_val, real_reference) {
         let dir = out.join(SELECTION_DIR);

@@ -135,11 +135,14 @@ pub(super) fn run(stage: &Stage) -> Result<StageOutcome> {
         None => None,
     };
     let mut regime = EwcRegime {
-        from: previous.map(|p| p.join("model")),
+        from: stage.previous_model(),
         lambda: stage.settings.ewc_lambda,
         state,
     };
-    let model_dir = stage.fit(&[stage.task()], &mut regime)?;
+    let model_dir = match stage.index {
+        0 => stage.first_model()?,
+        _ => stage.fit(&[stage.task()], &mut regime)?,
+    };
     // Consolidate this task: add its Fisher, anchor at the trained weights.
     let (vs, model, _) = load_model(&model_dir, stage.device, Precision::F32)?;
     let samples = Samples::from_tasks(&[stage.task()], Split::Train, model.config.normalisation)?;
@@ -166,7 +169,7 @@ pub(super) fn run(stage: &Stage) -> Result<StageOutcome> {
         fisher: fisher_sum,
         anchor,
     };
-    state.save(&stage.dir().join(STATE_FILE))?;
+    state.save(&stage.made_dir()?.join(STATE_FILE))?;
     Ok(StageOutcome {
         model: model_dir,
         memory_bytes: state.bytes(),

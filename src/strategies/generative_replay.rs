@@ -145,7 +145,7 @@ pub(super) fn run(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
             )?;
             stage.fit(&[&replay], &mut Plain)?
         }
-        _ if k == 0 => stage.fit(&[task], &mut Plain)?,
+        _ if k == 0 => stage.first_model()?,
         _ => {
             let old = merged(stage, evolution, k - 1)?;
             let n = match stage.grtp.mix {

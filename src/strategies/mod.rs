@@ -180,6 +180,9 @@ pub struct Stage<'a> {
     pub root: PathBuf,
     /// Directory of the run's generators (shared by the GRTP strategies).
     pub gan_root: PathBuf,
+    /// Directory of the first task's plainly trained model, shared by every strategy
+    /// whose first stage is that fit (see [`Stage::first_model`]).
+    pub first_model_dir: PathBuf,
     /// Task-model training settings.
     pub train: &'a TrainOptions,
     /// Baseline settings.
@@ -216,9 +219,28 @@ impl Stage<'_> {
         self.dir_of(self.index)
     }
 
+    /// Directory of this stage, created when missing (for the state a strategy
+    /// keeps when its model lives elsewhere).
+    pub fn made_dir(&self) -> Result<PathBuf> {
+        let dir = self.dir();
+        std::fs::create_dir_all(&dir)
+            .with_context(|| format!("cannot create {}", dir.display()))?;
+        Ok(dir)
+    }
+
     /// The previous stage's directory (None at the first stage).
     pub fn previous(&self) -> Option<PathBuf> {
         self.index.checked_sub(1).map(|i| self.dir_of(i))
+    }
+
+    /// The model the previous stage ended with, which fine-tuning strategies start
+    /// from: the shared first model after the first stage (None at the first stage).
+    pub fn previous_model(&self) -> Option<PathBuf> {
+        match self.index {
+            0 => None,
+            1 => Some(self.first_model_dir.clone()),
+            _ => self.previous().map(|p| p.join("model")),
+        }
     }
 
     /// The task this stage learns.
@@ -232,6 +254,28 @@ impl Stage<'_> {
             seed: self.train.seed.wrapping_add(1000 * self.index as u64),
             ..self.train.clone()
         }
+    }
+
+    /// The first task's model, trained plainly (once per run: JT, FM, FT, ER, EWC,
+    /// DER++, MIR, A-GEM and GRTP+R all begin with this same fit, same seed, same
+    /// scenes, and their first stages share it).
+    pub fn first_model(&self) -> Result<PathBuf> {
+        let first = Stage {
+            index: 0,
+            root: self.root.clone(),
+            gan_root: self.gan_root.clone(),
+            first_model_dir: self.first_model_dir.clone(),
+            ..*self
+        };
+        train_with(
+            &[&self.tasks[0]],
+            &self.first_model_dir,
+            &first.options(),
+            self.device,
+            self.quiet,
+            &mut Plain,
+        )?;
+        Ok(self.first_model_dir.clone())
     }
 
     fn fit(&self, tasks: &[&Task], regime: &mut dyn Regime) -> Result<PathBuf> {
@@ -256,7 +300,7 @@ pub(crate) struct FineTune {
 impl FineTune {
     fn of(stage: &Stage) -> FineTune {
         FineTune {
-            from: stage.previous().map(|p| p.join("model")),
+            from: stage.previous_model(),
         }
     }
 }
@@ -283,7 +327,10 @@ pub fn run_stage(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
     match strategy {
         Strategy::Jt => {
             let seen: Vec<&Task> = stage.tasks[..=stage.index].iter().collect();
-            let model = stage.fit(&seen, &mut Plain)?;
+            let model = match stage.index {
+                0 => stage.first_model()?,
+                _ => stage.fit(&seen, &mut Plain)?,
+            };
             let norm = stage.train.model.normalisation;
             let bytes = Samples::from_tasks(&seen, Split::Train, norm)?.bytes();
             Ok(StageOutcome {
@@ -292,20 +339,20 @@ pub fn run_stage(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
                 memory: format!("training scenes of {} task(s)", seen.len()),
             })
         }
-        Strategy::Fm => {
-            let model = if stage.index == 0 {
-                stage.fit(&[task], &mut Plain)?
+        Strategy::Fm => Ok(StageOutcome {
+            model: if stage.index == 0 {
+                stage.first_model()?
             } else {
-                stage.dir_of(0).join("model")
-            };
-            Ok(StageOutcome {
-                model,
-                memory_bytes: 0,
-                memory: "none".into(),
-            })
-        }
+                stage.first_model_dir.clone()
+            },
+            memory_bytes: 0,
+            memory: "none".into(),
+        }),
         Strategy::Ft => Ok(StageOutcome {
-            model: stage.fit(&[task], &mut FineTune::of(stage))?,
+            model: match stage.index {
+                0 => stage.first_model()?,
+                _ => stage.fit(&[task], &mut FineTune::of(stage))?,
+            },
             memory_bytes: 0,
             memory: "none".into(),
         }),

@@ -297,7 +297,7 @@ pub(super) fn run(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
     let settings = stage.settings;
     let mut regime = Rehearsal {
         strategy,
-        from: stage.previous().map(|p| p.join("model")),
+        from: stage.previous_model(),
         buffer: reservoir.samples(&train)?,
         outputs,
         batch_size: stage.train.batch_size,
@@ -307,7 +307,10 @@ pub(super) fn run(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
         virtual_lr: settings.mir_virtual_lr,
         rng: ChaCha8Rng::seed_from_u64(0),
     };
-    let model_dir = stage.fit(&[stage.task()], &mut regime)?;
+    let model_dir = match stage.index {
+        0 => stage.first_model()?,
+        _ => stage.fit(&[stage.task()], &mut regime)?,
+    };
 
     // The new task's scenes enter the buffer.
     let mut next = reservoir.clone();
@@ -319,7 +322,7 @@ pub(super) fn run(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
         with_outputs,
         &mut rng,
     );
-    let dir = stage.dir();
+    let dir = stage.made_dir()?;
     if with_outputs {
         // Kept items keep their stored outputs; new ones get this model's outputs.
         let kept: Vec<i64> = next
