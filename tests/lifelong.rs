@@ -66,6 +66,17 @@ conditions = 64
 mc_samples = 32
 "#;
 
+/// The last horizon's RMSE of an error report in `results.json`.
+fn rmse_at_5s(report: &Value) -> f64 {
+    report["rmse_m"]
+        .as_array()
+        .unwrap()
+        .last()
+        .unwrap()
+        .as_f64()
+        .unwrap()
+}
+
 fn results(run: &Path) -> Value {
     serde_json::from_slice(&std::fs::read(run.join("results.json")).unwrap()).unwrap()
 }
@@ -115,15 +126,7 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
         .as_array()
         .unwrap()
         .iter()
-        .map(|r| {
-            r["rmse_m"]
-                .as_array()
-                .unwrap()
-                .last()
-                .unwrap()
-                .as_f64()
-                .unwrap()
-        })
+        .map(rmse_at_5s)
         .collect();
     for name in names {
         let row = &first["final_rmse"][name];
@@ -171,16 +174,12 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
 
     // The report's summary is computed from the error matrices and the CV baseline.
     let summary = &first["summary"];
-    let last = |r: &Value| {
-        r["rmse_m"]
-            .as_array()
-            .unwrap()
-            .last()
-            .unwrap()
-            .as_f64()
-            .unwrap()
-    };
-    let cv: Vec<f64> = first["cv"].as_array().unwrap().iter().map(last).collect();
+    let cv: Vec<f64> = first["cv"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(rmse_at_5s)
+        .collect();
     let jt = matrix("JT");
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     let (closest, closest_mean) = names[1..]
@@ -231,7 +230,8 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
         let script = "import json, sys, grtp_tasks\n\
                       r = grtp_tasks.read_results(sys.argv[1])\n\
                       print(json.dumps({'matrices': {s: r.error_matrix(s).tolist() for s in r.strategies}, \
-                      'records': len(r.records()), 'ft_bwt': r.metrics('FT')['bwt_m']}))";
+                      'records': len(r.records()), 'ft_bwt': r.metrics('FT')['bwt_m'], \
+                      'summary': r.summary, 'cv': [r.cv_rmse[t] for t in r.tasks]}))";
         let out = py.args(["-c", script, run_s]).output().unwrap();
         assert!(
             out.status.success(),
@@ -248,6 +248,8 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
         }
         assert_eq!(read["records"], names.len() * 2 * 2 * 5);
         assert_eq!(read["ft_bwt"], strategy("FT")["metrics"]["bwt_m"]);
+        assert_eq!(read["summary"], first["summary"]);
+        assert_eq!(read["cv"], serde_json::json!(cv));
     }
 
     for file in [

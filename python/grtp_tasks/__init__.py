@@ -269,6 +269,11 @@ class Results:
         self.strategies = [s["name"] for s in data["strategies"]]
         #: {strategy: {task: RMSE at 5 s after the last task}}.
         self.final_rmse = data["final_rmse"]
+        #: {task: RMSE at 5 s of the Kalman constant-velocity baseline}.
+        self.cv_rmse = {t: e["rmse_m"][-1] for t, e in zip(self.tasks, data["cv"])}
+        #: The report's headline as fields: closest_to_jt, grtp_worst_task,
+        #: ft_forgetting, jt_vs_cv, sentences.
+        self.summary = dict(data["summary"])
 
     def _strategy(self, name):
         for s in self.data["strategies"]:

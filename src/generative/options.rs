@@ -36,10 +36,11 @@ pub enum ConditionSource {
 #[serde(rename_all = "kebab-case")]
 pub enum MergeStart {
     /// Freshly initialised weights, as the reference.
-    #[default]
     Scratch,
     /// The old generator's weights: the merge refines a generator that already draws
-    /// the earlier tasks' scenes.
+    /// the earlier tasks' scenes (measured better on the demo's chain:
+    /// docs/experiments.md, 2026-12-18).
+    #[default]
     Old,
 }
 
@@ -314,8 +315,8 @@ pub struct GanSettings {
     #[arg(long, value_enum, default_value_t)]
     #[serde(alias = "conditions")]
     pub replay_conditions: ConditionSource,
-    /// Merges: the long-term generator starts from scratch (the reference) or from
-    /// the old generator's weights.
+    /// Merges: the long-term generator starts from the old generator's weights (old)
+    /// or from scratch (the reference).
     #[arg(long, value_enum, default_value_t)]
     #[serde(default)]
     pub merge_start: MergeStart,
