@@ -250,8 +250,13 @@ impl Stage<'_> {
 
     /// Training options with a seed of their own for this stage.
     fn options(&self) -> TrainOptions {
+        self.options_at(self.index)
+    }
+
+    /// Training options with the seed of stage `index` (0-based).
+    fn options_at(&self, index: usize) -> TrainOptions {
         TrainOptions {
-            seed: self.train.seed.wrapping_add(1000 * self.index as u64),
+            seed: self.train.seed.wrapping_add(1000 * index as u64),
             ..self.train.clone()
         }
     }
@@ -260,17 +265,10 @@ impl Stage<'_> {
     /// DER++, MIR, A-GEM and GRTP+R all begin with this same fit, same seed, same
     /// scenes, and their first stages share it).
     pub fn first_model(&self) -> Result<PathBuf> {
-        let first = Stage {
-            index: 0,
-            root: self.root.clone(),
-            gan_root: self.gan_root.clone(),
-            first_model_dir: self.first_model_dir.clone(),
-            ..*self
-        };
         train_with(
             &[&self.tasks[0]],
             &self.first_model_dir,
-            &first.options(),
+            &self.options_at(0),
             self.device,
             self.quiet,
             &mut Plain,
