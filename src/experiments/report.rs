@@ -4,6 +4,7 @@
 
 use super::runner::LifelongResults;
 use crate::report::LineStyle;
+use crate::strategies::Strategy;
 use anyhow::Result;
 use plotters::prelude::*;
 use std::fmt::Write as _;
@@ -128,7 +129,7 @@ fn table_iii(s: &mut String, r: &LifelongResults) {
         let best: Vec<f64> = (0..r.horizons_s.len())
             .map(|h| {
                 finals(j)
-                    .filter(|(name, _)| *name != "JT")
+                    .filter(|(name, _)| *name != Strategy::Jt.name())
                     .map(|(_, v)| v[h])
                     .fold(f64::INFINITY, f64::min)
             })
@@ -138,7 +139,7 @@ fn table_iii(s: &mut String, r: &LifelongResults) {
                 .iter()
                 .zip(&best)
                 .map(|(&v, &b)| {
-                    if name != "JT" && v == b {
+                    if name != Strategy::Jt.name() && v == b {
                         format!("**{v:.3}**")
                     } else {
                         format!("{v:.3}")
@@ -159,14 +160,14 @@ fn table_iii(s: &mut String, r: &LifelongResults) {
 /// thin and pale.
 fn strategy_style(name: &str, k: usize) -> LineStyle {
     let bold = |r, g, b| LineStyle::solid(RGBColor(r, g, b).to_rgba(), 3);
-    match name {
-        "JT" => bold(0, 0, 0),
-        "FT" => bold(215, 25, 28),
-        "ER" => bold(30, 100, 220),
-        "GRTP-D" => bold(0, 150, 60),
-        "GRTP-T" => bold(150, 40, 190),
-        "GRTP-D+R" => LineStyle::solid(RGBColor(120, 200, 130).to_rgba(), 2),
-        "GRTP-T+R" => LineStyle::solid(RGBColor(200, 150, 230).to_rgba(), 2),
+    match Strategy::from_name(name).ok() {
+        Some(Strategy::Jt) => bold(0, 0, 0),
+        Some(Strategy::Ft) => bold(215, 25, 28),
+        Some(Strategy::Er) => bold(30, 100, 220),
+        Some(Strategy::GrtpD) => bold(0, 150, 60),
+        Some(Strategy::GrtpT) => bold(150, 40, 190),
+        Some(Strategy::GrtpDReal) => LineStyle::solid(RGBColor(120, 200, 130).to_rgba(), 2),
+        Some(Strategy::GrtpTReal) => LineStyle::solid(RGBColor(200, 150, 230).to_rgba(), 2),
         _ => LineStyle::solid(Palette99::pick(k).mix(0.45), 1),
     }
 }

@@ -226,8 +226,7 @@ impl Chain {
                         errors,
                         seconds: started.elapsed().as_secs_f64(),
                     };
-                    std::fs::create_dir_all(stage.dir())
-                        .with_context(|| format!("cannot create {}", stage.dir().display()))?;
+                    stage.made_dir()?;
                     crate::atomic::write_file(&done, &serde_json::to_vec_pretty(&r)?)?;
                     r
                 }

@@ -4,6 +4,7 @@
 //! better than constant velocity joint training is. `results.json` carries it as
 //! fields and `report.md` opens with its sentences.
 
+use crate::strategies::Strategy;
 use serde::{Deserialize, Serialize};
 
 /// One strategy's error matrix: `matrix[i][j]` is the RMSE at 5 s on task `j` after
@@ -91,7 +92,16 @@ pub struct Summary {
     pub sentences: Vec<String>,
 }
 
-const GRTP: [&str; 4] = ["GRTP-D", "GRTP-T", "GRTP-D+R", "GRTP-T+R"];
+/// The GRTP rows, the paper's first.
+const GRTP: [Strategy; 4] = [
+    Strategy::GrtpD,
+    Strategy::GrtpT,
+    Strategy::GrtpDReal,
+    Strategy::GrtpTReal,
+];
+
+/// The paper's GRTP rows (solvers trained on generated scenes only).
+const PAPER_GRTP: [Strategy; 2] = [Strategy::GrtpD, Strategy::GrtpT];
 
 fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len() as f64
@@ -105,7 +115,7 @@ impl Summary {
     /// The summary of `strategies` over `tasks`, with the constant-velocity RMSE at
     /// 5 s on each task `cv_m`.
     pub fn of(tasks: &[String], strategies: &[MatrixOf], cv_m: &[f64]) -> Summary {
-        let Some(jt) = strategies.iter().find(|s| s.name == "JT") else {
+        let Some(jt) = strategies.iter().find(|s| s.name == Strategy::Jt.name()) else {
             return Summary::default();
         };
         let Some(jt_last) = jt.matrix.last() else {
@@ -114,7 +124,7 @@ impl Summary {
         let final_of = |s: &MatrixOf| s.matrix.last().cloned().unwrap_or_default();
         let closest_to_jt = strategies
             .iter()
-            .filter(|s| s.name != "JT" && !s.matrix.is_empty())
+            .filter(|s| s.name != Strategy::Jt.name() && !s.matrix.is_empty())
             .map(|s| (s.name, mean(&final_of(s))))
             .filter(|(_, m)| m.is_finite())
             .min_by(|a, b| a.1.total_cmp(&b.1))
@@ -126,7 +136,7 @@ impl Summary {
             });
         let grtp_worst_task = GRTP
             .iter()
-            .filter_map(|g| strategies.iter().find(|s| s.name == *g))
+            .filter_map(|g| strategies.iter().find(|s| s.name == g.name()))
             .filter_map(|s| {
                 let last = final_of(s);
                 (0..tasks.len().min(last.len()))
@@ -143,7 +153,7 @@ impl Summary {
             .collect();
         let ft_forgetting = strategies
             .iter()
-            .find(|s| s.name == "FT")
+            .find(|s| s.name == Strategy::Ft.name())
             .and_then(|ft| forgetting(tasks, ft.matrix, jt.matrix));
         let jt_vs_cv = tasks
             .iter()
@@ -181,7 +191,7 @@ impl Summary {
         let paper: Vec<String> = self
             .grtp_worst_task
             .iter()
-            .filter(|w| !w.strategy.ends_with("+R"))
+            .filter(|w| PAPER_GRTP.iter().any(|g| g.name() == w.strategy))
             .map(|w| {
                 format!(
                     "{} is {} from JT on its worst task ({}: {:.2} against {:.2} m)",

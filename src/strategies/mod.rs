@@ -219,8 +219,8 @@ impl Stage<'_> {
         self.dir_of(self.index)
     }
 
-    /// Directory of this stage, created when missing (for the state a strategy
-    /// keeps when its model lives elsewhere).
+    /// Directory of this stage, created when missing (for its result and the state a
+    /// strategy keeps, also when its model lives elsewhere).
     pub fn made_dir(&self) -> Result<PathBuf> {
         let dir = self.dir();
         std::fs::create_dir_all(&dir)
