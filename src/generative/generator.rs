@@ -267,7 +267,7 @@ impl Generator {
             pair: Block::new(p / "pair", c, c),
             output: (
                 Block::new(p / "out1", 2 * c, 8),
-                nn::linear(p / "out2", 8, 2, Default::default()),
+                nn::linear(p / "out2", 8, 2, output_init(config.output)),
             ),
             persistence: config
                 .acceleration_persistence
@@ -385,6 +385,24 @@ impl Generator {
     }
 }
 
+/// The output layer's initialisation. Anchored, it starts at zero weights and bias: an
+/// untrained generator then outputs 0 at every step, which the anchored output turns
+/// into the kinematics of its conditions (their speed and acceleration, no sideways
+/// motion after the current step), so training starts from plausible scenes instead
+/// of a random walk. On the demo's us-dense (4 epochs of 1024 scenes) that took lane
+/// changes from 99.7 % of generated scenes to 6.5 % (real 10.5 %) and the solver
+/// trained on them from 8.13 to 4.57 m at 5 s (docs/experiments.md, 2026-12-18).
+fn output_init(output: GeneratorOutput) -> nn::LinearConfig {
+    match output {
+        GeneratorOutput::Anchored => nn::LinearConfig {
+            ws_init: nn::Init::Const(0.0),
+            bs_init: Some(nn::Init::Const(0.0)),
+            bias: true,
+        },
+        GeneratorOutput::Positions | GeneratorOutput::Displacements => Default::default(),
+    }
+}
+
 /// `[lateral, longitudinal]` as a float tensor on `device`, broadcasting over the
 /// last axis.
 fn per_axis(values: &[f64; 2], device: Device) -> Tensor {
@@ -407,6 +425,18 @@ mod tests {
     use super::super::kinematics::window_acceleration;
     use super::*;
     use tch::Device;
+
+    /// Gives the output layer random weights, as training would: an anchored
+    /// generator's starts at zero.
+    fn randomise_output(vs: &nn::VarStore) {
+        tch::no_grad(|| {
+            for (name, mut v) in vs.variables() {
+                if name.starts_with("out2.") {
+                    let _ = v.uniform_(-0.5, 0.5);
+                }
+            }
+        });
+    }
 
     #[test]
     fn shapes_range_and_scene_independence() {
@@ -432,6 +462,7 @@ mod tests {
             ..GeneratorConfig::default()
         };
         let g = Generator::new(&vs.root(), config);
+        randomise_output(&vs);
         let cells =
             Tensor::from_slice(&[0f32, 0.0, -1.0, 0.5, 0.0, 0.0, 0.0, 0.0, 1.0, -1.0]).view([5, 2]);
         let velocity =
@@ -508,8 +539,45 @@ mod tests {
         }
     }
 
+    /// An untrained anchored generator draws its conditions' kinematics. Called by
+    /// the noise test: both draw from libtorch's global generator, which tests in
+    /// parallel threads would share.
+    fn check_untrained_kinematics() {
+        let vs = nn::VarStore::new(Device::Cpu);
+        let config = GeneratorConfig {
+            output: GeneratorOutput::Anchored,
+            velocity_condition: true,
+            acceleration_condition: true,
+            acceleration_persistence: true,
+            ..GeneratorConfig::default()
+        };
+        let g = Generator::new(&vs.root(), config);
+        let cond =
+            Tensor::from_slice(&[0f32, 0.0, 0.01, 0.2, 0.002, 1.0, -0.5, -0.02, 0.3, -0.001])
+                .view([2, 5]);
+        let layout = GanBatchLayout::new(&[0, 2], Device::Cpu);
+        let out = g.forward(&cond, &layout);
+        // The noise only reaches the persistence share, not the sideways course.
+        let again = g.forward(&cond, &layout);
+        let gap = (out.select(2, 0) - again.select(2, 0)).abs().max();
+        assert_eq!(
+            gap.double_value(&[]),
+            0.0,
+            "sideways course depends on noise"
+        );
+        // No sideways motion after the current step (15); the history keeps the
+        // condition's mean sideways velocity.
+        let future = out.narrow(1, 15, 26).select(2, 0);
+        let sideways = (&future - future.narrow(1, 0, 1)).abs().max();
+        assert!(sideways.double_value(&[]) < 1e-6);
+        let own = (out.select(1, 15) - out.select(1, 0)) / 15.0;
+        let off = (own - cond.narrow(1, 2, 2)).abs().max().double_value(&[]);
+        assert!(off < 1e-5, "mean history velocity {off} off its condition");
+    }
+
     #[test]
     fn noise_scale_zero_is_deterministic_and_one_is_as_trained() {
+        check_untrained_kinematics();
         tch::manual_seed(0);
         let vs = nn::VarStore::new(Device::Cpu);
         let config = GeneratorConfig {
@@ -517,6 +585,7 @@ mod tests {
             ..GeneratorConfig::default()
         };
         let mut g = Generator::new(&vs.root(), config);
+        randomise_output(&vs);
         let cond = Tensor::from_slice(&[0f32, 0.0, -1.0, 0.5, 1.0, -0.5]).view([3, 2]);
         let layout = GanBatchLayout::new(&[0, 2, 3], Device::Cpu);
         let draw = |g: &Generator, seed: i64| {
