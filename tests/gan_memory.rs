@@ -11,7 +11,6 @@ use grtp::generative::replay::Replay;
 use grtp::generative::selection_options::SelectionOptions;
 use grtp::generative::store::{load_generator, LoadedGenerator};
 use grtp::generative::training::train_gan;
-use grtp::store::TaskRef;
 use grtp::store::{self, Task};
 use std::path::Path;
 use tch::Device;
@@ -21,14 +20,12 @@ fn refused_merge(t: &Task, old: &LoadedGenerator, out: &Path, opts: &GanOptions)
     let replay = Replay {
         old: &old.generator,
         old_bank: &old.bank,
-        old_tasks: 1,
+        old_covers: &old.card.covers,
         temporary: None,
         mix: ReplayMix::Paper,
         conditions: ConditionSource::Current,
-        start_from: None,
     };
-    let covers = [old.card.covers[0].clone(), TaskRef::of(t)];
-    let err = train_gan(t, Some(&replay), &covers, out, opts, Device::Cpu, true).unwrap_err();
+    let err = train_gan(t, Some(&replay), None, out, opts, Device::Cpu, true).unwrap_err();
     format!("{err:#}")
 }
 
@@ -37,7 +34,6 @@ fn checkpoint_selection_publishes_the_best_scored_epoch_and_resumes_exactly() {
     let _torch = exclusive_torch();
     let dir = tempfile::tempdir().unwrap();
     let t = task(dir.path(), "us-dense", "dense");
-    let covers = [TaskRef::of(&t)];
     // 0 scenes: as many as the task's real training split, as `gan eval` draws.
     let all = SelectionOptions {
         every: 2,
@@ -59,7 +55,7 @@ fn checkpoint_selection_publishes_the_best_scored_epoch_and_resumes_exactly() {
         ..small(5)
     };
     let a = dir.path().join("a");
-    let card = train_gan(&t, None, &covers, &a, &selected, Device::Cpu, true).unwrap();
+    let card = train_gan(&t, None, None, &a, &selected, Device::Cpu, true).unwrap();
     // Scored after epochs 2 and 4 and after the last; the best of them is published.
     assert_eq!(selected.selection.unwrap().training_scenes(&t), 96);
     let scored: Vec<usize> = card
@@ -89,7 +85,7 @@ fn checkpoint_selection_publishes_the_best_scored_epoch_and_resumes_exactly() {
     // that of a run without selection.
     let plain = |epochs: usize, name: &str| {
         let d = dir.path().join(name);
-        train_gan(&t, None, &covers, &d, &small(epochs), Device::Cpu, true).unwrap();
+        train_gan(&t, None, None, &d, &small(epochs), Device::Cpu, true).unwrap();
         d
     };
     let at_best = plain(best_epoch, "at-best");
@@ -112,8 +108,8 @@ fn checkpoint_selection_publishes_the_best_scored_epoch_and_resumes_exactly() {
         epochs: 3,
         ..selected
     };
-    train_gan(&t, None, &covers, &b, &three, Device::Cpu, true).unwrap();
-    let resumed = train_gan(&t, None, &covers, &b, &selected, Device::Cpu, true).unwrap();
+    train_gan(&t, None, None, &b, &three, Device::Cpu, true).unwrap();
+    let resumed = train_gan(&t, None, None, &b, &selected, Device::Cpu, true).unwrap();
     let scores_of = |c: &grtp::generative::store::GeneratorCard| -> Vec<Option<f64>> {
         c.log.iter().map(|e| e.validation_rmse_m).collect()
     };
@@ -148,7 +144,6 @@ fn ckld_selection_keeps_the_most_realistic_epoch_within_the_tstr_bar() {
     let _torch = exclusive_torch();
     let dir = tempfile::tempdir().unwrap();
     let t = task(dir.path(), "us-dense", "dense");
-    let covers = [TaskRef::of(&t)];
     // A bar so wide that every epoch passes it: the choice is by CKLD alone (the
     // fallback to TSTR is a unit test of the ranking).
     let ckld = GanOptions {
@@ -162,7 +157,7 @@ fn ckld_selection_keeps_the_most_realistic_epoch_within_the_tstr_bar() {
         ..small(2)
     };
     let a = dir.path().join("a");
-    let card = train_gan(&t, None, &covers, &a, &ckld, Device::Cpu, true).unwrap();
+    let card = train_gan(&t, None, None, &a, &ckld, Device::Cpu, true).unwrap();
     let scores: Vec<(usize, f64, f64)> = card
         .log
         .iter()
@@ -193,7 +188,7 @@ fn ckld_selection_keeps_the_most_realistic_epoch_within_the_tstr_bar() {
     assert!(real_fit.exists(), "{}", real_fit.display());
     // The MDN fits leave training alone.
     let plain = dir.path().join("plain");
-    train_gan(&t, None, &covers, &plain, &small(2), Device::Cpu, true).unwrap();
+    train_gan(&t, None, None, &plain, &small(2), Device::Cpu, true).unwrap();
     assert_eq!(
         weights(&a.join("checkpoint").join("generator.safetensors")),
         weights(&plain.join("checkpoint").join("generator.safetensors"))
@@ -218,16 +213,7 @@ fn gan_eval_reports_every_repeat_with_mean_and_spread() {
     let gen = d.join("gen");
     {
         let _torch = exclusive_torch();
-        train_gan(
-            &t,
-            None,
-            &[TaskRef::of(&t)],
-            &gen,
-            &small(1),
-            Device::Cpu,
-            true,
-        )
-        .unwrap();
+        train_gan(&t, None, None, &gen, &small(1), Device::Cpu, true).unwrap();
     }
     let task_dir = d.join("task");
     let (mut m, s) = (t.manifest, t.scenes);

@@ -22,9 +22,8 @@ fn a_resumed_run_ends_with_the_same_generator() {
     let _torch = exclusive_torch();
     let dir = tempfile::tempdir().unwrap();
     let t = task(dir.path(), "us-dense", "dense");
-    let covers = [TaskRef::of(&t)];
     let (a, b) = (dir.path().join("a"), dir.path().join("b"));
-    let card = train_gan(&t, None, &covers, &a, &small(2), Device::Cpu, true).unwrap();
+    let card = train_gan(&t, None, None, &a, &small(2), Device::Cpu, true).unwrap();
     assert_eq!(card.epochs, 2);
     assert_eq!(card.evolution, "single");
     assert!(card
@@ -32,8 +31,8 @@ fn a_resumed_run_ends_with_the_same_generator() {
         .iter()
         .all(|e| e.d_loss.is_finite() && e.g_loss.is_finite()));
     // One epoch, then "killed"; the second run continues from the checkpoint.
-    train_gan(&t, None, &covers, &b, &small(1), Device::Cpu, true).unwrap();
-    let resumed = train_gan(&t, None, &covers, &b, &small(2), Device::Cpu, true).unwrap();
+    train_gan(&t, None, None, &b, &small(1), Device::Cpu, true).unwrap();
+    let resumed = train_gan(&t, None, None, &b, &small(2), Device::Cpu, true).unwrap();
     assert_eq!(resumed.epochs, 2);
     assert_eq!(
         weights(&a.join("generator.safetensors")),
@@ -47,7 +46,7 @@ fn a_resumed_run_ends_with_the_same_generator() {
         ..small(2)
     };
     let (c, e) = (dir.path().join("c"), dir.path().join("e"));
-    train_gan(&t, None, &covers, &c, &matching, Device::Cpu, true).unwrap();
+    train_gan(&t, None, None, &c, &matching, Device::Cpu, true).unwrap();
     assert_ne!(
         weights(&a.join("generator.safetensors")),
         weights(&c.join("generator.safetensors"))
@@ -56,8 +55,8 @@ fn a_resumed_run_ends_with_the_same_generator() {
         epochs: 1,
         ..matching
     };
-    train_gan(&t, None, &covers, &e, &first, Device::Cpu, true).unwrap();
-    train_gan(&t, None, &covers, &e, &matching, Device::Cpu, true).unwrap();
+    train_gan(&t, None, None, &e, &first, Device::Cpu, true).unwrap();
+    train_gan(&t, None, None, &e, &matching, Device::Cpu, true).unwrap();
     assert_eq!(
         weights(&c.join("generator.safetensors")),
         weights(&e.join("generator.safetensors"))
@@ -74,16 +73,7 @@ fn a_resumed_run_ends_with_the_same_generator() {
     );
     // Another task's run refuses to continue in the same directory.
     let other = task(dir.path(), "autobahn", "auto");
-    let err = train_gan(
-        &other,
-        None,
-        &[TaskRef::of(&other)],
-        &b,
-        &small(3),
-        Device::Cpu,
-        true,
-    )
-    .unwrap_err();
+    let err = train_gan(&other, None, None, &b, &small(3), Device::Cpu, true).unwrap_err();
     assert!(
         format!("{err:#}").contains("other tasks or settings"),
         "{err:#}"
@@ -98,16 +88,7 @@ fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
     let first = task(d, "us-dense", "dense");
     let second = task(d, "autobahn", "auto");
     let g1 = d.join("g1");
-    train_gan(
-        &first,
-        None,
-        &[TaskRef::of(&first)],
-        &g1,
-        &small(1),
-        Device::Cpu,
-        true,
-    )
-    .unwrap();
+    train_gan(&first, None, None, &g1, &small(1), Device::Cpu, true).unwrap();
     let old = load_generator(&g1, Device::Cpu).unwrap();
     assert_eq!(old.bank.tasks(), 1);
 
@@ -133,7 +114,6 @@ fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
     assert!(p95 > 0.5, "generated speeds look unscaled: p95 {p95}");
 
     // LDM (real new scenes) and LTM (temporary generator) both cover the two tasks.
-    let covers = [TaskRef::of(&first), TaskRef::of(&second)];
     for (name, temporary) in [("ldm", false), ("ltm", true)] {
         // LTM runs anchored on an old generator of normalised output.
         let opts = GanOptions {
@@ -149,16 +129,7 @@ fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
         };
         let tmp_dir = d.join(format!("tmp-{name}"));
         let temp = temporary.then(|| {
-            train_gan(
-                &second,
-                None,
-                &[TaskRef::of(&second)],
-                &tmp_dir,
-                &opts,
-                Device::Cpu,
-                true,
-            )
-            .unwrap();
+            train_gan(&second, None, None, &tmp_dir, &opts, Device::Cpu, true).unwrap();
             load_generator(&tmp_dir, Device::Cpu).unwrap()
         });
         for (mix, conditions) in [
@@ -168,24 +139,15 @@ fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
             let replay = Replay {
                 old: &old.generator,
                 old_bank: &old.bank,
-                old_tasks: 1,
+                old_covers: &old.card.covers,
                 temporary: temp.as_ref().map(|t| &t.generator),
                 mix,
                 conditions,
-                start_from: None,
             };
             assert_eq!(replay.old_share(), 0.5);
             let dir = d.join(format!("{name}-{mix:?}"));
-            let card = train_gan(
-                &second,
-                Some(&replay),
-                &covers,
-                &dir,
-                &opts,
-                Device::Cpu,
-                true,
-            )
-            .unwrap();
+            let card =
+                train_gan(&second, Some(&replay), None, &dir, &opts, Device::Cpu, true).unwrap();
             assert_eq!(card.evolution, name);
             assert_eq!(card.covers.len(), 2);
             let merged = load_generator(&dir, Device::Cpu).unwrap();
@@ -207,11 +169,14 @@ fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
     let replay = Replay {
         old: &old.generator,
         old_bank: &old.bank,
-        old_tasks: 3,
+        old_covers: &[
+            old.card.covers[0].clone(),
+            TaskRef::of(&first),
+            TaskRef::of(&second),
+        ],
         temporary: None,
         mix: ReplayMix::Balanced,
         conditions: ConditionSource::Current,
-        start_from: None,
     };
     assert_eq!(replay.old_share(), 0.75);
 }
@@ -388,7 +353,7 @@ fn real_and_anchored_scenes_sit_on_their_grid_anchors() {
                 ..small(1)
             };
             let g = dir.path().join("anchored");
-            train_gan(&t, None, &[TaskRef::of(&t)], &g, &opts, Device::Cpu, true).unwrap();
+            train_gan(&t, None, None, &g, &opts, Device::Cpu, true).unwrap();
             let gen = load_generator(&g, Device::Cpu).unwrap();
             let (manifest, scenes) =
                 sample_task(&gen, SampleConditions::Bank, 200, "gen", 1, Device::Cpu).unwrap();

@@ -7,7 +7,6 @@ use super::replay::Replay;
 use super::store::{load_generator, GeneratorCard, LoadedGenerator};
 use super::training::train_gan;
 use crate::store::Task;
-use crate::store::TaskRef;
 use anyhow::{ensure, Result};
 use std::path::Path;
 use tch::Device;
@@ -28,7 +27,8 @@ pub struct Merge<'a> {
     /// LDM or LTM.
     pub evolution: Evolution,
     /// LTM: the temporary generator of the new task (None: trained first into
-    /// `out/temporary` with the stage's options).
+    /// `out/temporary` with the stage's options, from the old generator's weights
+    /// when merges start from them).
     pub temporary: Option<&'a LoadedGenerator>,
 }
 
@@ -45,20 +45,13 @@ pub fn evolve(
     quiet: bool,
 ) -> Result<GeneratorCard> {
     let Some(merge) = merge else {
-        return train_gan(
-            task,
-            None,
-            &[TaskRef::of(task)],
-            out,
-            &stage.gan,
-            device,
-            quiet,
-        );
+        return train_gan(task, None, None, out, &stage.gan, device, quiet);
     };
     ensure!(
         merge.evolution == Evolution::Ltm || merge.temporary.is_none(),
         "a temporary generator is LTM's; LDM merges the real scenes of the new task"
     );
+    let start = (stage.merge_start == MergeStart::Old).then_some(&merge.old.vs);
     let trained;
     let temporary = match (merge.evolution, merge.temporary) {
         (Evolution::Ldm, _) => None,
@@ -71,33 +64,22 @@ pub fn evolve(
                     task.manifest.name
                 );
             }
-            train_gan(
-                task,
-                None,
-                &[TaskRef::of(task)],
-                &dir,
-                &stage.gan,
-                device,
-                quiet,
-            )?;
+            train_gan(task, None, start, &dir, &stage.gan, device, quiet)?;
             trained = load_generator(&dir, device)?;
             Some(&trained)
         }
     };
-    let mut covers = merge.old.card.covers.clone();
-    covers.push(TaskRef::of(task));
     let replay = Replay {
         old: &merge.old.generator,
         old_bank: &merge.old.bank,
-        old_tasks: merge.old.card.covers.len(),
+        old_covers: &merge.old.card.covers,
         temporary: temporary.map(|t| &t.generator),
         mix: stage.mix,
         conditions: stage.conditions,
-        start_from: (stage.merge_start == MergeStart::Old).then_some(&merge.old.vs),
     };
     let long_term = GanOptions {
         selection: None,
         ..stage.gan
     };
-    train_gan(task, Some(&replay), &covers, out, &long_term, device, quiet)
+    train_gan(task, Some(&replay), start, out, &long_term, device, quiet)
 }

@@ -31,15 +31,17 @@ pub enum ConditionSource {
     Bank,
 }
 
-/// Where a merge's long-term generator starts.
+/// Where the generators of a merge start: the long-term one, and LTM's temporary one
+/// when the merge trains it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum MergeStart {
     /// Freshly initialised weights, as the reference.
     Scratch,
     /// The old generator's weights: the merge refines a generator that already draws
-    /// the earlier tasks' scenes (measured better on the demo's chain:
-    /// docs/experiments.md, 2026-12-18).
+    /// the earlier tasks' scenes, and LTM's temporary generator fine-tunes it to the new
+    /// task (both measured better on the demo's chain: docs/experiments.md,
+    /// 2026-12-18).
     #[default]
     Old,
 }
@@ -315,8 +317,8 @@ pub struct GanSettings {
     #[arg(long, value_enum, default_value_t)]
     #[serde(alias = "conditions")]
     pub replay_conditions: ConditionSource,
-    /// Merges: the long-term generator starts from the old generator's weights (old)
-    /// or from scratch (the reference).
+    /// Merges: the long-term generator, and LTM's temporary one, start from the old
+    /// generator's weights (old) or from scratch (the reference).
     #[arg(long, value_enum, default_value_t)]
     #[serde(default)]
     pub merge_start: MergeStart,

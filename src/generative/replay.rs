@@ -6,9 +6,10 @@ use super::bank::ConditionBank;
 use super::generator::Generator;
 use super::options::{ConditionSource, ReplayMix};
 use super::scenes::{GanBatchLayout, GanScenes};
+use crate::store::TaskRef;
 use rand::Rng;
 use rand_chacha::ChaCha8Rng;
-use tch::{nn::VarStore, Device, Tensor};
+use tch::{Device, Tensor};
 
 /// The memory a merge replays from.
 pub struct Replay<'a> {
@@ -16,17 +17,14 @@ pub struct Replay<'a> {
     pub old: &'a Generator,
     /// Its condition bank.
     pub old_bank: &'a ConditionBank,
-    /// Tasks it has learned.
-    pub old_tasks: usize,
+    /// The tasks it has learned, in order.
+    pub old_covers: &'a [TaskRef],
     /// The temporary generator of the new task (LTM); None for LDM (real scenes).
     pub temporary: Option<&'a Generator>,
     /// Replay share rule.
     pub mix: ReplayMix,
     /// Conditions of the replayed scenes.
     pub conditions: ConditionSource,
-    /// Weights the new long-term generator starts from (the old generator's), or None
-    /// for a fresh one.
-    pub start_from: Option<&'a VarStore>,
 }
 
 impl Replay<'_> {
@@ -34,7 +32,10 @@ impl Replay<'_> {
     pub fn old_share(&self) -> f64 {
         match self.mix {
             ReplayMix::Paper => 0.5,
-            ReplayMix::Balanced => self.old_tasks as f64 / (self.old_tasks + 1) as f64,
+            ReplayMix::Balanced => {
+                let old = self.old_covers.len() as f64;
+                old / (old + 1.0)
+            }
         }
     }
 }

@@ -19,15 +19,17 @@ use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::path::Path;
+use tch::nn::VarStore;
 use tch::Device;
 
 /// Trains a generator on the training split of `task` (alone, or merged with `replay`)
-/// into `out`, resuming an unfinished run of the same settings there. `tasks` are the
-/// tasks the resulting generator covers (for its card; the last is `task`).
+/// into `out`, resuming an unfinished run of the same settings there. A fresh run
+/// starts from the weights `start` (an old generator's) when given, else from a new
+/// initialisation. The generator covers `replay`'s tasks, then `task`.
 pub fn train_gan(
     task: &Task,
     replay: Option<&Replay>,
-    covers: &[TaskRef],
+    start: Option<&VarStore>,
     out: &Path,
     opts: &GanOptions,
     device: Device,
@@ -64,6 +66,12 @@ pub fn train_gan(
         .map(|_| selection::validation_samples(task))
         .transpose()?;
     let scenes = GanScenes::from_task(task, Split::Train)?;
+    let covers: Vec<TaskRef> = replay
+        .map_or(&[][..], |r| r.old_covers)
+        .iter()
+        .cloned()
+        .chain([TaskRef::of(task)])
+        .collect();
     let evolution = match replay {
         None => "single",
         Some(r) if r.temporary.is_some() => "ltm",
@@ -73,7 +81,12 @@ pub fn train_gan(
     let bank = match replay {
         None => ConditionBank::of_task(&scenes, 0, opts.bank_scenes, opts.seed),
         Some(r) => r.old_bank.merged_with(
-            &ConditionBank::of_task(&scenes, r.old_tasks as u32, opts.bank_scenes, opts.seed),
+            &ConditionBank::of_task(
+                &scenes,
+                r.old_covers.len() as u32,
+                opts.bank_scenes,
+                opts.seed,
+            ),
             opts.bank_scenes,
             opts.seed,
         ),
@@ -85,7 +98,7 @@ pub fn train_gan(
         out,
         &[SELECTION_DIR, SELECTION_MDN_DIR, genstore::TEMPORARY_DIR],
     )?;
-    if let Some(state) = genstore::resume_state(out, opts, covers, evolution)? {
+    if let Some(state) = genstore::resume_state(out, opts, &covers, evolution)? {
         genstore::load_last(
             out,
             &mut t.g_vs,
@@ -99,7 +112,7 @@ pub fn train_gan(
         if !quiet {
             eprintln!("resuming {} after epoch {}", out.display(), log.len());
         }
-    } else if let Some(start) = replay.and_then(|r| r.start_from) {
+    } else if let Some(start) = start {
         t.start_from(start).map_err(|e| {
             anyhow::anyhow!("the old generator's weights do not fit the new generator: {e}")
         })?;
@@ -280,7 +293,7 @@ pub fn train_gan(
         log.push(e);
         let state = RunState {
             options: *opts,
-            covers: covers.to_vec(),
+            covers: covers.clone(),
             evolution: evolution.to_string(),
             scene_params: task.manifest.scene_params.clone(),
             log: log.clone(),

@@ -2,8 +2,9 @@
 //! (GRTP-T), and the task model learns from what it replays.
 //!
 //! Generators live in the run's `gan/` directory and are shared by the strategies that
-//! use them: `single/<task>` (one task alone; the first merged generator and LTM's
-//! temporary ones), `ldm/stage-k` and `ltm/stage-k` (merged over tasks 1..k).
+//! use them: `single/<first task>` (the first task alone, the first merged generator of
+//! both), `ldm/stage-k` and `ltm/stage-k` (merged over tasks 1..k; LTM's temporary
+//! generator of task k in `ltm/stage-k/temporary`).
 //!
 //! Solvers: GRTP-D/T as the paper, a fresh task model trained on scenes the merged
 //! generator draws for the current task's configurations; GRTP-D+R/T+R fine-tune the
@@ -40,11 +41,11 @@ fn seeded(grtp: &CheckedGan, offset: u64) -> CheckedGan {
     }
 }
 
-/// The single-task generator of task `j`.
-fn single(stage: &Stage, j: usize) -> Result<PathBuf> {
-    let task = &stage.tasks[j];
+/// The generator of the first task alone.
+fn first(stage: &Stage) -> Result<PathBuf> {
+    let task = &stage.tasks[0];
     let dir = stage.gan_root.join("single").join(&task.manifest.name);
-    let grtp = seeded(stage.grtp, j as u64);
+    let grtp = seeded(stage.grtp, 0);
     if !finished(&dir, &grtp.gan) {
         if !stage.quiet {
             eprintln!("GAN: single-task generator of {}", task.manifest.name);
@@ -57,7 +58,7 @@ fn single(stage: &Stage, j: usize) -> Result<PathBuf> {
 /// The merged generator over tasks `0..=k`.
 fn merged(stage: &Stage, evolution: Evolution, k: usize) -> Result<PathBuf> {
     if k == 0 {
-        return single(stage, 0);
+        return first(stage);
     }
     let name = if evolution == Evolution::Ldm {
         "ldm"
@@ -72,17 +73,13 @@ fn merged(stage: &Stage, evolution: Evolution, k: usize) -> Result<PathBuf> {
     };
     if !finished(&dir, &merged_options) {
         let old = load_generator(&merged(stage, evolution, k - 1)?, stage.device)?;
-        let temporary = match evolution {
-            Evolution::Ltm => Some(load_generator(&single(stage, k)?, stage.device)?),
-            Evolution::Ldm => None,
-        };
         if !stage.quiet {
             eprintln!("GAN: {} merge of tasks 1..{}", name.to_uppercase(), k + 1);
         }
         let merge = Merge {
             old: &old,
             evolution,
-            temporary: temporary.as_ref(),
+            temporary: None,
         };
         evolve(
             &stage.tasks[k],
