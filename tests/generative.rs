@@ -231,6 +231,17 @@ fn bad_gan_settings_are_refused_with_exit_2() {
             "needs generator_output (--generator-output) anchored",
         ),
         (
+            train(&[
+                "--generator-output",
+                "positions",
+                "--kinematics",
+                "none",
+                "--generator-start",
+                "kinematics",
+            ]),
+            "generator_start (--generator-start) kinematics needs generator_output",
+        ),
+        (
             train(&["--lr-decay-start", "1.5"]),
             "lr_decay_start (--lr-decay-start)",
         ),

@@ -4,6 +4,7 @@
 
 use super::config::{ChainConfig, TaskSpec};
 use crate::divergence::settings::DivergenceSettings;
+use crate::generative::generator::GeneratorStart;
 use crate::generative::options::GanSettings;
 use crate::ingest::{ingest, Format, ReaderOptions};
 use crate::predictor::settings::TrainSettings;
@@ -128,8 +129,8 @@ pub fn tasks(out: &Path, size: &DemoSize, quiet: bool) -> Result<(Vec<TaskSpec>,
 
 /// The demo's chain config over `tasks`: every default, with the budget of about 20
 /// minutes on two CPU cores (or the paper's sizes with `full`). The GAN is the
-/// recommended recipe; the small demo gives each generator 4 epochs of 1024 scenes
-/// and no checkpoint selection.
+/// recommended recipe; the small demo gives each generator 4 epochs of 1024 scenes,
+/// no checkpoint selection, and the kinematics start, which such short runs need.
 pub fn config(tasks: Vec<TaskSpec>, size: &DemoSize) -> ChainConfig {
     let (predictor, gan, divergence) = if size.full {
         (
@@ -153,6 +154,7 @@ pub fn config(tasks: Vec<TaskSpec>, size: &DemoSize) -> ChainConfig {
                 epochs: Some(4),
                 max_scenes: Some(1024),
                 select_every: Some(0),
+                generator_start: Some(GeneratorStart::Kinematics),
                 ..GanSettings::default()
             },
             DivergenceSettings {

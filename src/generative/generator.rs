@@ -55,6 +55,29 @@ pub struct GeneratorConfig {
     /// whose speeds fluctuate about a level makes futures that revert instead.
     #[serde(default)]
     pub acceleration_persistence: bool,
+    /// How the output layer starts (generators saved before this option: `random`).
+    #[serde(default)]
+    pub start: GeneratorStart,
+}
+
+/// How a generator's output layer is initialised.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum GeneratorStart {
+    /// libtorch's default random initialisation: an untrained anchored generator is a
+    /// random walk of up to [`ANCHORED_MAX_STEP`] per step.
+    #[default]
+    Random,
+    /// Anchored only: zero weights and bias, so that an untrained generator outputs 0
+    /// at every step, which the anchored output turns into the kinematics of its
+    /// conditions (their speed and acceleration, no sideways motion after the current
+    /// step). Training then starts from plausible scenes, which short runs need: on
+    /// the demo's us-dense, 4 epochs of 1024 scenes, lane changes fell from 99.7 % of
+    /// generated scenes to 6.5 % (real 10.5 %) and the solver trained on them from
+    /// 8.13 to 4.57 m at 5 s; at epochs 10 and 20 of the 80-epoch recipe on
+    /// urban-merge its CKLD was worse (100 and 41 against 30 and 18;
+    /// docs/experiments.md, 2026-12-18 evening).
+    Kinematics,
 }
 
 /// How the generator's tanh output becomes a window.
@@ -109,6 +132,7 @@ impl Default for GeneratorConfig {
             velocity_condition: false,
             acceleration_condition: false,
             acceleration_persistence: false,
+            start: GeneratorStart::Random,
         }
     }
 }
@@ -267,7 +291,7 @@ impl Generator {
             pair: Block::new(p / "pair", c, c),
             output: (
                 Block::new(p / "out1", 2 * c, 8),
-                nn::linear(p / "out2", 8, 2, output_init(config.output)),
+                nn::linear(p / "out2", 8, 2, output_init(config.start)),
             ),
             persistence: config
                 .acceleration_persistence
@@ -392,14 +416,14 @@ impl Generator {
 /// of a random walk. On the demo's us-dense (4 epochs of 1024 scenes) that took lane
 /// changes from 99.7 % of generated scenes to 6.5 % (real 10.5 %) and the solver
 /// trained on them from 8.13 to 4.57 m at 5 s (docs/experiments.md, 2026-12-18).
-fn output_init(output: GeneratorOutput) -> nn::LinearConfig {
-    match output {
-        GeneratorOutput::Anchored => nn::LinearConfig {
+fn output_init(start: GeneratorStart) -> nn::LinearConfig {
+    match start {
+        GeneratorStart::Random => Default::default(),
+        GeneratorStart::Kinematics => nn::LinearConfig {
             ws_init: nn::Init::Const(0.0),
             bs_init: Some(nn::Init::Const(0.0)),
             bias: true,
         },
-        GeneratorOutput::Positions | GeneratorOutput::Displacements => Default::default(),
     }
 }
 
@@ -426,18 +450,6 @@ mod tests {
     use super::*;
     use tch::Device;
 
-    /// Gives the output layer random weights, as training would: an anchored
-    /// generator's starts at zero.
-    fn randomise_output(vs: &nn::VarStore) {
-        tch::no_grad(|| {
-            for (name, mut v) in vs.variables() {
-                if name.starts_with("out2.") {
-                    let _ = v.uniform_(-0.5, 0.5);
-                }
-            }
-        });
-    }
-
     #[test]
     fn shapes_range_and_scene_independence() {
         for output in [
@@ -462,7 +474,6 @@ mod tests {
             ..GeneratorConfig::default()
         };
         let g = Generator::new(&vs.root(), config);
-        randomise_output(&vs);
         let cells =
             Tensor::from_slice(&[0f32, 0.0, -1.0, 0.5, 0.0, 0.0, 0.0, 0.0, 1.0, -1.0]).view([5, 2]);
         let velocity =
@@ -539,7 +550,8 @@ mod tests {
         }
     }
 
-    /// An untrained anchored generator draws its conditions' kinematics. Called by
+    /// An untrained anchored generator of the kinematics start draws its conditions'
+    /// kinematics. Called by
     /// the noise test: both draw from libtorch's global generator, which tests in
     /// parallel threads would share.
     fn check_untrained_kinematics() {
@@ -549,6 +561,7 @@ mod tests {
             velocity_condition: true,
             acceleration_condition: true,
             acceleration_persistence: true,
+            start: GeneratorStart::Kinematics,
             ..GeneratorConfig::default()
         };
         let g = Generator::new(&vs.root(), config);
@@ -585,7 +598,6 @@ mod tests {
             ..GeneratorConfig::default()
         };
         let mut g = Generator::new(&vs.root(), config);
-        randomise_output(&vs);
         let cond = Tensor::from_slice(&[0f32, 0.0, -1.0, 0.5, 1.0, -0.5]).view([3, 2]);
         let layout = GanBatchLayout::new(&[0, 2, 3], Device::Cpu);
         let draw = |g: &Generator, seed: i64| {

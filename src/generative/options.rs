@@ -3,7 +3,7 @@
 //! card) and the replay of merges ([`ReplayMix`], [`ConditionSource`]).
 
 use super::discriminator::DiscriminatorConfig;
-use super::generator::{GeneratorConfig, GeneratorOutput};
+use super::generator::{GeneratorConfig, GeneratorOutput, GeneratorStart};
 use super::selection_options::SelectionOptions;
 use crate::settings;
 use anyhow::{ensure, Result};
@@ -272,6 +272,12 @@ pub struct GanSettings {
     #[arg(long, value_enum)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub kinematics: Option<Kinematics>,
+    /// How the generator's output layer starts: random, or (anchored only) kinematics,
+    /// an untrained generator drawing its conditions' speed and acceleration; the
+    /// demo's 4-epoch generators use kinematics [random; random].
+    #[arg(long, value_enum)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub generator_start: Option<GeneratorStart>,
     /// Decay of the moving average of the generator's weights that the generator
     /// files hold (0: the trained weights) [0.995; 0].
     #[arg(long)]
@@ -376,6 +382,7 @@ impl GanSettings {
         let options = GanOptions {
             generator: kinematics.apply(GeneratorConfig {
                 output: self.generator_output.unwrap_or(base.generator.output),
+                start: self.generator_start.unwrap_or(base.generator.start),
                 ..base.generator
             }),
             discriminator: base.discriminator,
@@ -483,6 +490,13 @@ impl GanOptions {
             "{} {kinematics:?} needs {} anchored: only there are windows in the grid units \
              the kinematics are given in",
             settings::name("kinematics"),
+            settings::name("generator_output"),
+        );
+        ensure!(
+            g.start == GeneratorStart::Random || g.output == GeneratorOutput::Anchored,
+            "{} kinematics needs {} anchored: only there does a zero output draw the \
+             conditions' kinematics",
+            settings::name("generator_start"),
             settings::name("generator_output"),
         );
         if let Some(s) = &self.selection {
