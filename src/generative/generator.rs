@@ -409,13 +409,7 @@ impl Generator {
     }
 }
 
-/// The output layer's initialisation. Anchored, it starts at zero weights and bias: an
-/// untrained generator then outputs 0 at every step, which the anchored output turns
-/// into the kinematics of its conditions (their speed and acceleration, no sideways
-/// motion after the current step), so training starts from plausible scenes instead
-/// of a random walk. On the demo's us-dense (4 epochs of 1024 scenes) that took lane
-/// changes from 99.7 % of generated scenes to 6.5 % (real 10.5 %) and the solver
-/// trained on them from 8.13 to 4.57 m at 5 s (docs/experiments.md, 2026-12-18).
+/// The output layer's initialisation for `start` (see [`GeneratorStart`]).
 fn output_init(start: GeneratorStart) -> nn::LinearConfig {
     match start {
         GeneratorStart::Random => Default::default(),
