@@ -77,6 +77,9 @@ fn fitted(config: MdnConfig, data: &(Tensor, Tensor), val: &(Tensor, Tensor)) ->
 
 #[test]
 fn fitted_ckld_matches_the_closed_form_of_a_known_conditional_model() {
+    // One thread: its tensors are small, and beside the grtp processes of the other
+    // tests a second thread's every wait is a time slice (155 s against 14 s alone).
+    let _torch = common::gan::exclusive_torch();
     tch::manual_seed(21);
     let a = LinearGaussian {
         w: Tensor::randn([4, 3], (Kind::Float, Device::Cpu)),
