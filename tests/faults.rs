@@ -104,10 +104,26 @@ fn check(out: &Output, what: &str) {
     );
 }
 
+/// Which kill points a test checks: those N = 1, 2, … with (N − 1) mod `of` = `index`.
+/// A long run's points are shared by several tests, which the test harness runs side
+/// by side on the cores its one-thread runs leave idle.
+#[derive(Clone, Copy)]
+struct Share {
+    index: usize,
+    of: usize,
+}
+
+const ALL: Share = Share { index: 0, of: 1 };
+
 /// Runs `args` (writing into `out`, inside `work`) uninterrupted, then aborted at each
-/// commit point N = 1, 2, … and resumed, until a run passes no N-th point. Returns the
-/// number of commit points.
-fn every_kill_point_resumes_exactly(work: &Path, out: &Path, args: &[String]) -> usize {
+/// commit point N of `share` and resumed, until a run passes no N-th point. Returns the
+/// number of kill points checked.
+fn every_kill_point_resumes_exactly(
+    work: &Path,
+    out: &Path,
+    args: &[String],
+    share: Share,
+) -> usize {
     let reset = || {
         if out.exists() {
             std::fs::remove_dir_all(out).unwrap();
@@ -117,7 +133,8 @@ fn every_kill_point_resumes_exactly(work: &Path, out: &Path, args: &[String]) ->
     check(&run(args, None), "the uninterrupted run");
     let reference = fingerprint(out);
     assert!(!reference.is_empty());
-    for n in 1.. {
+    let mut checked = 0;
+    for n in (1 + share.index..).step_by(share.of) {
         assert!(n < 1000, "more than 1000 commit points");
         reset();
         let aborted = run(args, Some(n));
@@ -132,7 +149,7 @@ fn every_kill_point_resumes_exactly(work: &Path, out: &Path, args: &[String]) ->
                 reference,
                 "run with {n} unused as a kill point"
             );
-            return n - 1;
+            return checked;
         }
         assert!(
             stderr.contains(&format!("{FAULT_ENV}={n}: aborting")),
@@ -144,6 +161,7 @@ fn every_kill_point_resumes_exactly(work: &Path, out: &Path, args: &[String]) ->
         );
         let left = temporaries(work);
         assert!(left.is_empty(), "kill point {n} left {left:?}");
+        checked += 1;
         let got = fingerprint(out);
         if got != reference {
             let differ: Vec<&String> = reference
@@ -205,9 +223,9 @@ fn train_resumes_exactly_from_every_kill_point() {
         "--threads",
         "1",
     ]);
-    let points = every_kill_point_resumes_exactly(d, &out, &args);
-    assert!(points >= 3, "{points} commit points");
-    eprintln!("train: {points} commit points, each resumed exactly");
+    let points = every_kill_point_resumes_exactly(d, &out, &args, ALL);
+    assert!(points >= 3, "{points} kill points");
+    eprintln!("train: {points} kill points, each resumed exactly");
 }
 
 #[test]
@@ -243,13 +261,14 @@ fn gan_train_resumes_exactly_from_every_kill_point() {
         "--threads",
         "1",
     ]);
-    let points = every_kill_point_resumes_exactly(d, &out, &args);
-    assert!(points >= 3, "{points} commit points");
-    eprintln!("gan train: {points} commit points, each resumed exactly");
+    let points = every_kill_point_resumes_exactly(d, &out, &args, ALL);
+    assert!(points >= 3, "{points} kill points");
+    eprintln!("gan train: {points} kill points, each resumed exactly");
 }
 
-#[test]
-fn lifelong_resumes_exactly_from_every_kill_point() {
+/// The lifelong run's kill points in `share` (the run has 37; three tests share them,
+/// about 50 s each on one core, where one test took 145 s).
+fn lifelong_resumes_exactly(share: Share) {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     small_task(d, "us-dense", "dense");
@@ -277,7 +296,26 @@ fn lifelong_resumes_exactly_from_every_kill_point() {
         "--threads",
         "1",
     ]);
-    let points = every_kill_point_resumes_exactly(d, &out, &args);
-    assert!(points >= 10, "{points} commit points");
-    eprintln!("lifelong: {points} commit points, each resumed exactly");
+    let points = every_kill_point_resumes_exactly(d, &out, &args, share);
+    assert!(points >= 4, "{points} kill points");
+    eprintln!(
+        "lifelong: {points} kill points (number {} of every {}), each resumed exactly",
+        share.index + 1,
+        share.of
+    );
+}
+
+#[test]
+fn lifelong_resumes_exactly_from_kill_points_1_4_7_and_on() {
+    lifelong_resumes_exactly(Share { index: 0, of: 3 });
+}
+
+#[test]
+fn lifelong_resumes_exactly_from_kill_points_2_5_8_and_on() {
+    lifelong_resumes_exactly(Share { index: 1, of: 3 });
+}
+
+#[test]
+fn lifelong_resumes_exactly_from_kill_points_3_6_9_and_on() {
+    lifelong_resumes_exactly(Share { index: 2, of: 3 });
 }
