@@ -133,8 +133,7 @@ fn every_kill_point_resumes_exactly(
     check(&run(args, None), "the uninterrupted run");
     let reference = fingerprint(out);
     assert!(!reference.is_empty());
-    let mut checked = 0;
-    for n in (1 + share.index..).step_by(share.of) {
+    for (checked, n) in (1 + share.index..).step_by(share.of).enumerate() {
         assert!(n < 1000, "more than 1000 commit points");
         reset();
         let aborted = run(args, Some(n));
@@ -161,7 +160,6 @@ fn every_kill_point_resumes_exactly(
         );
         let left = temporaries(work);
         assert!(left.is_empty(), "kill point {n} left {left:?}");
-        checked += 1;
         let got = fingerprint(out);
         if got != reference {
             let differ: Vec<&String> = reference

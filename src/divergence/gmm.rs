@@ -77,7 +77,9 @@ impl Gmm {
     }
 
     /// Draws `samples` points from every mixture, `[B, samples, D]`, from libtorch's
-    /// generator (seed it with `tch::manual_seed` for reproducible draws).
+    /// generator (seed it with `tch::manual_seed` for reproducible draws). The standard
+    /// normal noise is drawn in `f32` whatever the mixtures' kind: libtorch draws
+    /// `f64` normals one at a time, `f32` ones in vectors.
     pub fn sample(&self, samples: i64) -> Tensor {
         let (b, d) = (self.batch(), self.dims());
         let component = self
@@ -88,7 +90,7 @@ impl Gmm {
         let index = component.unsqueeze(2).expand([b, samples, d], false);
         let mean = self.mean.gather(1, &index, false);
         let sigma = self.sigma.gather(1, &index, false);
-        let noise = Tensor::randn_like(&mean);
+        let noise = Tensor::randn(mean.size(), (Kind::Float, mean.device())).to_kind(mean.kind());
         mean + sigma * noise
     }
 }
