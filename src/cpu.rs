@@ -6,6 +6,7 @@
 //! other.
 
 use std::fmt;
+#[cfg(unix)]
 use std::os::unix::process::CommandExt;
 
 /// Iterations libgomp's waiting threads spin before they sleep, where the user has set
@@ -26,13 +27,20 @@ pub const GOMP_SPIN_COUNT: u32 = 10_000;
 ///   256 MiB) instead of being returned to the system and faulted in again for the
 ///   next tensor of the same size: the CKLD fit ran 10–25 % faster, for about 10 MB
 ///   more peak memory.
-/// - the program runs again with `GOMP_SPINCOUNT` set to [`GOMP_SPIN_COUNT`] unless
+/// - on Unix, the program runs again with `GOMP_SPINCOUNT` set to [`GOMP_SPIN_COUNT`] unless
 ///   the environment already sets it or `OMP_WAIT_POLICY`. libgomp reads these once,
 ///   when it is loaded with libtorch, before `main` runs, so setting them later has no
 ///   effect. When the restart fails the program goes on with libgomp's default.
 pub fn configure_process() {
     flush_subnormals();
     keep_freed_memory();
+    #[cfg(unix)]
+    restart_with_spin_limit();
+}
+
+/// Runs this program again with `GOMP_SPINCOUNT` (see [`configure_process`]).
+#[cfg(unix)]
+fn restart_with_spin_limit() {
     if std::env::var_os("GOMP_SPINCOUNT").is_some() || std::env::var_os("OMP_WAIT_POLICY").is_some()
     {
         return;
