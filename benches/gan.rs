@@ -5,7 +5,7 @@
 //! PyTorch's fused `nn.GRU`), same batch layout and threads, alternating in rounds.
 //! Every case runs in its own process, so each one's peak RSS is its own. Then the
 //! contention case: grtp's iteration alone, and two at once on the same cores, with
-//! libgomp's default spinning and with grtp's limit ([`grtp::cpu::GOMP_SPIN_COUNT`]).
+//! libgomp's default spinning and with grtp's limit ([`grtp::cpu::gomp_spin_count`]).
 //! Prints the machine, tables of medians with the per-round spread, and writes
 //! `target/bench-gan.json`.
 //!
@@ -152,7 +152,11 @@ fn main() -> anyhow::Result<()> {
                     ("grtp_baseline", Some(b)) => b.into(),
                     _ => std::env::current_exe()?,
                 };
-                grtp_child(&exe, &batch_file, grtp::cpu::GOMP_SPIN_COUNT)
+                grtp_child(
+                    &exe,
+                    &batch_file,
+                    grtp::cpu::gomp_spin_count(&grtp::cpu::Cpu::this().vendor),
+                )
             } else {
                 let mut c = Command::new(&py);
                 c.args([
@@ -243,7 +247,10 @@ fn main() -> anyhow::Result<()> {
     let exe = std::env::current_exe()?;
     for (label, spin) in [
         ("libgomp default spinning", LIBGOMP_DEFAULT_SPIN),
-        ("grtp's spin limit", grtp::cpu::GOMP_SPIN_COUNT),
+        (
+            "grtp's spin limit",
+            grtp::cpu::gomp_spin_count(&grtp::cpu::Cpu::this().vendor),
+        ),
     ] {
         let (alone, pair) = contention(&exe, &batch_file, spin)?;
         let kept = alone / pair[0].max(pair[1]);

@@ -39,8 +39,13 @@ fi
 export LD_LIBRARY_PATH="$lib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
 # libgomp's waiting threads spin (300 000 rounds by default) and collapse processes or
 # test threads sharing the cores; grtp limits the spin to what the binary restarts itself
-# with (src/cpu.rs), set here so test binaries get it too and the binary needs no restart.
+# with (gomp_spin_count in src/cpu.rs: 300 on AMD, else 10 000), set here so test
+# binaries get it too and the binary needs no restart.
 if [ -z "${GOMP_SPINCOUNT:-}" ] && [ -z "${OMP_WAIT_POLICY:-}" ]; then
-  export GOMP_SPINCOUNT=10000
+  if grep -qm1 '^vendor_id.*AuthenticAMD' /proc/cpuinfo 2>/dev/null; then
+    export GOMP_SPINCOUNT=300
+  else
+    export GOMP_SPINCOUNT=10000
+  fi
 fi
 exec "$@"

@@ -10,12 +10,17 @@ use std::fmt;
 use std::os::unix::process::CommandExt;
 
 /// Iterations libgomp's waiting threads spin before they sleep, where the user has set
-/// no wait policy (libgomp's own default is 300 000, about a millisecond). With the
-/// default, two grtp processes on two cores each kept about 7 % of their idle speed
-/// (threads spinning for a core the other process needs); with 10 000 each keeps
-/// about half, and a process alone is as fast as with the default (see
-/// `docs/experiments.md`, 2026-12-17).
-pub const GOMP_SPIN_COUNT: u32 = 10_000;
+/// no wait policy (libgomp's own default is 300 000), by CPU vendor: what kept a process
+/// alone as fast as libgomp's default and gave two processes on the same two cores the
+/// largest share of their idle speed each (`docs/experiments.md`, 2026-12-17 and
+/// 2026-12-18 night). Intel Xeon: 10 000 (44–48 %, default 6–7 %). AMD EPYC: 300 (a GAN
+/// epoch 53 %, a predictor epoch 46 %; 10 000 kept 21 % and 12 % there).
+pub fn gomp_spin_count(vendor: &str) -> u32 {
+    match vendor {
+        "AuthenticAMD" => 300,
+        _ => 10_000,
+    }
+}
 
 /// Sets up how this process computes; call it first in `main`, before any tensor
 /// operation:
@@ -27,7 +32,7 @@ pub const GOMP_SPIN_COUNT: u32 = 10_000;
 ///   256 MiB) instead of being returned to the system and faulted in again for the
 ///   next tensor of the same size: the CKLD fit ran 10–25 % faster, for about 10 MB
 ///   more peak memory.
-/// - on Unix, the program runs again with `GOMP_SPINCOUNT` set to [`GOMP_SPIN_COUNT`] unless
+/// - on Unix, the program runs again with `GOMP_SPINCOUNT` set to [`gomp_spin_count`] unless
 ///   the environment already sets it or `OMP_WAIT_POLICY`. libgomp reads these once,
 ///   when it is loaded with libtorch, before `main` runs, so setting them later has no
 ///   effect. When the restart fails the program goes on with libgomp's default.
@@ -54,13 +59,18 @@ fn restart_with_spin_limit() {
     let _ = std::process::Command::new(exe)
         .arg0(arg0)
         .args(args)
-        .env("GOMP_SPINCOUNT", GOMP_SPIN_COUNT.to_string())
+        .env(
+            "GOMP_SPINCOUNT",
+            gomp_spin_count(&Cpu::this().vendor).to_string(),
+        )
         .exec();
 }
 
 /// The CPU this process runs on, as Linux reports it (`/proc/cpuinfo`).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Cpu {
+    /// Vendor, e.g. "GenuineIntel" or "AuthenticAMD" ("unknown" where not reported).
+    pub vendor: String,
     /// Model name, e.g. "Intel(R) Xeon(R) Platinum 8481C CPU @ 2.70GHz".
     pub model: String,
     /// The extensions of [`LISTED`] it has, in that order.
@@ -127,6 +137,7 @@ impl Cpu {
         let flags = field("flags").unwrap_or_default();
         let has: Vec<&str> = flags.split_whitespace().collect();
         Cpu {
+            vendor: field("vendor_id").unwrap_or_else(|| "unknown".into()),
             model: field("model name").unwrap_or_else(|| "unknown".into()),
             isa: LISTED.into_iter().filter(|f| has.contains(f)).collect(),
             threads: std::thread::available_parallelism().map_or(1, |n| n.get()),
@@ -162,14 +173,17 @@ mod tests {
 
     #[test]
     fn reads_model_and_extensions() {
-        let info =
-            "processor\t: 0\nmodel name\t: AMD EPYC 7B13\nflags\t\t: fpu sse avx2 fma bmi2\n";
+        let info = "processor\t: 0\nvendor_id\t: AuthenticAMD\nmodel name\t: AMD EPYC 7B13\n\
+                    flags\t\t: fpu sse avx2 fma bmi2\n";
         let cpu = Cpu::parse(info);
         assert_eq!(cpu.model, "AMD EPYC 7B13");
+        assert_eq!(gomp_spin_count(&cpu.vendor), 300);
         assert_eq!(cpu.isa, vec!["avx2", "fma"]);
         assert!(!cpu.native_bf16());
         let amx = Cpu::parse("flags : avx2 avx512f amx_bf16 amx_tile\n");
         assert!(amx.native_bf16());
         assert_eq!(Cpu::parse("").model, "unknown");
+        assert_eq!(gomp_spin_count(&Cpu::parse("").vendor), 10_000);
+        assert_eq!(gomp_spin_count("GenuineIntel"), 10_000);
     }
 }
