@@ -309,6 +309,21 @@ fn unsafe_task_names_and_abused_flags_are_refused() {
         ],
         &["--name", "not allowed"],
     );
+    // Without --name the task is named after its --out folder.
+    let spaced = p.join("two words");
+    refused(
+        &[
+            "ingest",
+            "-q",
+            "--format",
+            "ngsim",
+            "--out",
+            spaced.to_str().unwrap(),
+            file.to_str().unwrap(),
+        ],
+        &["--out folder", "two words", "--name", "not allowed"],
+    );
+    assert!(!spaced.exists());
     let model = p.join("model");
     let m = model.to_str().unwrap();
     common::ok(common::grtp(&[

@@ -151,6 +151,26 @@ impl DeviceArgs {
     }
 }
 
+/// The name of the task a command writes into `out`: `--name` when given, else the
+/// folder's own name; checked before any work, with the flag to change it.
+pub fn task_name(given: Option<String>, out: &std::path::Path) -> Result<String> {
+    if let Some(name) = given {
+        store::check_task_name(&name).context("choose another --name")?;
+        return Ok(name);
+    }
+    let folder = out
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    store::check_task_name(&folder).with_context(|| {
+        format!(
+            "the task is named after its --out folder {}; name it with --name",
+            out.display()
+        )
+    })?;
+    Ok(folder)
+}
+
 /// Reads every task directory of `dirs`.
 pub fn read_tasks(dirs: &[PathBuf]) -> Result<Vec<store::Task>> {
     dirs.iter().map(|t| store::read_task(t)).collect()
@@ -507,12 +527,7 @@ fn run_ingest(a: IngestArgs, quiet: bool) -> Result<()> {
         csv,
     };
     let params = scene_params(&a.scenes);
-    let name = a.name.unwrap_or_else(|| {
-        a.out
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_else(|| "task".into())
-    });
+    let name = task_name(a.name, &a.out)?;
     let (mut manifest, scenes) = ingest(&a.files, &reader, &params, &name, quiet)?;
     store::write_task(&a.out, &mut manifest, &scenes, a.force)?;
     let c = manifest.counts;

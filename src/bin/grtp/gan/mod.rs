@@ -198,12 +198,7 @@ fn run_sample(a: GanSampleArgs) -> Result<()> {
         Some(t) => SampleConditions::Task(t),
         None => SampleConditions::Bank,
     };
-    let name = a.name.clone().unwrap_or_else(|| {
-        a.out
-            .file_name()
-            .map(|n| n.to_string_lossy().to_string())
-            .unwrap_or_else(|| "generated".to_string())
-    });
+    let name = super::task_name(a.name.clone(), &a.out)?;
     let (mut manifest, scenes) =
         sample_task(&gen, conditions, a.n as usize, &name, a.seed, device)?;
     store::write_task(&a.out, &mut manifest, &scenes, a.force)?;
