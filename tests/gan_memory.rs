@@ -158,19 +158,21 @@ fn ckld_selection_keeps_the_most_realistic_epoch_within_the_tstr_bar() {
     };
     let a = dir.path().join("a");
     let card = train_gan(&t, None, None, &a, &ckld, Device::Cpu, true).unwrap();
-    let scores: Vec<(usize, f64, f64)> = card
+    let scores: Vec<(usize, Option<f64>, f64)> = card
         .log
         .iter()
         .map(|e| {
             (
                 e.epoch,
-                e.validation_rmse_m.unwrap(),
+                e.validation_rmse_m,
                 e.validation_ckld.expect("every scored epoch has a CKLD"),
             )
         })
         .collect();
     assert!(
-        scores.iter().all(|s| s.1.is_finite() && s.2.is_finite()),
+        scores
+            .iter()
+            .all(|s| s.2.is_finite() && s.1.is_none_or(f64::is_finite)),
         "{scores:?}"
     );
     // Each epoch's generated scenes get their own MDN fit (a cached fit of an earlier
@@ -178,8 +180,15 @@ fn ckld_selection_keeps_the_most_realistic_epoch_within_the_tstr_bar() {
     assert_ne!(scores[0].2, scores[1].2, "{scores:?}");
     let real = card.validation_real_rmse_m.unwrap();
     assert!(
-        scores.iter().all(|s| s.1 <= 11.0 * real),
+        scores.iter().all(|s| s.1.is_none_or(|r| r <= 11.0 * real)),
         "{scores:?} {real}"
+    );
+    // The first epoch needs its TSTR; the second only when its CKLD is the lower.
+    assert!(scores[0].1.is_some(), "{scores:?}");
+    assert_eq!(
+        scores[1].1.is_some(),
+        scores[1].2 < scores[0].2,
+        "{scores:?}"
     );
     let lowest = scores.iter().min_by(|x, y| x.2.total_cmp(&y.2)).unwrap();
     assert_eq!(card.selected_epoch, lowest.0, "{scores:?}");

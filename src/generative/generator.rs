@@ -467,7 +467,7 @@ mod tests {
             acceleration_persistence: acceleration,
             ..GeneratorConfig::default()
         };
-        let g = Generator::new(&vs.root(), config);
+        let mut g = Generator::new(&vs.root(), config);
         let cells =
             Tensor::from_slice(&[0f32, 0.0, -1.0, 0.5, 0.0, 0.0, 0.0, 0.0, 1.0, -1.0]).view([5, 2]);
         let velocity =
@@ -526,22 +526,25 @@ mod tests {
                 }
             }
         }
-        // A row's output depends on its own scene only: with the same noise, changing
-        // scene 2's conditions leaves scenes 0 and 1 as they were.
-        let moved = cond.copy();
-        let _ = moved.narrow(0, 3, 2).fill_(0.5);
-        tch::manual_seed(1);
-        let again = g.forward(&moved, &layout);
-        let same = (again.narrow(0, 0, 3) - out.narrow(0, 0, 3)).abs().max();
-        assert!(same.double_value(&[]) < 1e-6);
-        let changed = (again.narrow(0, 3, 2) - out.narrow(0, 3, 2)).abs().max();
-        assert!(changed.double_value(&[]) > 1e-4);
         // Backward flows into every parameter.
         let loss = out.square().sum(Kind::Float);
         loss.backward();
         for (name, v) in vs.variables() {
             assert!(v.grad().defined(), "{name} has no gradient");
         }
+        // A row's output depends on its own scene only: changing scene 2's conditions
+        // leaves scenes 0 and 1 as they were. Compared without noise: re-seeding
+        // libtorch's global generator does not repeat the noise while tests in other
+        // threads draw from it.
+        g.set_noise_scale(0.0);
+        let moved = cond.copy();
+        let _ = moved.narrow(0, 3, 2).fill_(0.5);
+        let (before, again) =
+            tch::no_grad(|| (g.forward(&cond, &layout), g.forward(&moved, &layout)));
+        let same = (again.narrow(0, 0, 3) - before.narrow(0, 0, 3)).abs().max();
+        assert!(same.double_value(&[]) < 1e-6);
+        let changed = (again.narrow(0, 3, 2) - before.narrow(0, 3, 2)).abs().max();
+        assert!(changed.double_value(&[]) > 1e-4);
     }
 
     /// An untrained anchored generator of the kinematics start draws its conditions'

@@ -64,29 +64,43 @@ pub fn validation_samples(task: &Task) -> Result<Samples> {
     Ok(val)
 }
 
-/// The scores of one epoch's generator.
+/// The scores of one epoch's generator: those that could change the selection.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EpochScore {
-    /// Train-on-generated / test-on-real RMSE (m) at the last horizon.
-    pub rmse_m: f64,
-    /// CKLD(real validation ‖ generated), when asked for.
+    /// Train-on-generated / test-on-real RMSE (m) at the last horizon; None when the
+    /// epoch's CKLD already ruled it out.
+    pub rmse_m: Option<f64>,
+    /// CKLD(real validation ‖ generated), with `ckld_within`; None for an epoch whose
+    /// TSTR misses the bar (no such epoch ranks by it).
     pub ckld: Option<f64>,
 }
 
-/// Scores `generator` on `task`: a fresh predictor learns scenes that it draws for
-/// configurations of `task`'s training scenes and is scored on `real_val` (TSTR);
-/// with `real_mdn` ([`selection_mdn`] of `task`) an MDN fitted on the same scenes gives
-/// CKLD(real ‖ generated) over the real validation conditions. `dir` is the
-/// predictor's scratch directory (replaced), `mdn_cache` that of the MDN fits. Same
-/// seed, same scores.
+/// What every scoring of a run compares its generator with.
+pub struct RealReference {
+    /// The task's real validation scenes ([`validation_samples`]).
+    pub val: Samples,
+    /// What the scoring predictor reaches trained on real scenes ([`real_reference`]).
+    pub rmse_m: f64,
+    /// The real task's MDN ([`selection_mdn`]), for CKLD selection.
+    pub mdn: Option<Mdn>,
+}
+
+/// Scores `generator` on `task`, computing only what can change the selection
+/// ([`SelectionOptions::score_lazily`] with `to_beat`, the
+/// [`SelectionOptions::ckld_to_beat`] of the earlier epochs): a fresh predictor learns
+/// scenes that it draws for configurations of `task`'s training scenes and is scored
+/// on the real validation scenes (TSTR); with CKLD selection, an MDN fitted on the
+/// same scenes gives CKLD(real ‖ generated) over the real validation conditions. `dir`
+/// is the predictor's scratch directory (replaced), `mdn_cache` that of the MDN fits.
+/// Same seed, same scores.
 #[allow(clippy::too_many_arguments)]
 pub fn score_epoch(
     generator: &Generator,
     bank: &ConditionBank,
     task: &Task,
-    real_val: &Samples,
-    real_mdn: Option<&Mdn>,
+    real: &RealReference,
     opts: &SelectionOptions,
+    to_beat: Option<f64>,
     seed: u64,
     dir: &Path,
     mdn_cache: &Path,
@@ -102,15 +116,17 @@ pub fn score_epoch(
         manifest: generated_manifest(&name, p, &scenes, reader)?,
         scenes,
     };
-    let rmse_m = scored_predictor(&generated, 0, real_val, opts, seed, dir, device)?;
-    let ckld = match real_mdn {
-        Some(real) => {
-            let fitted = selection_mdn(&generated, opts, mdn_cache, device)?;
-            let d = DivergenceOptions::default();
-            Some(divergence::ckld_on_split(real, &fitted, task, Split::Val, &d, device)?.0)
-        }
-        None => None,
+    let tstr = || scored_predictor(&generated, 0, &real.val, opts, seed, dir, device);
+    let ckld = || -> Result<f64> {
+        let real_mdn = real
+            .mdn
+            .as_ref()
+            .context("CKLD selection without the real MDN")?;
+        let fitted = selection_mdn(&generated, opts, mdn_cache, device)?;
+        let d = DivergenceOptions::default();
+        Ok(divergence::ckld_on_split(real_mdn, &fitted, task, Split::Val, &d, device)?.0)
     };
+    let (rmse_m, ckld) = opts.score_lazily(to_beat, real.rmse_m, tstr, ckld)?;
     Ok(EpochScore { rmse_m, ckld })
 }
 

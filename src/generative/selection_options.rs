@@ -100,7 +100,7 @@ impl SelectionOptions {
     /// [`ckld_within`](Self::ckld_within) first the epochs within the bar, by CKLD.
     pub fn rank(&self, rmse_m: f64, ckld: Option<f64>, real_rmse_m: f64) -> Rank {
         match (self.ckld_within, ckld) {
-            (Some(w), Some(c)) if rmse_m <= (1.0 + w) * real_rmse_m => Rank {
+            (Some(_), Some(c)) if self.ranks_by_ckld(rmse_m, real_rmse_m) => Rank {
                 fallback: false,
                 value: c,
             },
@@ -112,6 +112,66 @@ impl SelectionOptions {
                 fallback: false,
                 value: rmse_m,
             },
+        }
+    }
+
+    /// Whether an epoch that scored `rmse_m` TSTR ranks by its CKLD: with a
+    /// [`ckld_within`](Self::ckld_within) bar that the TSTR meets against the real
+    /// reference `real_rmse_m`. Only such epochs need a CKLD at all.
+    pub fn ranks_by_ckld(&self, rmse_m: f64, real_rmse_m: f64) -> bool {
+        self.ckld_within
+            .is_some_and(|w| rmse_m <= (1.0 + w) * real_rmse_m)
+    }
+
+    /// The CKLD an epoch must get below to be selected, given the earlier epochs'
+    /// `(TSTR, CKLD)` scores against the real reference `real_rmse_m`: the lowest CKLD
+    /// of those within the bar (a NaN one counts as infinite). None without CKLD
+    /// selection or while no epoch is within the bar: then any epoch may still win on
+    /// its TSTR alone.
+    pub fn ckld_to_beat(
+        &self,
+        earlier: impl IntoIterator<Item = (Option<f64>, Option<f64>)>,
+        real_rmse_m: f64,
+    ) -> Option<f64> {
+        earlier
+            .into_iter()
+            .filter_map(|(rmse, ckld)| match (rmse, ckld) {
+                (Some(r), Some(c)) if self.ranks_by_ckld(r, real_rmse_m) => {
+                    Some(if c.is_nan() { f64::INFINITY } else { c })
+                }
+                _ => None,
+            })
+            .reduce(f64::min)
+    }
+
+    /// An epoch's `(TSTR, CKLD)`, computing only what can change the selection, so
+    /// that the same epoch is selected as when every score is computed. With an epoch
+    /// within the bar already (`to_beat`, [`Self::ckld_to_beat`]), the CKLD comes
+    /// first: one not below `to_beat` loses whatever its TSTR, so that is skipped.
+    /// Otherwise the TSTR comes first, and the CKLD only when it ranks the epoch
+    /// ([`Self::ranks_by_ckld`]).
+    pub fn score_lazily(
+        &self,
+        to_beat: Option<f64>,
+        real_rmse_m: f64,
+        tstr: impl FnOnce() -> Result<f64>,
+        ckld: impl FnOnce() -> Result<f64>,
+    ) -> Result<(Option<f64>, Option<f64>)> {
+        match to_beat {
+            Some(best) => {
+                let c = ckld()?;
+                let r = if c < best { Some(tstr()?) } else { None };
+                Ok((r, Some(c)))
+            }
+            None => {
+                let r = tstr()?;
+                let c = if self.ranks_by_ckld(r, real_rmse_m) {
+                    Some(ckld()?)
+                } else {
+                    None
+                };
+                Ok((Some(r), c))
+            }
         }
     }
 

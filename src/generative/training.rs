@@ -141,6 +141,14 @@ pub fn train_gan(
         }
         _ => None,
     };
+    let reference = match (real_val, real_reference) {
+        (Some(val), Some(rmse_m)) => Some(selection::RealReference {
+            val,
+            rmse_m,
+            mdn: real_mdn,
+        }),
+        _ => None,
+    };
     let n = scenes.len();
     let used = if opts.max_scenes > 0 {
         opts.max_scenes.min(n)
@@ -247,7 +255,7 @@ pub fn train_gan(
                 out.display()
             );
         }
-        if let (Some(sel), Some(val)) = (&opts.selection, &real_val) {
+        if let (Some(sel), Some(real)) = (&opts.selection, &reference) {
             if sel.scores(epoch, opts.epochs) {
                 let scoring = std::time::Instant::now();
                 let published = t.published();
@@ -256,15 +264,18 @@ pub fn train_gan(
                     published,
                     &bank,
                     task,
-                    val,
-                    real_mdn.as_ref(),
+                    real,
                     sel,
+                    sel.ckld_to_beat(
+                        log.iter().map(|l| (l.validation_rmse_m, l.validation_ckld)),
+                        real.rmse_m,
+                    ),
                     opts.seed,
                     &dir,
                     &out.join(SELECTION_MDN_DIR),
                     device,
                 )?;
-                e.validation_rmse_m = Some(score.rmse_m);
+                e.validation_rmse_m = score.rmse_m;
                 e.validation_ckld = score.ckld;
                 e.validation_seconds = scoring.elapsed().as_secs_f64();
             }
@@ -275,15 +286,18 @@ pub fn train_gan(
             .map(|sel| (sel, real_reference.unwrap_or(f64::NAN)));
         e.selected = selects(&log, &e, rule);
         if !quiet {
-            let scored = e.validation_rmse_m.map_or(String::new(), |r| {
-                format!(
+            let scored = match (e.validation_rmse_m, e.validation_ckld) {
+                (Some(r), ckld) => format!(
                     ", validation TSTR {r:.3} m (real {:.3} m){}{}",
                     real_reference.unwrap_or(f64::NAN),
-                    e.validation_ckld
-                        .map_or(String::new(), |c| format!(", CKLD {c:.1}")),
+                    ckld.map_or(String::new(), |c| format!(", CKLD {c:.1}")),
                     if e.selected { ", selected" } else { "" }
-                )
-            });
+                ),
+                (None, Some(c)) => format!(
+                    ", validation CKLD {c:.1}, not below the best epoch's (TSTR not needed)"
+                ),
+                (None, None) => String::new(),
+            };
             eprintln!(
                 "epoch {epoch}: D {:.3} G {:.3} p(real) {:.2} p(fake) {:.2}, {:.0} scenes/s{scored}",
                 e.d_loss, e.g_loss, e.p_real, e.p_fake, e.scenes_per_s
@@ -341,6 +355,7 @@ fn selects(log: &[GanEpoch], e: &GanEpoch, selection: Option<(&SelectionOptions,
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::strategy::Strategy;
 
     fn epoch(validation_rmse_m: Option<f64>) -> GanEpoch {
         scored(validation_rmse_m, None)
@@ -390,6 +405,90 @@ mod tests {
         // A failed (NaN) score ranks last.
         assert!(selects(&log(&[Some(f64::NAN)]), &epoch(Some(9.0)), on));
         assert!(!selects(&log(&[Some(9.0)]), &epoch(Some(f64::NAN)), on));
+    }
+
+    /// Replays `scores` (TSTR, CKLD) as a run's scored epochs, computing them all or
+    /// lazily, and returns which epochs were published and how many TSTRs were computed.
+    fn replay(sel: &SelectionOptions, scores: &[(f64, f64)], lazy: bool) -> (Vec<bool>, usize) {
+        let real = 5.0;
+        let (mut log, mut tstrs) = (Vec::<GanEpoch>::new(), 0);
+        for &(r, c) in scores {
+            let (rmse, ckld) = if lazy {
+                let earlier = log.iter().map(|l| (l.validation_rmse_m, l.validation_ckld));
+                let to_beat = sel.ckld_to_beat(earlier, real);
+                sel.score_lazily(to_beat, real, || Ok(r), || Ok(c)).unwrap()
+            } else {
+                (Some(r), sel.ckld_within.map(|_| c))
+            };
+            tstrs += usize::from(rmse.is_some());
+            let mut e = scored(rmse, ckld);
+            e.selected = selects(&log, &e, Some((sel, real)));
+            log.push(e);
+        }
+        (log.iter().map(|e| e.selected).collect(), tstrs)
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::test_runner::Config {
+            cases: 2000,
+            failure_persistence: None,
+            ..Default::default()
+        })]
+        /// Scoring only what can change the selection publishes the same epochs as
+        /// computing every score, ties and failed (NaN) fits included.
+        #[test]
+        fn lazy_scoring_publishes_what_full_scoring_publishes(
+            scores in proptest::collection::vec(
+                (0u8..8, 0u8..9).prop_map(|(r, c)| {
+                    (4.5 + 0.25 * r as f64, if c == 8 { f64::NAN } else { 10.0 + 5.0 * c as f64 })
+                }),
+                1..10,
+            ),
+            bar in proptest::prop_oneof![
+                proptest::strategy::Just(None),
+                proptest::strategy::Just(Some(0.0)),
+                proptest::strategy::Just(Some(0.15)),
+                proptest::strategy::Just(Some(1.0)),
+            ],
+        ) {
+            let sel = SelectionOptions { ckld_within: bar, ..SelectionOptions::default() };
+            let (full, all) = replay(&sel, &scores, false);
+            let (lazy, computed) = replay(&sel, &scores, true);
+            proptest::prop_assert_eq!(full, lazy);
+            proptest::prop_assert!(computed <= all);
+        }
+    }
+
+    #[test]
+    fn lazy_scoring_skips_the_tstr_of_an_epoch_its_ckld_rules_out() {
+        let sel = SelectionOptions {
+            ckld_within: Some(0.15),
+            ..SelectionOptions::default()
+        };
+        let no_tstr = || -> Result<f64> { bail!("TSTR computed") };
+        // Real reference 5 m (bar 5.75 m); an earlier epoch within it at CKLD 20.
+        let to_beat = sel.ckld_to_beat([(Some(5.5), Some(20.0)), (Some(7.0), Some(5.0))], 5.0);
+        assert_eq!(to_beat, Some(20.0));
+        let (r, c) = sel
+            .score_lazily(to_beat, 5.0, no_tstr, || Ok(25.0))
+            .unwrap();
+        assert_eq!((r, c), (None, Some(25.0)));
+        // A lower CKLD needs the TSTR (the epoch may miss the bar).
+        let (r, c) = sel
+            .score_lazily(to_beat, 5.0, || Ok(6.0), || Ok(15.0))
+            .unwrap();
+        assert_eq!((r, c), (Some(6.0), Some(15.0)));
+        // Without an epoch within the bar, a TSTR past it needs no CKLD.
+        let no_ckld = || -> Result<f64> { bail!("CKLD computed") };
+        let (r, c) = sel.score_lazily(None, 5.0, || Ok(6.0), no_ckld).unwrap();
+        assert_eq!((r, c), (Some(6.0), None));
+        // Without CKLD selection nothing but the TSTR is computed.
+        let tstr = SelectionOptions::default();
+        assert_eq!(tstr.ckld_to_beat([(Some(5.0), Some(1.0))], 5.0), None);
+        assert_eq!(
+            tstr.score_lazily(None, 5.0, || Ok(4.0), no_ckld).unwrap(),
+            (Some(4.0), None)
+        );
     }
 
     #[test]
