@@ -327,19 +327,33 @@ impl Generator {
     /// velocity condition the window is then tilted about its current point by a
     /// constant velocity so that its mean velocity over the history is the
     /// condition's (see [`with_velocity`] for the future). Noise comes from libtorch's
-    /// generator.
+    /// generator ([`Generator::noise`]).
     pub fn forward(&self, conditions: &Tensor, layout: &GanBatchLayout) -> Tensor {
-        let rows = conditions.size()[0];
-        let device = conditions.device();
+        let z = self.noise(conditions.size()[0], conditions.device());
+        self.forward_with_noise(conditions, layout, &z)
+    }
+
+    /// The prior's sample paths `[T, rows, paths]` for `rows` vehicles, scaled by the
+    /// noise scale; the rows of a sub-range are those of the sub-range of vehicles.
+    pub fn noise(&self, rows: i64, device: Device) -> Tensor {
+        self.prior.sample(rows, self.config.paths, device) * self.noise_scale
+    }
+
+    /// [`Generator::forward`] with the noise `z` ([`Generator::noise`]) given.
+    pub fn forward_with_noise(
+        &self,
+        conditions: &Tensor,
+        layout: &GanBatchLayout,
+        z: &Tensor,
+    ) -> Tensor {
         let (cells, conditions) = (
             conditions.narrow(1, 0, 2),
             conditions.narrow(1, 0, self.config.condition_width()),
         );
-        let z = self.prior.sample(rows, self.config.paths, device) * self.noise_scale; // [T, R, paths]
         let e = self
             .path_embedding
             .1
-            .forward(&self.path_embedding.0.forward(&z));
+            .forward(&self.path_embedding.0.forward(z));
         let h0 = Tensor::stack(
             &[
                 self.forward_state
@@ -545,6 +559,25 @@ mod tests {
         assert!(same.double_value(&[]) < 1e-6);
         let changed = (again.narrow(0, 3, 2) - before.narrow(0, 3, 2)).abs().max();
         assert!(changed.double_value(&[]) > 1e-4);
+        // With noise, a sub-range of scenes given its rows of the noise gives those
+        // rows of the whole batch (sampling runs the network on parts of a draw).
+        g.set_noise_scale(1.0);
+        let z = g.noise(5, Device::Cpu);
+        let whole = tch::no_grad(|| g.forward_with_noise(&cond, &layout, &z));
+        let parts = [(0, vec![0, 2, 3]), (3, vec![0, 2])];
+        for (first, offsets) in parts {
+            let rows = *offsets.last().unwrap();
+            let sub = GanBatchLayout::new(&offsets, Device::Cpu);
+            let part = tch::no_grad(|| {
+                g.forward_with_noise(
+                    &cond.narrow(0, first, rows),
+                    &sub,
+                    &z.narrow(1, first, rows),
+                )
+            });
+            let off = (part - whole.narrow(0, first, rows)).abs().max();
+            assert!(off.double_value(&[]) < 1e-5, "rows from {first}: {off}");
+        }
     }
 
     /// An untrained anchored generator of the kinematics start draws its conditions'

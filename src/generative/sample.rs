@@ -82,6 +82,11 @@ pub fn sample_task(
     Ok((generated_manifest(name, p, &scenes, reader)?, scenes))
 }
 
+/// Scenes per generator forward when sampling: 128 drew 4406 urban-merge scenes about
+/// 1.3× faster than 512 on a 2-core EPYC (the noise is drawn per 512 scenes either
+/// way; experiments.md, 2026-12-24).
+const FORWARD_SCENES: usize = 128;
+
 /// The scenes of [`sample_task`], drawn from a generator network and its condition
 /// bank (used when `conditions` is [`SampleConditions::Bank`]); `p` are the scene
 /// parameters of the task(s) it learned.
@@ -124,13 +129,31 @@ pub fn sample_scenes(
                 (c, o, bank.scale_of(&picks))
             }
         };
-        let layout = GanBatchLayout::new(&offsets, device);
-        let windows = tch::no_grad(|| generator.forward(&cond.to_device(device), &layout));
-        let metres = match generator.config().output {
-            GeneratorOutput::Anchored => grid_in_metres(&windows, &layout, p),
-            _ => in_metres(&windows, &layout, &scale.to_device(device)),
+        // The noise of all the chunk's vehicles in one draw; the network runs on
+        // fewer scenes at a time, which keeps its activations in cache.
+        let z = generator.noise(*offsets.last().unwrap(), device);
+        let mut parts = Vec::new();
+        for first in (0..count).step_by(FORWARD_SCENES) {
+            let end = (first + FORWARD_SCENES).min(count);
+            let (r0, rows) = (offsets[first], offsets[end] - offsets[first]);
+            let sub: Vec<i64> = offsets[first..=end].iter().map(|o| o - r0).collect();
+            let layout = GanBatchLayout::new(&sub, device);
+            let c = cond.narrow(0, r0, rows).to_device(device);
+            let windows =
+                tch::no_grad(|| generator.forward_with_noise(&c, &layout, &z.narrow(1, r0, rows)));
+            let metres = match generator.config().output {
+                GeneratorOutput::Anchored => grid_in_metres(&windows, &layout, p),
+                _ => in_metres(
+                    &windows,
+                    &layout,
+                    &scale
+                        .narrow(0, first as i64, (end - first) as i64)
+                        .to_device(device),
+                ),
+            };
+            parts.push(metres.to_device(Device::Cpu));
         }
-        .to_device(Device::Cpu);
+        let metres = Tensor::cat(&parts, 0);
         let xy = Vec::<f32>::try_from(metres.flatten(0, -1))?;
         let width = cond.size()[1] as usize;
         let c = Vec::<f32>::try_from(cond.flatten(0, -1))?;

@@ -49,11 +49,12 @@ pub struct GanEpoch {
     pub seconds: f64,
     /// Scenes per second (real + generated, discriminator view).
     pub scenes_per_s: f64,
-    /// Validation TSTR RMSE at the last horizon (m) when this epoch was scored.
+    /// Validation TSTR RMSE at the last horizon (m) when this epoch was scored and
+    /// its CKLD did not already rule it out (see `SelectionOptions::score_lazily`).
     #[serde(default)]
     pub validation_rmse_m: Option<f64>,
     /// CKLD(real validation ‖ generated) when this epoch was scored with
-    /// `ckld_within`.
+    /// `ckld_within` and its TSTR did not already rule it out.
     #[serde(default)]
     pub validation_ckld: Option<f64>,
     /// Seconds the scoring took (0 when not scored).

@@ -9,7 +9,7 @@ use eval::{run_eval, GanEvalArgs};
 use grtp::generative::evolve::{evolve, Evolution, Merge};
 use grtp::generative::options::GanSettings;
 use grtp::generative::sample::{sample_task, SampleConditions};
-use grtp::generative::store::{load_generator, LoadedGenerator};
+use grtp::generative::store::{load_generator, GanEpoch, LoadedGenerator};
 use grtp::predictor;
 use grtp::store;
 use std::path::{Path, PathBuf};
@@ -158,11 +158,15 @@ fn run_train(a: GanTrainArgs, quiet: bool) -> Result<()> {
             .checked_sub(1)
             .and_then(|i| card.log.get(i))
             .and_then(|e| e.validation_rmse_m);
+        let seconds = |f: fn(&GanEpoch) -> f64| card.log.iter().map(f).sum::<f64>();
         format!(
-            ", selected epoch {} (validation TSTR {:.3} m; trained on real {:.3} m)",
+            ", selected epoch {} (validation TSTR {:.3} m; trained on real {:.3} m; \
+             scoring {:.0} s for {:.0} s of training)",
             card.selected_epoch,
             rmse.unwrap_or(f64::NAN),
-            card.validation_real_rmse_m.unwrap_or(f64::NAN)
+            card.validation_real_rmse_m.unwrap_or(f64::NAN),
+            seconds(|e| e.validation_seconds),
+            seconds(|e| e.seconds),
         )
     } else {
         String::new()
