@@ -630,18 +630,24 @@ mod tests {
         let mut g = Generator::new(&vs.root(), config);
         let cond = Tensor::from_slice(&[0f32, 0.0, -1.0, 0.5, 1.0, -0.5]).view([3, 2]);
         let layout = GanBatchLayout::new(&[0, 2, 3], Device::Cpu);
-        let draw = |g: &Generator, seed: i64| {
-            tch::manual_seed(seed);
-            g.forward(&cond, &layout)
-        };
+        // No re-seeding: tests in other threads draw from libtorch's global generator
+        // too, so the same seed need not give the same noise.
         let gap = |a: &Tensor, b: &Tensor| (a - b).abs().max().double_value(&[]);
-        let as_trained = draw(&g, 1);
-        assert!(gap(&as_trained, &draw(&g, 2)) > 1e-4, "draws should differ");
+        let first = g.forward(&cond, &layout);
+        assert!(
+            gap(&first, &g.forward(&cond, &layout)) > 1e-4,
+            "draws should differ"
+        );
         g.set_noise_scale(0.0);
-        assert_eq!(gap(&draw(&g, 1), &draw(&g, 2)), 0.0);
-        g.set_noise_scale(0.5);
-        assert!(gap(&draw(&g, 1), &as_trained) > 1e-5);
-        g.set_noise_scale(1.0);
-        assert_eq!(gap(&draw(&g, 1), &as_trained), 0.0);
+        assert_eq!(
+            gap(&g.forward(&cond, &layout), &g.forward(&cond, &layout)),
+            0.0
+        );
+        // The scale multiplies the prior's paths (unit variance as trained).
+        for scale in [0.5, 1.0] {
+            g.set_noise_scale(scale);
+            let sd = g.noise(20_000, Device::Cpu).std(true).double_value(&[]);
+            assert!((sd - scale).abs() < 0.02 * scale, "scale {scale}: sd {sd}");
+        }
     }
 }
