@@ -63,17 +63,19 @@ pub struct Rank {
 impl Rank {
     /// Whether `self` ranks strictly before `other` (a NaN score ranks last).
     pub fn before(&self, other: &Rank) -> bool {
-        let value = |r: &Rank| {
-            if r.value.is_nan() {
-                f64::INFINITY
-            } else {
-                r.value
-            }
-        };
         self.fallback
             .cmp(&other.fallback)
-            .then(value(self).total_cmp(&value(other)))
+            .then(self.key().total_cmp(&other.key()))
             .is_lt()
+    }
+
+    /// The value it ranks by, a NaN one as infinite.
+    fn key(&self) -> f64 {
+        if self.value.is_nan() {
+            f64::INFINITY
+        } else {
+            self.value
+        }
     }
 }
 
@@ -133,14 +135,12 @@ impl SelectionOptions {
         earlier: impl IntoIterator<Item = (Option<f64>, Option<f64>)>,
         real_rmse_m: f64,
     ) -> Option<f64> {
+        self.ckld_within?;
         earlier
             .into_iter()
-            .filter_map(|(rmse, ckld)| match (rmse, ckld) {
-                (Some(r), Some(c)) if self.ranks_by_ckld(r, real_rmse_m) => {
-                    Some(if c.is_nan() { f64::INFINITY } else { c })
-                }
-                _ => None,
-            })
+            .filter_map(|(rmse, ckld)| Some(self.rank(rmse?, ckld, real_rmse_m)))
+            .filter(|rank| !rank.fallback)
+            .map(|rank| rank.key())
             .reduce(f64::min)
     }
 
