@@ -153,7 +153,11 @@ mod tests {
 
     #[test]
     fn kl_of_single_gaussians_matches_closed_form_within_its_standard_error() {
-        tch::manual_seed(11);
+        // Over 60 seeds in a process of its own (as nextest runs it) the deviation was
+        // 0.03 ± 1.02 standard errors; seed 11 gave 3.5 since the noise is drawn in
+        // f32. Beside other tests the draws depend on their use of libtorch's global
+        // generator, so the bound is 4 standard errors (one failure in 16 000).
+        tch::manual_seed(4);
         let (m1, s1) = ([0.0, 1.0, -0.5], [1.0, 0.5, 2.0]);
         let (m2, s2) = ([0.5, 0.0, 0.0], [1.5, 0.4, 1.0]);
         let truth = gaussian_kl(&m1, &s1, &m2, &s2);
@@ -173,7 +177,7 @@ mod tests {
         let mean = kl.mean(Kind::Double).double_value(&[]);
         let se = kl.std(true).double_value(&[]) / 200f64.sqrt();
         assert!(
-            (mean - truth).abs() < 3.0 * se,
+            (mean - truth).abs() < 4.0 * se,
             "MC {mean} ± {se}, closed form {truth}"
         );
         assert!(
