@@ -209,7 +209,6 @@ fn training_is_deterministic_and_resumes_exactly() {
         at5(&cv)
     );
     assert!(model["rmse_m"][0].as_f64().unwrap() < model["rmse_m"][4].as_f64().unwrap());
-    // bfloat16 inference stays within 5 % of f32.
     let bf16 = json(&[
         "evaluate",
         "--json",
@@ -222,12 +221,17 @@ fn training_is_deterministic_and_resumes_exactly() {
         "--task",
         tdir.to_str().unwrap(),
     ]);
-    assert!(
-        (at5(&bf16) / at5(&model) - 1.0).abs() < 0.05,
-        "bf16 {} vs f32 {}",
-        at5(&bf16),
-        at5(&model)
-    );
+    // bfloat16 inference stays within 5 % of f32 at every horizon (on a CPU without
+    // native bf16 it falls back to f32).
+    for h in 0..5 {
+        let at = |v: &serde_json::Value| v["rmse_m"][h].as_f64().unwrap();
+        assert!(
+            (at(&bf16) / at(&model) - 1.0).abs() < 0.05,
+            "horizon {h}: bf16 {} vs f32 {}",
+            at(&bf16),
+            at(&model)
+        );
+    }
     // Predictions file.
     let pred = d.path().join("pred.safetensors");
     let out = common::grtp(&[

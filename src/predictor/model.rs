@@ -272,13 +272,20 @@ impl TaskModel {
     /// `f32`; a model converted to bfloat16 ([`TaskModel::kind`]) computes in bfloat16.
     pub fn forward(&self, b: &Batch) -> Tensor {
         let kind = self.kind();
-        if kind != Kind::Float {
+        let out = if kind != Kind::Float {
             let (h, n) = (b.hist.to_kind(kind), b.nbrs.to_kind(kind));
-            return self
-                .forward_in(&h, &n, &b.owner, &b.cells)
-                .to_kind(Kind::Float);
+            self.network(&h, &n, &b.owner, &b.cells)
+                .to_kind(Kind::Float)
+        } else {
+            self.network(&b.hist, &b.nbrs, &b.owner, &b.cells)
+        };
+        // The extrapolation that a cv-residual network corrects is added in f32 whatever
+        // the model's precision: bfloat16 resolves a 5 s future position (about 8 in
+        // 10 m units) only to 0.6 m, a correction (about 1) to 4 cm.
+        match &self.cv_weights {
+            None => out,
+            Some(w) => out + cv_extrapolation(&b.hist, w),
         }
-        self.forward_in(&b.hist, &b.nbrs, &b.owner, &b.cells)
     }
 
     /// Element type of the parameters (`Float`, or `BFloat16` after `VarStore::bfloat16`).
@@ -292,7 +299,10 @@ impl TaskModel {
         state.h().squeeze_dim(0)
     }
 
-    fn forward_in(&self, hist: &Tensor, nbrs: &Tensor, owner: &Tensor, cells: &Tensor) -> Tensor {
+    /// What the network outputs for the histories `hist`: the normalised futures, or
+    /// with `cv-residual` output their corrections to the constant-velocity
+    /// extrapolation ([`TaskModel::forward`] adds it).
+    fn network(&self, hist: &Tensor, nbrs: &Tensor, owner: &Tensor, cells: &Tensor) -> Tensor {
         let c = &self.config;
         let b = hist.size()[0];
         let (kind, dev) = (hist.kind(), hist.device());
@@ -330,11 +340,7 @@ impl TaskModel {
         let width = code.size()[1];
         let steps = code.unsqueeze(1).expand([b, c.future, width], false);
         let (out, _) = self.decoder.seq(&steps.contiguous());
-        let out = self.output.forward(&out);
-        match &self.cv_weights {
-            None => out,
-            Some(w) => out + cv_extrapolation(hist, &w.to_kind(kind)),
-        }
+        self.output.forward(&out)
     }
 
     /// The social tensor `[B, encoder, cells, lanes]`: every neighbour's encoder state in
