@@ -5,8 +5,9 @@ mod common;
 
 use common::gan::{exclusive_torch, small, task};
 use common::{grtp, weights};
+use grtp::generative::evolve::{evolve, Evolution, Merge};
 use grtp::generative::generator::{GeneratorConfig, GeneratorOutput};
-use grtp::generative::options::{ConditionSource, GanOptions, ReplayMix};
+use grtp::generative::options::{CheckedGan, ConditionSource, GanOptions, MergeStart, ReplayMix};
 use grtp::generative::replay::Replay;
 use grtp::generative::sample::{sample_task, SampleConditions};
 use grtp::generative::scenes::{GanScenes, CONDITION_WIDTH};
@@ -15,6 +16,7 @@ use grtp::generative::training::train_gan;
 use grtp::scenes::Split;
 use grtp::store::TaskRef;
 use grtp::store::{self, Task};
+use std::path::{Path, PathBuf};
 use tch::Device;
 
 #[test]
@@ -80,15 +82,21 @@ fn a_resumed_run_ends_with_the_same_generator() {
     );
 }
 
+/// Two simulated tasks in `d` and a one-epoch generator of the first in `d/g1`.
+fn first_generator(d: &Path) -> (Task, Task, PathBuf) {
+    let first = task(d, "us-dense", "dense");
+    let second = task(d, "autobahn", "auto");
+    let g1 = d.join("g1");
+    train_gan(&first, None, None, &g1, &small(1), Device::Cpu, true).unwrap();
+    (first, second, g1)
+}
+
 #[test]
 fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
     let _torch = exclusive_torch();
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
-    let first = task(d, "us-dense", "dense");
-    let second = task(d, "autobahn", "auto");
-    let g1 = d.join("g1");
-    train_gan(&first, None, None, &g1, &small(1), Device::Cpu, true).unwrap();
+    let (first, second, g1) = first_generator(d);
     let old = load_generator(&g1, Device::Cpu).unwrap();
     assert_eq!(old.bank.tasks(), 1);
 
@@ -181,6 +189,92 @@ fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
     assert_eq!(replay.old_share(), 0.75);
 }
 
+/// Squared distance between the weights of two safetensors files of one layout.
+fn weight_distance(a: &Path, b: &Path) -> f64 {
+    let (a, b) = (weights(a), weights(b));
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(&b)
+        .flat_map(|((na, wa), (nb, wb))| {
+            assert_eq!(na, nb);
+            wa.iter().zip(wb).map(|(x, y)| f64::from(x - y).powi(2))
+        })
+        .sum()
+}
+
+#[test]
+fn a_merge_that_continues_the_old_gan_starts_from_its_generator_and_discriminator() {
+    let _torch = exclusive_torch();
+    let dir = tempfile::tempdir().unwrap();
+    let d = dir.path();
+    let (_, second, g1) = first_generator(d);
+    let old = load_generator(&g1, Device::Cpu).unwrap();
+    // Another seed than the old run's, so that fresh networks start elsewhere.
+    let stage = |merge_start| CheckedGan {
+        gan: GanOptions {
+            seed: 7,
+            ..small(1)
+        },
+        mix: ReplayMix::Paper,
+        conditions: ConditionSource::Current,
+        merge_start,
+        merge_epochs: 1,
+    };
+    let merge = |old| Merge {
+        old,
+        evolution: Evolution::Ldm,
+        temporary: None,
+    };
+    let moved = |start: MergeStart| {
+        let out = d.join(format!("{start:?}"));
+        evolve(
+            &second,
+            Some(merge(&old)),
+            &out,
+            &stage(start),
+            Device::Cpu,
+            true,
+        )
+        .unwrap();
+        let between = |file: &str| weight_distance(&out.join(file), &g1.join(file));
+        // The published generators, and the discriminators of the last checkpoints.
+        (
+            between("generator.safetensors"),
+            between("checkpoint/discriminator.safetensors"),
+        )
+    };
+    let (g_old, d_old) = moved(MergeStart::Old);
+    let (g_scratch, d_scratch) = moved(MergeStart::Scratch);
+    // A few Adam steps move the continued networks far less than a fresh start is away.
+    assert!(
+        g_old < 0.05 * g_scratch,
+        "generator: {g_old} vs {g_scratch}"
+    );
+    assert!(
+        d_old < 0.05 * d_scratch,
+        "discriminator: {d_old} vs {d_scratch}"
+    );
+
+    // Without the old discriminator the merge is refused, saying what to do.
+    std::fs::remove_file(g1.join("checkpoint/discriminator.safetensors")).unwrap();
+    let old = load_generator(&g1, Device::Cpu).unwrap();
+    let out = d.join("refused");
+    let err = evolve(
+        &second,
+        Some(merge(&old)),
+        &out,
+        &stage(MergeStart::Old),
+        Device::Cpu,
+        true,
+    )
+    .unwrap_err();
+    let msg = format!("{err:#}");
+    assert!(
+        msg.contains("discriminator.safetensors") && msg.contains("--merge-start scratch"),
+        "{msg}"
+    );
+}
+
 #[test]
 fn bad_gan_settings_are_refused_with_exit_2() {
     let dir = tempfile::tempdir().unwrap();
@@ -216,6 +310,10 @@ fn bad_gan_settings_are_refused_with_exit_2() {
         (
             train(&["--residual-discriminator"]),
             "--residual-discriminator",
+        ),
+        (
+            train(&["--merge-epochs", "0"]),
+            "merge_epochs (--merge-epochs) must be at least 1, not 0",
         ),
         (
             train(&["--ema-decay", "1"]),

@@ -129,8 +129,10 @@ pub fn tasks(out: &Path, size: &DemoSize, quiet: bool) -> Result<(Vec<TaskSpec>,
 
 /// The demo's chain config over `tasks`: every default, with the budget of about 20
 /// minutes on two CPU cores (or the paper's sizes with `full`). The GAN is the
-/// recommended recipe; the small demo gives each generator 4 epochs of 1024 scenes,
-/// no checkpoint selection, and the kinematics start, which such short runs need.
+/// recommended recipe; the small demo trains on 1024 scenes per epoch, the first
+/// task's generator for 32 epochs and each merge (and LTM temporary), which continues
+/// the old GAN, for 4, without checkpoint selection and with the kinematics start,
+/// which such short runs need.
 pub fn config(tasks: Vec<TaskSpec>, size: &DemoSize) -> ChainConfig {
     let (predictor, gan, divergence) = if size.full {
         (
@@ -151,7 +153,8 @@ pub fn config(tasks: Vec<TaskSpec>, size: &DemoSize) -> ChainConfig {
                 ..TrainSettings::default()
             },
             GanSettings {
-                epochs: Some(4),
+                epochs: Some(32),
+                merge_epochs: Some(4),
                 max_scenes: Some(1024),
                 select_every: Some(0),
                 generator_start: Some(GeneratorStart::Kinematics),

@@ -2,7 +2,8 @@
 //! strategies: a task learned alone, or learned into the long-term generator of the
 //! earlier tasks by LDM (real new scenes) or LTM (a temporary generator's scenes).
 
-use super::options::{CheckedGan, GanOptions, MergeStart};
+use super::iteration::OldGan;
+use super::options::{CheckedGan, MergeStart};
 use super::replay::Replay;
 use super::store::{load_generator, GeneratorCard, LoadedGenerator};
 use super::training::train_gan;
@@ -27,8 +28,8 @@ pub struct Merge<'a> {
     /// LDM or LTM.
     pub evolution: Evolution,
     /// LTM: the temporary generator of the new task (None: trained first into
-    /// `out/temporary` with the stage's options, from the old generator's weights
-    /// when merges start from them).
+    /// `out/temporary` with the stage's options, from the old GAN when merges start
+    /// from it).
     pub temporary: Option<&'a LoadedGenerator>,
 }
 
@@ -51,7 +52,15 @@ pub fn evolve(
         merge.evolution == Evolution::Ltm || merge.temporary.is_none(),
         "a temporary generator is LTM's; LDM merges the real scenes of the new task"
     );
-    let start = (stage.merge_start == MergeStart::Old).then_some(&merge.old.vs);
+    let discriminator = match stage.merge_start {
+        MergeStart::Old => Some(merge.old.discriminator(device)?),
+        MergeStart::Scratch => None,
+    };
+    let start = discriminator.as_ref().map(|d| OldGan {
+        generator: &merge.old.vs,
+        discriminator: d,
+    });
+    let start = start.as_ref();
     let trained;
     let temporary = match (merge.evolution, merge.temporary) {
         (Evolution::Ldm, _) => None,
@@ -64,7 +73,8 @@ pub fn evolve(
                     task.manifest.name
                 );
             }
-            train_gan(task, None, start, &dir, &stage.gan, device, quiet)?;
+            let options = stage.temporary_options();
+            train_gan(task, None, start, &dir, &options, device, quiet)?;
             trained = load_generator(&dir, device)?;
             Some(&trained)
         }
@@ -77,9 +87,13 @@ pub fn evolve(
         mix: stage.mix,
         conditions: stage.conditions,
     };
-    let long_term = GanOptions {
-        selection: None,
-        ..stage.gan
-    };
-    train_gan(task, Some(&replay), start, out, &long_term, device, quiet)
+    train_gan(
+        task,
+        Some(&replay),
+        start,
+        out,
+        &stage.merge_options(),
+        device,
+        quiet,
+    )
 }

@@ -57,6 +57,15 @@ impl WeightAverage {
     }
 }
 
+/// The weights a merge's networks start from: the old GAN's generator (as published)
+/// and the discriminator it was trained against.
+pub struct OldGan<'a> {
+    /// The old generator's weights.
+    pub generator: &'a VarStore,
+    /// Its discriminator's weights.
+    pub discriminator: &'a VarStore,
+}
+
 /// The generator and discriminator being trained, with their Adam states and the
 /// generator's weight average (when the options keep one).
 pub struct GanTrainer {
@@ -121,14 +130,14 @@ impl GanTrainer {
         }
     }
 
-    /// Starts the generator (and its weight average) at the weights of `g_vs`, a
-    /// generator of the same layout; the optimisers keep their fresh state.
-    pub fn start_from(&mut self, g_vs: &VarStore) -> Result<(), tch::TchError> {
-        self.g_vs.copy(g_vs)?;
+    /// Starts both networks (and the generator's weight average) at the weights of
+    /// `old`, a GAN of the same layout; the optimisers keep their fresh state.
+    pub fn start_from(&mut self, old: &OldGan) -> Result<(), tch::TchError> {
+        self.g_vs.copy(old.generator)?;
         if let Some(a) = &mut self.average {
-            a.vs.copy(g_vs)?;
+            a.vs.copy(old.generator)?;
         }
-        Ok(())
+        self.d_vs.copy(old.discriminator)
     }
 
     /// The generator that gets published: the weight average when there is one.

@@ -38,10 +38,11 @@ pub enum ConditionSource {
 pub enum MergeStart {
     /// Freshly initialised weights, as the reference.
     Scratch,
-    /// The old generator's weights: the merge refines a generator that already draws
-    /// the earlier tasks' scenes, and LTM's temporary generator fine-tunes it to the new
-    /// task (both measured better on the demo's chain: docs/experiments.md,
-    /// 2026-12-18).
+    /// The old GAN: the merge continues training the old generator, which already
+    /// draws the earlier tasks' scenes, against the discriminator it was trained with
+    /// (kept beside it), and LTM's temporary generator fine-tunes the same pair to the
+    /// new task (measured better on the demo's chain: docs/experiments.md, 2026-12-18
+    /// for the generator, 2026-12-24 third session for the discriminator).
     #[default]
     Old,
 }
@@ -274,7 +275,7 @@ pub struct GanSettings {
     pub kinematics: Option<Kinematics>,
     /// How the generator's output layer starts: random, or (anchored only) kinematics,
     /// an untrained generator drawing its conditions' speed and acceleration; the
-    /// demo's 4-epoch generators use kinematics [random; random].
+    /// demo's short runs use kinematics [random; random].
     #[arg(long, value_enum)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub generator_start: Option<GeneratorStart>,
@@ -324,10 +325,16 @@ pub struct GanSettings {
     #[serde(alias = "conditions")]
     pub replay_conditions: ConditionSource,
     /// Merges: the long-term generator, and LTM's temporary one, start from the old
-    /// generator's weights (old) or from scratch (the reference).
+    /// GAN, generator and discriminator (old), or from scratch (the reference).
     #[arg(long, value_enum, default_value_t)]
     #[serde(default)]
     pub merge_start: MergeStart,
+    /// Merges: epochs of the long-term generator and of LTM's temporary one, which
+    /// continue the old GAN (merge_start = old) rather than learn traffic anew; the
+    /// demo gives its merges 4 where the first task's generator gets 32 [as epochs].
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub merge_epochs: Option<usize>,
 }
 
 /// A checked GAN stage: the options of every generator training and how merges replay.
@@ -341,6 +348,28 @@ pub struct CheckedGan {
     pub conditions: ConditionSource,
     /// Where merged generators start.
     pub merge_start: MergeStart,
+    /// Epochs of merges and of LTM's temporary generators.
+    pub merge_epochs: usize,
+}
+
+impl CheckedGan {
+    /// The options of LTM's temporary generator of a merge: `gan` for `merge_epochs`.
+    pub fn temporary_options(&self) -> GanOptions {
+        GanOptions {
+            epochs: self.merge_epochs,
+            ..self.gan
+        }
+    }
+
+    /// The options of a merged (long-term) generator: those of the temporary one
+    /// without checkpoint selection, which a merge cannot have (the earlier tasks'
+    /// validation scenes are gone).
+    pub fn merge_options(&self) -> GanOptions {
+        GanOptions {
+            selection: None,
+            ..self.temporary_options()
+        }
+    }
 }
 
 impl GanSettings {
@@ -398,11 +427,14 @@ impl GanSettings {
             selection,
         };
         options.check()?;
+        let merge_epochs = self.merge_epochs.unwrap_or(options.epochs);
+        settings::at_least("merge_epochs", merge_epochs, 1)?;
         Ok(CheckedGan {
             gan: options,
             mix: self.mix,
             conditions: self.replay_conditions,
             merge_start: self.merge_start,
+            merge_epochs,
         })
     }
 }
@@ -570,6 +602,29 @@ mod tests {
         // A chain config's empty [gan] is the same.
         let empty: GanSettings = toml::from_str("").unwrap();
         assert_eq!(empty.check(1).unwrap(), default);
+    }
+
+    #[test]
+    fn merges_take_their_own_epochs_or_else_the_first_generators() {
+        let same = flags("--epochs 12").check(1).unwrap();
+        assert_eq!((same.gan.epochs, same.merge_epochs), (12, 12));
+        let demo: GanSettings = toml::from_str("epochs = 32\nmerge_epochs = 4").unwrap();
+        let demo = demo.check(1).unwrap();
+        assert_eq!(demo.gan.epochs, 32);
+        assert_eq!(
+            demo.temporary_options(),
+            GanOptions {
+                epochs: 4,
+                ..demo.gan
+            }
+        );
+        assert_eq!(
+            demo.merge_options(),
+            GanOptions {
+                selection: None,
+                ..demo.temporary_options()
+            }
+        );
     }
 
     #[test]

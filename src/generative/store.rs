@@ -4,6 +4,7 @@
 //! last epoch) for resuming. Each epoch publishes the whole directory as one unit.
 
 use super::bank::ConditionBank;
+use super::discriminator::{Discriminator, DiscriminatorConfig};
 use super::generator::Generator;
 use super::options::GanOptions;
 use crate::optim::Adam;
@@ -11,7 +12,7 @@ use crate::scenes::SceneParams;
 use crate::store::TaskRef;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use tch::{nn::VarStore, Device};
 
 /// Where in a merge's directory LTM trains its temporary generator when none is given.
@@ -308,6 +309,38 @@ pub struct LoadedGenerator {
     pub card: GeneratorCard,
     /// Its condition bank.
     pub bank: ConditionBank,
+    /// The directory it was loaded from.
+    pub dir: PathBuf,
+}
+
+impl LoadedGenerator {
+    /// The discriminator this generator was trained against (its run's last
+    /// checkpoint), onto `device`: what a merge that continues the old GAN starts from.
+    pub fn discriminator(&self, device: Device) -> Result<VarStore> {
+        let mut vs = VarStore::new(device);
+        let _discriminator = Discriminator::new(
+            &(vs.root() / "discriminator"),
+            self.card.options.discriminator,
+        );
+        let path = self.dir.join(CHECKPOINT_DIR).join(DISCRIMINATOR_FILE);
+        vs.load(&path).map_err(|e| {
+            anyhow::anyhow!(
+                "{}: cannot load the discriminator that a merge continues from ({e}); \
+                 missing, truncated or of another configuration (start the merge from \
+                 scratch with --merge-start scratch, or merge_start = \"scratch\" in a chain)",
+                path.display()
+            )
+        })?;
+        Ok(vs)
+    }
+}
+
+/// Bytes of the weights of a discriminator of `config`: what a chain whose merges
+/// continue the old GAN keeps beside each generator.
+pub fn discriminator_bytes(config: DiscriminatorConfig) -> u64 {
+    let vs = VarStore::new(Device::Cpu);
+    let _discriminator = Discriminator::new(&(vs.root() / "discriminator"), config);
+    weight_bytes(&vs)
 }
 
 /// Loads the generator of `dir` onto `device`.
@@ -332,5 +365,6 @@ pub fn load_generator(dir: &Path, device: Device) -> Result<LoadedGenerator> {
         generator,
         card,
         bank,
+        dir: dir.to_path_buf(),
     })
 }

@@ -4,7 +4,7 @@
 //! schedule, a checkpoint after every epoch with exact resume, and a divergence guard.
 
 use super::bank::ConditionBank;
-use super::iteration::{Diverged, GanTrainer};
+use super::iteration::{Diverged, GanTrainer, OldGan};
 use super::options::GanOptions;
 use super::replay::{real_side, Replay};
 use super::scenes::{GanBatchLayout, GanScenes};
@@ -19,17 +19,16 @@ use rand::seq::SliceRandom;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use std::path::Path;
-use tch::nn::VarStore;
 use tch::Device;
 
 /// Trains a generator on the training split of `task` (alone, or merged with `replay`)
 /// into `out`, resuming an unfinished run of the same settings there. A fresh run
-/// starts from the weights `start` (an old generator's) when given, else from a new
+/// starts from the networks `start` (an old GAN's) when given, else from a new
 /// initialisation. The generator covers `replay`'s tasks, then `task`.
 pub fn train_gan(
     task: &Task,
     replay: Option<&Replay>,
-    start: Option<&VarStore>,
+    start: Option<&OldGan>,
     out: &Path,
     opts: &GanOptions,
     device: Device,
@@ -114,7 +113,7 @@ pub fn train_gan(
         }
     } else if let Some(start) = start {
         t.start_from(start).map_err(|e| {
-            anyhow::anyhow!("the old generator's weights do not fit the new generator: {e}")
+            anyhow::anyhow!("the old GAN's weights do not fit the new networks: {e}")
         })?;
     }
     if let (Some(sel), Some(val), None) = (&opts.selection, &real_val, real_reference) {

@@ -15,10 +15,12 @@ use super::{FineTune, Stage, StageOutcome, Strategy};
 use crate::generative::bank::ConditionBank;
 use crate::generative::evolve::{evolve, Evolution, Merge};
 use crate::generative::generator::Generator;
-use crate::generative::options::{CheckedGan, GanOptions, ReplayMix};
+use crate::generative::options::{CheckedGan, GanOptions, MergeStart, ReplayMix};
 use crate::generative::sample::{sample_task, scenes_for_training, SampleConditions};
 use crate::generative::scenes::GanScenes;
-use crate::generative::store::{self as genstore, load_generator, weight_bytes};
+use crate::generative::store::{
+    self as genstore, discriminator_bytes, load_generator, weight_bytes,
+};
 use crate::predictor::training::Plain;
 use crate::scenes::Split;
 use crate::store::{self, Task};
@@ -67,11 +69,7 @@ fn merged(stage: &Stage, evolution: Evolution, k: usize) -> Result<PathBuf> {
     };
     let dir = stage.gan_root.join(name).join(format!("stage-{}", k + 1));
     let grtp = seeded(stage.grtp, 100 + k as u64);
-    let merged_options = GanOptions {
-        selection: None,
-        ..grtp.gan
-    };
-    if !finished(&dir, &merged_options) {
+    if !finished(&dir, &grtp.merge_options()) {
         let old = load_generator(&merged(stage, evolution, k - 1)?, stage.device)?;
         if !stage.quiet {
             eprintln!("GAN: {} merge of tasks 1..{}", name.to_uppercase(), k + 1);
@@ -154,22 +152,39 @@ pub(super) fn run(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
         }
     };
     let card = genstore::read_card(&memory_dir)?;
+    let discriminator = kept_discriminator_bytes(stage.grtp);
     Ok(StageOutcome {
         model,
-        memory_bytes: card.memory_bytes,
+        memory_bytes: card.memory_bytes + discriminator,
         memory: format!(
-            "{} generator + condition bank ({} scenes)",
-            card.evolution, card.bank_scenes
+            "{} generator{} + condition bank ({} scenes)",
+            card.evolution,
+            if discriminator > 0 {
+                " + its discriminator"
+            } else {
+                ""
+            },
+            card.bank_scenes
         ),
     })
 }
 
+/// Bytes of the discriminator a chain keeps beside its generator: merges that
+/// continue the old GAN need it (none when they start from scratch).
+fn kept_discriminator_bytes(grtp: &CheckedGan) -> u64 {
+    match grtp.merge_start {
+        MergeStart::Old => discriminator_bytes(grtp.gan.discriminator),
+        MergeStart::Scratch => 0,
+    }
+}
+
 /// The memory budget matching the GRTP generator: the bytes of a generator of
-/// `grtp`'s widths plus a condition bank of `first`.
+/// `grtp`'s widths plus a condition bank of `first`, and of the discriminator kept
+/// beside them when merges continue the old GAN.
 pub fn generator_memory_bytes(grtp: &CheckedGan, first: &Task) -> Result<u64> {
     let vs = VarStore::new(tch::Device::Cpu);
     let _generator = Generator::new(&(vs.root() / "generator"), grtp.gan.generator);
     let scenes = GanScenes::from_task(first, Split::Train)?;
     let bank = ConditionBank::of_task(&scenes, 0, grtp.gan.bank_scenes, grtp.gan.seed);
-    Ok(weight_bytes(&vs) + bank.bytes())
+    Ok(weight_bytes(&vs) + bank.bytes() + kept_discriminator_bytes(grtp))
 }

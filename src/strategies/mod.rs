@@ -125,8 +125,9 @@ impl Strategy {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct StrategySettings {
-    /// Replay-buffer bytes of ER, DER++, MIR and A-GEM; None = the GRTP generator's memory
-    /// (weights + condition bank), the fair match.
+    /// Replay-buffer bytes of ER, DER++, MIR and A-GEM; None = the GRTP memory (generator
+    /// weights, condition bank and the discriminator that merges continue), the fair
+    /// match.
     pub memory_bytes: Option<u64>,
     /// EWC penalty weight λ (the penalty is λ/2 Σ F (θ − θ*)²).
     pub ewc_lambda: f64,
