@@ -256,7 +256,7 @@ fn a_merge_that_continues_the_old_gan_starts_from_its_generator_and_discriminato
     );
 
     // Without the old discriminator the merge is refused, saying what to do.
-    std::fs::remove_file(g1.join("checkpoint/discriminator.safetensors")).unwrap();
+    std::fs::remove_file(g1.join("discriminator.safetensors")).unwrap();
     let old = load_generator(&g1, Device::Cpu).unwrap();
     let out = d.join("refused");
     let err = evolve(

@@ -166,6 +166,13 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
         let m = strategy(name)["memory_bytes"].as_u64().unwrap();
         assert!(m > 0 && m <= budget, "{name}: {m} bytes, budget {budget}");
     }
+    // The budget is the GRTP memory: after the first task, its generator, condition bank
+    // and the discriminator that merges continue.
+    let grtp_first: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(run.join("strategies/GRTP-D/stage-1/result.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(grtp_first["outcome"]["memory_bytes"].as_u64(), Some(budget));
     assert!(strategy("JT")["memory_bytes"].as_u64().unwrap() > budget);
     assert_eq!(strategy("FT")["memory_bytes"].as_u64(), Some(0));
     assert!(strategy("EWC")["memory_bytes"].as_u64().unwrap() > 0);

@@ -30,8 +30,8 @@ pub fn markdown(r: &LifelongResults, figures: &[(&str, String)]) -> String {
         s,
         "# Lifelong trajectory prediction: {} tasks, {} strategies\n\n\
          Chain: {}. Seed {}. RMSE in metres on each task's real test split. \
-         Replay-buffer budget of ER/DER++/MIR/A-GEM: {} (the GRTP memory: generator, condition bank and \
-         the discriminator merges continue, unless set). Task model: {} parameters.\n",
+         Replay-buffer budget of ER/DER++/MIR/A-GEM: {} (the GRTP memory: generator, condition bank and, \
+         when merges continue the old GAN, its discriminator; unless set). Task model: {} parameters.\n",
         r.tasks.len(),
         r.strategies.len(),
         r.tasks.join(" → "),

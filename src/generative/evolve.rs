@@ -2,7 +2,6 @@
 //! strategies: a task learned alone, or learned into the long-term generator of the
 //! earlier tasks by LDM (real new scenes) or LTM (a temporary generator's scenes).
 
-use super::iteration::OldGan;
 use super::options::{CheckedGan, MergeStart};
 use super::replay::Replay;
 use super::store::{load_generator, GeneratorCard, LoadedGenerator};
@@ -28,8 +27,8 @@ pub struct Merge<'a> {
     /// LDM or LTM.
     pub evolution: Evolution,
     /// LTM: the temporary generator of the new task (None: trained first into
-    /// `out/temporary` with the stage's options, from the old GAN when merges start
-    /// from it).
+    /// `out/temporary` with [`CheckedGan::temporary_options`], from the old GAN when
+    /// merges start from it).
     pub temporary: Option<&'a LoadedGenerator>,
 }
 
@@ -52,15 +51,7 @@ pub fn evolve(
         merge.evolution == Evolution::Ltm || merge.temporary.is_none(),
         "a temporary generator is LTM's; LDM merges the real scenes of the new task"
     );
-    let discriminator = match stage.merge_start {
-        MergeStart::Old => Some(merge.old.discriminator(device)?),
-        MergeStart::Scratch => None,
-    };
-    let start = discriminator.as_ref().map(|d| OldGan {
-        generator: &merge.old.vs,
-        discriminator: d,
-    });
-    let start = start.as_ref();
+    let start = (stage.merge_start == MergeStart::Old).then_some(merge.old);
     let trained;
     let temporary = match (merge.evolution, merge.temporary) {
         (Evolution::Ldm, _) => None,

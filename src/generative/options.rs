@@ -238,7 +238,8 @@ pub struct GanSettings {
     /// or reference (the paper's code).
     #[arg(long, value_enum, default_value_t)]
     pub recipe: Recipe,
-    /// Epochs [recommended 80, reference 30].
+    /// Epochs of a single-task generator, and of merges unless `merge_epochs` is set
+    /// [recommended 80, reference 30].
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub epochs: Option<usize>,

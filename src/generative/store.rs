@@ -187,6 +187,8 @@ pub fn save(out: &Path, n: &Networks, bank: &ConditionBank, state: &RunState) ->
         )?;
         if n.publish {
             published.save(tmp.join(GENERATOR_FILE))?;
+            // The discriminator of the published epoch, which merges continue from.
+            n.discriminator.save(tmp.join(DISCRIMINATOR_FILE))?;
         }
         bank.save(&tmp.join(BANK_FILE))?;
         std::fs::write(tmp.join(CARD_FILE), serde_json::to_vec_pretty(&card)?)?;
@@ -206,7 +208,13 @@ pub fn check_out(out: &Path, own: &[&str]) -> Result<()> {
     let Ok(entries) = std::fs::read_dir(out) else {
         return Ok(());
     };
-    let mine = [CHECKPOINT_DIR, CARD_FILE, GENERATOR_FILE, BANK_FILE];
+    let mine = [
+        CHECKPOINT_DIR,
+        CARD_FILE,
+        GENERATOR_FILE,
+        DISCRIMINATOR_FILE,
+        BANK_FILE,
+    ];
     for e in entries.flatten() {
         let name = e.file_name().to_string_lossy().into_owned();
         if !(mine.contains(&name.as_str())
@@ -314,20 +322,23 @@ pub struct LoadedGenerator {
 }
 
 impl LoadedGenerator {
-    /// The discriminator this generator was trained against (its run's last
-    /// checkpoint), onto `device`: what a merge that continues the old GAN starts from.
+    /// The discriminator of the epoch this generator was published from (the selected
+    /// one under checkpoint selection), onto `device`: what a merge that continues the
+    /// old GAN starts from.
     pub fn discriminator(&self, device: Device) -> Result<VarStore> {
         let mut vs = VarStore::new(device);
         let _discriminator = Discriminator::new(
             &(vs.root() / "discriminator"),
             self.card.options.discriminator,
         );
-        let path = self.dir.join(CHECKPOINT_DIR).join(DISCRIMINATOR_FILE);
+        let path = self.dir.join(DISCRIMINATOR_FILE);
         vs.load(&path).map_err(|e| {
             anyhow::anyhow!(
                 "{}: cannot load the discriminator that a merge continues from ({e}); \
-                 missing, truncated or of another configuration (start the merge from \
-                 scratch with --merge-start scratch, or merge_start = \"scratch\" in a chain)",
+                 missing (a generator written before grtp kept it), truncated or of another \
+                 configuration. Retrain that generator (in a chain: delete its directory and \
+                 run again), or merge from scratch (--merge-start scratch; in a chain \
+                 merge_start = \"scratch\", which needs a new --out)",
                 path.display()
             )
         })?;

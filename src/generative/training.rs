@@ -10,7 +10,7 @@ use super::replay::{real_side, Replay};
 use super::scenes::{GanBatchLayout, GanScenes};
 use super::selection;
 use super::selection_options::SelectionOptions;
-use super::store::{self as genstore, GanEpoch, GeneratorCard, RunState};
+use super::store::{self as genstore, GanEpoch, GeneratorCard, LoadedGenerator, RunState};
 use crate::scenes::Split;
 use crate::store::Task;
 use crate::store::TaskRef;
@@ -23,12 +23,12 @@ use tch::Device;
 
 /// Trains a generator on the training split of `task` (alone, or merged with `replay`)
 /// into `out`, resuming an unfinished run of the same settings there. A fresh run
-/// starts from the networks `start` (an old GAN's) when given, else from a new
-/// initialisation. The generator covers `replay`'s tasks, then `task`.
+/// starts from the old GAN of the generator `start` (its generator and the
+/// discriminator of its published epoch) when given, else from a new initialisation. The generator covers `replay`'s tasks, then `task`.
 pub fn train_gan(
     task: &Task,
     replay: Option<&Replay>,
-    start: Option<&OldGan>,
+    start: Option<&LoadedGenerator>,
     out: &Path,
     opts: &GanOptions,
     device: Device,
@@ -111,8 +111,13 @@ pub fn train_gan(
         if !quiet {
             eprintln!("resuming {} after epoch {}", out.display(), log.len());
         }
-    } else if let Some(start) = start {
-        t.start_from(start).map_err(|e| {
+    } else if let Some(old) = start {
+        let discriminator = old.discriminator(device)?;
+        let start = OldGan {
+            generator: &old.vs,
+            discriminator: &discriminator,
+        };
+        t.start_from(&start).map_err(|e| {
             anyhow::anyhow!("the old GAN's weights do not fit the new networks: {e}")
         })?;
     }

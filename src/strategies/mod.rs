@@ -126,8 +126,8 @@ impl Strategy {
 #[serde(default, deny_unknown_fields)]
 pub struct StrategySettings {
     /// Replay-buffer bytes of ER, DER++, MIR and A-GEM; None = the GRTP memory (generator
-    /// weights, condition bank and the discriminator that merges continue), the fair
-    /// match.
+    /// weights, condition bank and, when merges continue the old GAN, its
+    /// discriminator), the fair match.
     pub memory_bytes: Option<u64>,
     /// EWC penalty weight λ (the penalty is λ/2 Σ F (θ − θ*)²).
     pub ewc_lambda: f64,
