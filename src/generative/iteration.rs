@@ -57,15 +57,6 @@ impl WeightAverage {
     }
 }
 
-/// The weights a merge's networks start from: the old GAN's generator (as published)
-/// and the discriminator it was trained against.
-pub struct OldGan<'a> {
-    /// The old generator's weights.
-    pub generator: &'a VarStore,
-    /// Its discriminator's weights.
-    pub discriminator: &'a VarStore,
-}
-
 /// The generator and discriminator being trained, with their Adam states and the
 /// generator's weight average (when the options keep one).
 pub struct GanTrainer {
@@ -130,14 +121,15 @@ impl GanTrainer {
         }
     }
 
-    /// Starts both networks (and the generator's weight average) at the weights of
-    /// `old`, a GAN of the same layout; the optimisers keep their fresh state.
-    pub fn start_from(&mut self, old: &OldGan) -> Result<(), tch::TchError> {
-        self.g_vs.copy(old.generator)?;
+    /// Starts the generator (and its weight average) at the weights of `g_vs` and the
+    /// discriminator at those of `d_vs`, an old GAN of the same layout; the optimisers
+    /// keep their fresh state.
+    pub fn start_from(&mut self, g_vs: &VarStore, d_vs: &VarStore) -> Result<(), tch::TchError> {
+        self.g_vs.copy(g_vs)?;
         if let Some(a) = &mut self.average {
-            a.vs.copy(old.generator)?;
+            a.vs.copy(g_vs)?;
         }
-        self.d_vs.copy(old.discriminator)
+        self.d_vs.copy(d_vs)
     }
 
     /// The generator that gets published: the weight average when there is one.

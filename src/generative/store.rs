@@ -326,11 +326,7 @@ impl LoadedGenerator {
     /// one under checkpoint selection), onto `device`: what a merge that continues the
     /// old GAN starts from.
     pub fn discriminator(&self, device: Device) -> Result<VarStore> {
-        let mut vs = VarStore::new(device);
-        let _discriminator = Discriminator::new(
-            &(vs.root() / "discriminator"),
-            self.card.options.discriminator,
-        );
+        let mut vs = discriminator_store(self.card.options.discriminator, device);
         let path = self.dir.join(DISCRIMINATOR_FILE);
         vs.load(&path).map_err(|e| {
             anyhow::anyhow!(
@@ -349,9 +345,14 @@ impl LoadedGenerator {
 /// Bytes of the weights of a discriminator of `config`: what a chain whose merges
 /// continue the old GAN keeps beside each generator.
 pub fn discriminator_bytes(config: DiscriminatorConfig) -> u64 {
-    let vs = VarStore::new(Device::Cpu);
+    weight_bytes(&discriminator_store(config, Device::Cpu))
+}
+
+/// A freshly initialised discriminator of `config`, laid out as a GAN run saves it.
+fn discriminator_store(config: DiscriminatorConfig, device: Device) -> VarStore {
+    let vs = VarStore::new(device);
     let _discriminator = Discriminator::new(&(vs.root() / "discriminator"), config);
-    weight_bytes(&vs)
+    vs
 }
 
 /// Loads the generator of `dir` onto `device`.

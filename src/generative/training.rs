@@ -4,7 +4,7 @@
 //! schedule, a checkpoint after every epoch with exact resume, and a divergence guard.
 
 use super::bank::ConditionBank;
-use super::iteration::{Diverged, GanTrainer, OldGan};
+use super::iteration::{Diverged, GanTrainer};
 use super::options::GanOptions;
 use super::replay::{real_side, Replay};
 use super::scenes::{GanBatchLayout, GanScenes};
@@ -24,7 +24,8 @@ use tch::Device;
 /// Trains a generator on the training split of `task` (alone, or merged with `replay`)
 /// into `out`, resuming an unfinished run of the same settings there. A fresh run
 /// starts from the old GAN of the generator `start` (its generator and the
-/// discriminator of its published epoch) when given, else from a new initialisation. The generator covers `replay`'s tasks, then `task`.
+/// discriminator of its published epoch) when given, else from a new initialisation.
+/// The generator covers `replay`'s tasks, then `task`.
 pub fn train_gan(
     task: &Task,
     replay: Option<&Replay>,
@@ -113,11 +114,7 @@ pub fn train_gan(
         }
     } else if let Some(old) = start {
         let discriminator = old.discriminator(device)?;
-        let start = OldGan {
-            generator: &old.vs,
-            discriminator: &discriminator,
-        };
-        t.start_from(&start).map_err(|e| {
+        t.start_from(&old.vs, &discriminator).map_err(|e| {
             anyhow::anyhow!("the old GAN's weights do not fit the new networks: {e}")
         })?;
     }
