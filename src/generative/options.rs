@@ -297,8 +297,8 @@ pub struct GanSettings {
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub select_every: Option<usize>,
-    /// Selection: generated training scenes of the scoring predictor (0: as many as
-    /// the task has real training scenes) [0].
+    /// Selection: most generated training scenes of the scoring predictor, and real
+    /// ones of its reference, never more than the task has (0: as many as it has) [0].
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub select_scenes: Option<usize>,

@@ -107,7 +107,7 @@ pub fn score_epoch(
     device: Device,
 ) -> Result<EpochScore> {
     let p = &task.manifest.scene_params;
-    let n = scenes_for_training(opts.training_scenes(task));
+    let n = scenes_for_training(opts.training_scenes(task.manifest.counts.train as usize));
     let conditions = SampleConditions::Task(task);
     let scenes = sample_scenes(generator, bank, p, &conditions, n, seed, device)?;
     let name = format!("{}-selection", task.manifest.name);

@@ -3,7 +3,6 @@
 //! [`super::selection`].
 
 use crate::settings;
-use crate::store::Task;
 use anyhow::{ensure, Result};
 use serde::{Deserialize, Serialize};
 
@@ -12,8 +11,9 @@ use serde::{Deserialize, Serialize};
 pub struct SelectionOptions {
     /// Score after every this many epochs, and after the last.
     pub every: usize,
-    /// Generated scenes the scoring predictor learns from (its training split; 0: as
-    /// many as the task has real training scenes, as `grtp gan eval` draws).
+    /// Most generated scenes the scoring predictor learns from (its training split),
+    /// and real ones its reference learns from; never more than the task has real
+    /// training scenes (0: as many as it has, as `grtp gan eval` draws).
     pub scenes: usize,
     /// Most epochs of the scoring predictor.
     pub epochs: usize,
@@ -175,17 +175,34 @@ impl SelectionOptions {
         }
     }
 
-    /// Training scenes of the scoring predictor on `task`: `scenes`, or with 0 the
-    /// task's real training scene count.
-    pub fn training_scenes(&self, task: &Task) -> usize {
+    /// Training scenes of the scoring predictor on a task of `real_train` real training
+    /// scenes: `scenes`, at most (and with 0 exactly) `real_train`, so that generated
+    /// and real scenes are scored at the same size.
+    pub fn training_scenes(&self, real_train: usize) -> usize {
         match self.scenes {
-            0 => task.manifest.counts.train as usize,
-            n => n,
+            0 => real_train,
+            n => n.min(real_train),
         }
     }
 
     /// Whether 1-based `epoch` of `epochs` is scored.
     pub fn scores(&self, epoch: usize, epochs: usize) -> bool {
         epoch.is_multiple_of(self.every) || epoch == epochs
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn scoring_never_draws_more_scenes_than_the_task_has() {
+        let with = |scenes| SelectionOptions {
+            scenes,
+            ..SelectionOptions::default()
+        };
+        assert_eq!(with(0).training_scenes(3084), 3084);
+        assert_eq!(with(4096).training_scenes(3084), 3084);
+        assert_eq!(with(1000).training_scenes(3084), 1000);
     }
 }
