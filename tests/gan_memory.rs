@@ -42,7 +42,10 @@ fn checkpoint_selection_publishes_the_best_scored_epoch_and_resumes_exactly() {
         patience: 5,
         ckld_within: None,
     };
-    assert_eq!(all.training_scenes(&t), t.manifest.counts.train as usize);
+    assert_eq!(
+        all.training_scenes(t.manifest.counts.train as usize),
+        t.manifest.counts.train as usize
+    );
     all.check().unwrap();
     let selected = GanOptions {
         selection: Some(SelectionOptions {
@@ -57,7 +60,13 @@ fn checkpoint_selection_publishes_the_best_scored_epoch_and_resumes_exactly() {
     let a = dir.path().join("a");
     let card = train_gan(&t, None, None, &a, &selected, Device::Cpu, true).unwrap();
     // Scored after epochs 2 and 4 and after the last; the best of them is published.
-    assert_eq!(selected.selection.unwrap().training_scenes(&t), 96);
+    assert_eq!(
+        selected
+            .selection
+            .unwrap()
+            .training_scenes(t.manifest.counts.train as usize),
+        96
+    );
     let scored: Vec<usize> = card
         .log
         .iter()
