@@ -287,6 +287,22 @@ fn exchange(from: &Path, to: &Path) -> Result<()> {
     })
 }
 
+/// Removes `path` (a file or a whole directory) as one step: it is renamed to its
+/// temporary sibling first, so that a kill leaves either `path` whole or a temporary
+/// that [`clean`] and [`sweep`] remove.
+pub fn discard(path: &Path) -> Result<()> {
+    let _lock = DirLock::of(parent_of(path))?;
+    let tmp = temp_sibling(path);
+    remove_any(&tmp)?;
+    if fs::symlink_metadata(path).is_err() {
+        return Ok(());
+    }
+    fs::rename(path, &tmp)
+        .map_err(|e| failure(format!("cannot move {} aside: {e}", path.display())))?;
+    commit_point();
+    remove_any(&tmp)
+}
+
 /// Removes every temporary that a killed run left in the tree under `root` (each
 /// directory is locked while it is swept, so a live writer's temporary is never
 /// touched). Returns how many were removed.

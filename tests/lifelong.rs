@@ -335,6 +335,79 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
         assert!(err.contains(message), "{err}");
     }
 
+    // The merge guard: the chain keeps a merge only when the solver that learned its
+    // scenes of the merged task is at most `merge_max_cv_ratio` (1.2) times the Kalman
+    // CV on that task's validation scenes.
+    let verdict = |run: &Path, evolution: &str| -> Value {
+        let path = run.join(format!("gan/{evolution}/stage-2/guard.json"));
+        serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap()
+    };
+    let outcome = |run: &Path, row: &str| -> Value {
+        let path = run.join(format!("strategies/{row}/stage-2/result.json"));
+        let r: Value = serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap();
+        r["outcome"].clone()
+    };
+    for (evolution, row) in [("ldm", "GRTP-D"), ("ltm", "GRTP-T")] {
+        let v = verdict(&run, evolution);
+        let (solver, cv) = (
+            v["solver_rmse_m"].as_f64().unwrap(),
+            v["cv_rmse_m"].as_f64().unwrap(),
+        );
+        assert_eq!(v["task"], "autobahn");
+        assert_eq!(v["kept"], solver <= 1.2 * cv, "{v}");
+        let memory = outcome(&run, row)["memory"].as_str().unwrap().to_string();
+        assert_eq!(
+            memory.contains("was not kept"),
+            !v["kept"].as_bool().unwrap(),
+            "{memory}"
+        );
+    }
+    // With a bar no solver meets, no merge is kept: GRTP-D's second solver learns the
+    // first task's generator, whose first solver is the same as without the guard.
+    let strict = d.join("strict.toml");
+    std::fs::write(
+        &strict,
+        format!(
+            "{}\n[baselines]\nmerge_max_cv_ratio = 0.01\n",
+            std::fs::read_to_string(&config).unwrap()
+        ),
+    )
+    .unwrap();
+    let run2 = d.join("run-strict");
+    ok(grtp(&[
+        "-q",
+        "lifelong",
+        "--config",
+        strict.to_str().unwrap(),
+        "--out",
+        run2.to_str().unwrap(),
+        "--only",
+        "GRTP-D",
+        "--threads",
+        "1",
+    ]));
+    let v = verdict(&run2, "ldm");
+    assert_eq!(v["kept"], false, "{v}");
+    assert_eq!(v["solver_rmse_m"], verdict(&run, "ldm")["solver_rmse_m"]);
+    let o = outcome(&run2, "GRTP-D");
+    assert!(
+        o["memory"]
+            .as_str()
+            .unwrap()
+            .contains("the merge of autobahn was not kept"),
+        "{o}"
+    );
+    assert_eq!(
+        Path::new(o["model"].as_str().unwrap()),
+        run2.join("gan/single/dense/solver-stage-2/model")
+    );
+    let stage1 = |run: &Path| -> Value {
+        let path = run.join("strategies/GRTP-D/stage-1/result.json");
+        let r: Value = serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap();
+        r["errors"].clone()
+    };
+    assert_eq!(stage1(&run2), stage1(&run));
+
     // Another config in the same run directory is refused.
     std::fs::write(
         &config,

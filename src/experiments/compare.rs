@@ -244,7 +244,7 @@ pub fn run(
                 Entry {
                     task: name.clone(),
                     contender: c,
-                    test: evaluate(&m, task, device)?,
+                    test: evaluate(&m, task, Split::Test, device)?,
                     epochs: Some((card.epoch, card.log.len())),
                     train_seconds: Some(card.log.iter().map(|l| l.seconds).sum()),
                     model: Some(dir),

@@ -14,6 +14,7 @@ use crate::divergence::{self, DivergenceOptions, FloorEntry};
 use crate::metrics::{AxisErrors, ErrorReport};
 use crate::predictor::checkpoint;
 use crate::predictor::{inference, training, Precision};
+use crate::scenes::Split;
 use crate::settings;
 use crate::store::TaskRef;
 use crate::store::{self, Task};
@@ -237,10 +238,20 @@ pub fn evaluate(
         let on_real = trained_on("real", real)?;
         repeats.push(Repeat {
             seed,
-            train_on_generated: inference::evaluate(&on_generated, real, device)?,
-            train_and_test_on_generated: inference::evaluate(&on_generated, &generated, device)?,
-            train_on_real: inference::evaluate(&on_real, real, device)?,
-            train_on_real_test_on_generated: inference::evaluate(&on_real, &generated, device)?,
+            train_on_generated: inference::evaluate(&on_generated, real, Split::Test, device)?,
+            train_and_test_on_generated: inference::evaluate(
+                &on_generated,
+                &generated,
+                Split::Test,
+                device,
+            )?,
+            train_on_real: inference::evaluate(&on_real, real, Split::Test, device)?,
+            train_on_real_test_on_generated: inference::evaluate(
+                &on_real,
+                &generated,
+                Split::Test,
+                device,
+            )?,
         });
         first_generated.get_or_insert(generated);
     }
@@ -266,7 +277,7 @@ pub fn evaluate(
     let (trtr, trtr_sd) = mean_and_sd(&per_repeat(|r| &r.train_on_real));
     let cv = at5(&crate::baseline::evaluate(
         real,
-        crate::scenes::Split::Test,
+        Split::Test,
         Default::default(),
         &Default::default(),
     )?);

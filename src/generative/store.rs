@@ -230,6 +230,18 @@ pub fn check_out(out: &Path, own: &[&str]) -> Result<()> {
     Ok(())
 }
 
+/// The tasks the generator in `out` covers, or will once its training finishes (from
+/// its card, else its resume state); None when neither is there or readable.
+pub fn written_covers(out: &Path) -> Option<Vec<TaskRef>> {
+    if let Ok(card) = read_card(out) {
+        return Some(card.covers);
+    }
+    let state = std::fs::read(out.join(CHECKPOINT_DIR).join(STATE_FILE)).ok()?;
+    serde_json::from_slice::<RunState>(&state)
+        .ok()
+        .map(|s| s.covers)
+}
+
 /// The state of an earlier run in `out` with the same settings and tasks (None when
 /// there is none); an error when `out` holds another run.
 pub fn resume_state(

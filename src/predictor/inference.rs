@@ -53,13 +53,20 @@ pub fn errors(
     Ok(errors)
 }
 
-/// Test-split errors of `model` on `task`, in metres.
-pub fn evaluate(model: &TaskModel, task: &Task, device: Device) -> Result<ErrorReport> {
-    let samples = Samples::from_tasks(&[task], Split::Test, model.config.normalisation)?;
+/// Errors of `model` on `task`'s `split` (the test split, but for choices made on
+/// validation), in metres.
+pub fn evaluate(
+    model: &TaskModel,
+    task: &Task,
+    split: Split,
+    device: Device,
+) -> Result<ErrorReport> {
+    let samples = Samples::from_tasks(&[task], split, model.config.normalisation)?;
     ensure!(
         !samples.is_empty(),
-        "task {} has no test scenes",
-        task.manifest.name
+        "task {} has no {} scenes",
+        task.manifest.name,
+        split.name()
     );
     Ok(errors(model, &samples, device, 1024)?.report(task.manifest.scene_params.rate_hz))
 }

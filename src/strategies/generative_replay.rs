@@ -12,6 +12,8 @@
 //! draws from its condition bank (the old tasks' configurations).
 
 use super::{FineTune, Stage, StageOutcome, Strategy};
+use crate::atomic;
+use crate::baseline::{self, CvParams, CvVariant};
 use crate::generative::bank::ConditionBank;
 use crate::generative::evolve::{evolve, Evolution, Merge};
 use crate::generative::generator::Generator;
@@ -21,10 +23,12 @@ use crate::generative::scenes::GanScenes;
 use crate::generative::store::{
     self as genstore, discriminator_bytes, load_generator, weight_bytes,
 };
-use crate::predictor::training::Plain;
+use crate::predictor::training::{train_with, Plain};
+use crate::predictor::{checkpoint, inference, Precision};
 use crate::scenes::Split;
 use crate::store::{self, Task};
 use anyhow::Result;
+use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use tch::nn::VarStore;
 
@@ -57,22 +61,31 @@ fn first(stage: &Stage) -> Result<PathBuf> {
     Ok(dir)
 }
 
-/// The merged generator over tasks `0..=k`.
+/// The generator the chain keeps after task `k`: the merge of task `k` into the one
+/// kept after task `k − 1` when that merge passes the guard ([`verdict`]), otherwise
+/// the one kept after task `k − 1` itself.
 fn merged(stage: &Stage, evolution: Evolution, k: usize) -> Result<PathBuf> {
     if k == 0 {
         return first(stage);
     }
-    let name = if evolution == Evolution::Ldm {
-        "ldm"
-    } else {
-        "ltm"
-    };
-    let dir = stage.gan_root.join(name).join(format!("stage-{}", k + 1));
+    let previous = merged(stage, evolution, k - 1)?;
+    let dir = merge_dir(stage, evolution, k);
     let grtp = seeded(stage.grtp, 100 + k as u64);
+    let old = load_generator(&previous, stage.device)?;
+    let mut covers = old.card.covers.clone();
+    covers.push(store::TaskRef::of(&stage.tasks[k]));
+    if genstore::written_covers(&dir).is_some_and(|c| c != covers) {
+        // Merged into another generator than the one now kept (a run of an earlier
+        // version, or one whose earlier verdict differed).
+        atomic::discard(&dir)?;
+    }
     if !finished(&dir, &grtp.merge_options()) {
-        let old = load_generator(&merged(stage, evolution, k - 1)?, stage.device)?;
         if !stage.quiet {
-            eprintln!("GAN: {} merge of tasks 1..{}", name.to_uppercase(), k + 1);
+            eprintln!(
+                "GAN: {} merge of tasks 1..{}",
+                evolution_name(evolution).to_uppercase(),
+                k + 1
+            );
         }
         let merge = Merge {
             old: &old,
@@ -88,13 +101,150 @@ fn merged(stage: &Stage, evolution: Evolution, k: usize) -> Result<PathBuf> {
             stage.quiet,
         )?;
     }
-    Ok(dir)
+    Ok(if verdict(stage, k, &dir)?.kept {
+        dir
+    } else {
+        previous
+    })
+}
+
+fn evolution_name(evolution: Evolution) -> &'static str {
+    match evolution {
+        Evolution::Ldm => "ldm",
+        Evolution::Ltm => "ltm",
+    }
+}
+
+/// Where the merge of task `k` (1-based stage `k + 1`) is written.
+fn merge_dir(stage: &Stage, evolution: Evolution, k: usize) -> PathBuf {
+    stage
+        .gan_root
+        .join(evolution_name(evolution))
+        .join(format!("stage-{}", k + 1))
+}
+
+/// The guard's verdict on a merge, written beside it (`guard.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MergeVerdict {
+    /// The task merged in.
+    pub task: String,
+    /// RMSE (m) at the last horizon on its real validation scenes of the solver that
+    /// learned the merged generator's scenes of it ([`solver`]).
+    pub solver_rmse_m: f64,
+    /// The Kalman CV's on the same scenes.
+    pub cv_rmse_m: f64,
+    /// The largest solver / CV ratio a kept merge may have (0: every merge is kept).
+    pub max_cv_ratio: f64,
+    /// Whether the chain keeps the merge.
+    pub kept: bool,
+}
+
+/// Judges the merge of task `k` in `dir`: a merge is kept unless its solver on task
+/// `k`'s real validation scenes is worse than `merge_max_cv_ratio` times the Kalman
+/// CV's (a predictor of corrections to CV that is far worse than CV has learned
+/// something broken; such merges were bad on the earlier tasks too). Those scenes are
+/// what the chain legitimately holds at that stage. The solver is the one GRTP-D/T
+/// train at that stage, so judging costs them nothing. A task without validation
+/// scenes keeps its merge.
+fn verdict(stage: &Stage, k: usize, dir: &Path) -> Result<MergeVerdict> {
+    let task = &stage.tasks[k];
+    let max_cv_ratio = stage.settings.merge_max_cv_ratio;
+    if max_cv_ratio == 0.0 || task.split_range(Split::Val).is_empty() {
+        // Off, or nothing to judge on.
+        return Ok(MergeVerdict {
+            task: task.manifest.name.clone(),
+            solver_rmse_m: f64::NAN,
+            cv_rmse_m: f64::NAN,
+            max_cv_ratio,
+            kept: true,
+        });
+    }
+    if let Some(v) = read_verdict(dir).filter(|v| v.max_cv_ratio == max_cv_ratio) {
+        // Judged before (a merge's directory is discarded when what it merged into
+        // changes, so its verdict stands).
+        return Ok(v);
+    }
+    let model_dir = solver(stage, k, dir)?;
+    let (_vs, model, _card) = checkpoint::load_model(&model_dir, stage.device, Precision::F32)?;
+    let last = |r: crate::metrics::ErrorReport| r.rmse_m.last().copied().unwrap_or(f64::NAN);
+    let solver_rmse_m = last(inference::evaluate(&model, task, Split::Val, stage.device)?);
+    let cv_rmse_m = last(baseline::evaluate(
+        task,
+        Split::Val,
+        CvVariant::Kalman,
+        &CvParams::default(),
+    )?);
+    let verdict = MergeVerdict {
+        task: task.manifest.name.clone(),
+        solver_rmse_m,
+        cv_rmse_m,
+        max_cv_ratio,
+        kept: solver_rmse_m <= max_cv_ratio * cv_rmse_m,
+    };
+    atomic::write_file(&dir.join(GUARD_FILE), &serde_json::to_vec_pretty(&verdict)?)?;
+    if !verdict.kept && !stage.quiet {
+        eprintln!(
+            "GAN: the merge of {} is not kept: its solver reaches {:.2} m on validation, {:.2}× the Kalman CV's {:.2} m (merge_max_cv_ratio {})",
+            verdict.task,
+            solver_rmse_m,
+            solver_rmse_m / cv_rmse_m,
+            cv_rmse_m,
+            max_cv_ratio
+        );
+    }
+    Ok(verdict)
+}
+
+/// The guard's file beside a merged generator.
+const GUARD_FILE: &str = "guard.json";
+
+/// The verdict written beside the merged generator in `dir`, if any.
+fn read_verdict(dir: &Path) -> Option<MergeVerdict> {
+    serde_json::from_slice(&std::fs::read(dir.join(GUARD_FILE)).ok()?).ok()
+}
+
+/// GRTP-D/T's task model at stage `k` when the chain keeps generator `gen` after task
+/// `k`: a fresh model trained on scenes `gen` draws for task `k`'s training
+/// configurations (as the paper's solver). Kept beside the generator
+/// (`solver-stage-<k + 1>/`), where the guard and both rows find it.
+fn solver(stage: &Stage, k: usize, gen: &Path) -> Result<PathBuf> {
+    let root = gen.join(format!("solver-stage-{}", k + 1));
+    let task = &stage.tasks[k];
+    let replay = generated_task(
+        stage,
+        k,
+        gen,
+        Some(task),
+        train_scenes(stage, k),
+        &root.join("replay"),
+    )?;
+    let out = root.join("model");
+    train_with(
+        &[&replay],
+        &out,
+        &stage.options_at(k),
+        stage.device,
+        stage.quiet,
+        &mut Plain,
+    )?;
+    Ok(out)
+}
+
+/// Real training scenes a stage-`k` model learns from (the chain's cap, if any).
+fn train_scenes(stage: &Stage, k: usize) -> usize {
+    let n = stage.tasks[k].split_range(Split::Train).len();
+    match stage.train.max_train_scenes {
+        0 => n,
+        cap => n.min(cap),
+    }
 }
 
 /// Samples `n` training scenes (plus the matching validation and test shares) from
-/// the generator in `gen` into the task store `dir` and reads it back.
+/// the generator in `gen` into the task store `dir` and reads it back; seeded by stage
+/// `k`.
 fn generated_task(
     stage: &Stage,
+    k: usize,
     gen: &Path,
     conditions: Option<&Task>,
     n: usize,
@@ -109,8 +259,8 @@ fn generated_task(
         None => SampleConditions::Bank,
     };
     let total = scenes_for_training(n);
-    let name = format!("{}-replay", stage.task().manifest.name);
-    let seed = stage.options().seed ^ 0x6E_7265_706C;
+    let name = format!("{}-replay", stage.tasks[k].manifest.name);
+    let seed = stage.options_at(k).seed ^ 0x6E_7265_706C;
     let (mut manifest, scenes) =
         sample_task(&gen, source, total.max(10), &name, seed, stage.device)?;
     store::write_task(dir, &mut manifest, &scenes, true)?;
@@ -124,48 +274,45 @@ pub(super) fn run(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
     };
     let k = stage.index;
     let task = stage.task();
-    let train_scenes = match stage.train.max_train_scenes {
-        0 => task.split_range(Split::Train).len(),
-        cap => task.split_range(Split::Train).len().min(cap),
-    };
     let memory_dir = merged(stage, evolution, k)?;
     let model = match strategy {
-        Strategy::GrtpD | Strategy::GrtpT => {
-            let replay = generated_task(
-                stage,
-                &memory_dir,
-                Some(task),
-                train_scenes,
-                &stage.dir().join("replay"),
-            )?;
-            stage.fit(&[&replay], &mut Plain)?
-        }
+        Strategy::GrtpD | Strategy::GrtpT => solver(stage, k, &memory_dir)?,
         _ if k == 0 => stage.first_model()?,
         _ => {
             let old = merged(stage, evolution, k - 1)?;
             let n = match stage.grtp.mix {
-                ReplayMix::Paper => train_scenes,
-                ReplayMix::Balanced => k * train_scenes,
+                ReplayMix::Paper => train_scenes(stage, k),
+                ReplayMix::Balanced => k * train_scenes(stage, k),
             };
-            let replay = generated_task(stage, &old, None, n, &stage.dir().join("replay"))?;
+            let replay = generated_task(stage, k, &old, None, n, &stage.dir().join("replay"))?;
             stage.fit(&[task, &replay], &mut FineTune::of(stage))?
         }
     };
     let card = genstore::read_card(&memory_dir)?;
     let discriminator = kept_discriminator_bytes(stage.grtp);
+    let mut memory = format!(
+        "{} generator{} + condition bank ({} scenes)",
+        card.evolution,
+        if discriminator > 0 {
+            " + its discriminator"
+        } else {
+            ""
+        },
+        card.bank_scenes
+    );
+    if k > 0 {
+        if let Some(v) = read_verdict(&merge_dir(stage, evolution, k)).filter(|v| !v.kept) {
+            memory += &format!(
+                "; the merge of {} was not kept (its solver {:.2}× the Kalman CV on validation)",
+                v.task,
+                v.solver_rmse_m / v.cv_rmse_m
+            );
+        }
+    }
     Ok(StageOutcome {
         model,
         memory_bytes: card.memory_bytes + discriminator,
-        memory: format!(
-            "{} generator{} + condition bank ({} scenes)",
-            card.evolution,
-            if discriminator > 0 {
-                " + its discriminator"
-            } else {
-                ""
-            },
-            card.bank_scenes
-        ),
+        memory,
     })
 }
 

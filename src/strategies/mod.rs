@@ -121,7 +121,8 @@ impl Strategy {
     }
 }
 
-/// Settings of the baseline strategies.
+/// Settings of the strategies beyond task-model training and the GAN: the baselines'
+/// and GRTP's merge guard (a chain config's `[baselines]`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct StrategySettings {
@@ -141,6 +142,11 @@ pub struct StrategySettings {
     pub mir_candidates: usize,
     /// Step size of MIR's virtual SGD update.
     pub mir_virtual_lr: f64,
+    /// GRTP: a merge is kept only when the solver that learns its scenes of the merged
+    /// task reaches at most this many times the Kalman CV's RMSE at the last horizon on
+    /// that task's real validation scenes; otherwise the chain keeps the previous
+    /// generator (0: keep every merge).
+    pub merge_max_cv_ratio: f64,
 }
 
 impl StrategySettings {
@@ -153,6 +159,7 @@ impl StrategySettings {
         settings::positive("mir_virtual_lr", self.mir_virtual_lr)?;
         settings::at_least("mir_candidates", self.mir_candidates, 1)?;
         settings::at_least("ewc_fisher_scenes", self.ewc_fisher_scenes, 1)?;
+        settings::non_negative("merge_max_cv_ratio", self.merge_max_cv_ratio)?;
         Ok(())
     }
 }
@@ -167,6 +174,7 @@ impl Default for StrategySettings {
             der_beta: 0.5,
             mir_candidates: 2,
             mir_virtual_lr: 0.01,
+            merge_max_cv_ratio: 1.2,
         }
     }
 }
@@ -255,7 +263,7 @@ impl Stage<'_> {
     }
 
     /// Training options with the seed of stage `index` (0-based).
-    fn options_at(&self, index: usize) -> TrainOptions {
+    pub(crate) fn options_at(&self, index: usize) -> TrainOptions {
         TrainOptions {
             seed: self.train.seed.wrapping_add(1000 * index as u64),
             ..self.train.clone()

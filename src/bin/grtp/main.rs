@@ -397,7 +397,8 @@ fn run(cli: Cli) -> Result<()> {
         Command::Compare(a) => run_compare(*a, cli.quiet),
         Command::Evaluate(a) => {
             let (device, _vs, model, task) = a.on.load()?;
-            let report = predictor::inference::evaluate(&model, &task, device)?;
+            let report =
+                predictor::inference::evaluate(&model, &task, grtp::scenes::Split::Test, device)?;
             print_report(&report, a.json)
         }
         Command::Predict(a) => {
