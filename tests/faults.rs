@@ -264,7 +264,7 @@ fn gan_train_resumes_exactly_from_every_kill_point() {
     eprintln!("gan train: {points} kill points, each resumed exactly");
 }
 
-/// The lifelong run's kill points in `share` (the run has about 40; three tests share them,
+/// The lifelong run's kill points in `share` (the run has 40; three tests share them,
 /// about 50 s each on one core, where one test took 145 s).
 fn lifelong_resumes_exactly(share: Share) {
     let dir = tempfile::tempdir().unwrap();
