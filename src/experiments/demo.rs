@@ -5,7 +5,7 @@
 use super::config::{ChainConfig, TaskSpec};
 use crate::divergence::settings::DivergenceSettings;
 use crate::generative::generator::GeneratorStart;
-use crate::generative::options::GanSettings;
+use crate::generative::options::{CkldBar, GanSettings};
 use crate::ingest::{ingest, Format, ReaderOptions};
 use crate::predictor::settings::TrainSettings;
 use crate::scenes::SceneParams;
@@ -130,9 +130,10 @@ pub fn tasks(out: &Path, size: &DemoSize, quiet: bool) -> Result<(Vec<TaskSpec>,
 /// The demo's chain config over `tasks`: every default, with the budget of about 20
 /// minutes on two CPU cores (or the paper's sizes with `full`). The GAN is the
 /// recommended recipe; the small demo trains on 1024 scenes per epoch, the first
-/// task's generator for 32 epochs and each merge (and LTM temporary), which continues
-/// the old GAN, for 4, without checkpoint selection and with the kinematics start,
-/// which such short runs need.
+/// task's generator for 32 epochs, keeping the epoch (of every 8th) whose scenes teach
+/// the best validation TSTR to a predictor trained as the demo's task models are, and
+/// each merge (and LTM temporary), which continues the old GAN, for 4, all with the
+/// kinematics start, which such short runs need.
 pub fn config(tasks: Vec<TaskSpec>, size: &DemoSize) -> ChainConfig {
     let (predictor, gan, divergence) = if size.full {
         (
@@ -145,21 +146,27 @@ pub fn config(tasks: Vec<TaskSpec>, size: &DemoSize) -> ChainConfig {
             DivergenceSettings::default(),
         )
     } else {
+        let predictor = TrainSettings {
+            epochs: 6,
+            patience: 2,
+            max_train_scenes: 3000,
+            ..TrainSettings::default()
+        };
+        let gan = GanSettings {
+            epochs: Some(32),
+            merge_epochs: Some(4),
+            max_scenes: Some(1024),
+            select_every: Some(8),
+            select_scenes: Some(predictor.max_train_scenes),
+            select_epochs: Some(predictor.epochs),
+            select_patience: Some(predictor.patience),
+            select_ckld_within: Some(CkldBar::Off),
+            generator_start: Some(GeneratorStart::Kinematics),
+            ..GanSettings::default()
+        };
         (
-            TrainSettings {
-                epochs: 6,
-                patience: 2,
-                max_train_scenes: 3000,
-                ..TrainSettings::default()
-            },
-            GanSettings {
-                epochs: Some(32),
-                merge_epochs: Some(4),
-                max_scenes: Some(1024),
-                select_every: Some(0),
-                generator_start: Some(GeneratorStart::Kinematics),
-                ..GanSettings::default()
-            },
+            predictor,
+            gan,
             DivergenceSettings {
                 conditions: 512,
                 mc_samples: 256,
