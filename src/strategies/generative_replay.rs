@@ -71,8 +71,7 @@ fn merged(stage: &Stage, evolution: Evolution, k: usize) -> Result<PathBuf> {
     let previous = merged(stage, evolution, k - 1)?;
     let dir = merge_dir(stage, evolution, k);
     let grtp = seeded(stage.grtp, 100 + k as u64);
-    let old = load_generator(&previous, stage.device)?;
-    let mut covers = old.card.covers.clone();
+    let mut covers = genstore::read_card(&previous)?.covers;
     covers.push(store::TaskRef::of(&stage.tasks[k]));
     if genstore::written_covers(&dir).is_some_and(|c| c != covers) {
         // Merged into another generator than the one now kept (a run of an earlier
@@ -80,6 +79,7 @@ fn merged(stage: &Stage, evolution: Evolution, k: usize) -> Result<PathBuf> {
         atomic::discard(&dir)?;
     }
     if !finished(&dir, &grtp.merge_options()) {
+        let old = load_generator(&previous, stage.device)?;
         if !stage.quiet {
             eprintln!(
                 "GAN: {} merge of tasks 1..{}",
