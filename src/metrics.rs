@@ -179,6 +179,12 @@ pub struct AxisErrors {
 }
 
 impl ErrorReport {
+    /// RMSE at the last reported horizon (5 s where the future reaches it; NaN when
+    /// none is reported).
+    pub fn last_rmse_m(&self) -> f64 {
+        self.rmse_m.last().copied().unwrap_or(f64::NAN)
+    }
+
     /// A Markdown table of RMSE per horizon, followed by a line with ADE and FDE and
     /// one with the last step's errors per axis.
     pub fn markdown_table(&self) -> String {

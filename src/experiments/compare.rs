@@ -254,7 +254,7 @@ pub fn run(
                 eprintln!(
                     "{name}: {} RMSE at 5 s {:.3} m",
                     c.name(),
-                    entry.test.rmse_m.last().copied().unwrap_or(f64::NAN)
+                    entry.test.last_rmse_m()
                 );
             }
             entries.push(entry);

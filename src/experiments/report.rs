@@ -193,10 +193,7 @@ pub fn chain_figure(r: &LifelongResults, out: &Path) -> Result<()> {
         .map(|(k, s)| (s.name.as_str(), strategy_style(&s.name, k)))
         .collect();
     labels.push(("CV", cv_style()));
-    let cv: Vec<f64> =
-        r.cv.iter()
-            .map(|e| e.rmse_m.last().copied().unwrap_or(f64::NAN))
-            .collect();
+    let cv: Vec<f64> = r.cv.iter().map(|e| e.last_rmse_m()).collect();
     crate::report::panel_figure(out, &labels, n, |j, area| {
         let top = r
             .strategies

@@ -398,11 +398,10 @@ fn assemble(
         cv,
         model_bytes,
     } = baselines;
-    let last = |r: &ErrorReport| r.rmse_m.last().copied().unwrap_or(f64::NAN);
     let matrix = |stages: &[StageResult]| -> Vec<Vec<f64>> {
         stages
             .iter()
-            .map(|s| s.errors.iter().map(last).collect())
+            .map(|s| s.errors.iter().map(ErrorReport::last_rmse_m).collect())
             .collect()
     };
     let jt = config
@@ -410,7 +409,7 @@ fn assemble(
         .iter()
         .position(|&s| s == Strategy::Jt)
         .map(|i| matrix(&results[i]));
-    let base: Vec<f64> = untrained.iter().map(last).collect();
+    let base: Vec<f64> = untrained.iter().map(ErrorReport::last_rmse_m).collect();
     let strategies: Vec<StrategyResult> = config
         .strategies
         .iter()
@@ -444,7 +443,7 @@ fn assemble(
                 matrix: &s.error_matrix_m,
             })
             .collect::<Vec<_>>(),
-        &cv.iter().map(last).collect::<Vec<_>>(),
+        &cv.iter().map(ErrorReport::last_rmse_m).collect::<Vec<_>>(),
     );
     LifelongResults {
         created_by: format!("grtp {}", env!("CARGO_PKG_VERSION")),

@@ -175,10 +175,6 @@ fn mean_and_sd(v: &[f64]) -> (f64, f64) {
     (mean, var.sqrt())
 }
 
-fn at5(r: &ErrorReport) -> f64 {
-    r.rmse_m.last().copied().unwrap_or(f64::NAN)
-}
-
 /// Evaluates the generator `gen` (loaded from `gen_dir`) as a memory of `real`,
 /// writing its scenes, predictors and `scenes.png` under `out`.
 pub fn evaluate(
@@ -269,18 +265,14 @@ pub fn evaluate(
     let coverage = quality::target_coverage(real, &[&generated, real], COVERAGE_SCENES, s.seed)?;
     quality::draw_examples(real, &generated, 4, &out.join("scenes.png"))?;
     let per_repeat = |report: fn(&Repeat) -> &ErrorReport| -> Vec<f64> {
-        repeats.iter().map(|r| at5(report(r))).collect()
+        repeats.iter().map(|r| report(r).last_rmse_m()).collect()
     };
     let (tstr, tstr_sd) = mean_and_sd(&per_repeat(|r| &r.train_on_generated));
     let (gen_on_gen, _) = mean_and_sd(&per_repeat(|r| &r.train_and_test_on_generated));
     let (real_on_gen, _) = mean_and_sd(&per_repeat(|r| &r.train_on_real_test_on_generated));
     let (trtr, trtr_sd) = mean_and_sd(&per_repeat(|r| &r.train_on_real));
-    let cv = at5(&crate::baseline::evaluate(
-        real,
-        Split::Test,
-        Default::default(),
-        &Default::default(),
-    )?);
+    let cv = crate::baseline::evaluate(real, Split::Test, Default::default(), &Default::default())?
+        .last_rmse_m();
     Ok(QualityReport {
         generator: gen_dir.to_path_buf(),
         generator_covers: gen.card.covers.clone(),
@@ -299,10 +291,12 @@ pub fn evaluate(
             .iter()
             .map(|r| RepeatReport {
                 seed: r.seed,
-                rmse_5s_train_on_generated_m: at5(&r.train_on_generated),
-                rmse_5s_train_and_test_on_generated_m: at5(&r.train_and_test_on_generated),
-                rmse_5s_train_on_real_m: at5(&r.train_on_real),
-                rmse_5s_train_on_real_test_on_generated_m: at5(&r.train_on_real_test_on_generated),
+                rmse_5s_train_on_generated_m: r.train_on_generated.last_rmse_m(),
+                rmse_5s_train_and_test_on_generated_m: r.train_and_test_on_generated.last_rmse_m(),
+                rmse_5s_train_on_real_m: r.train_on_real.last_rmse_m(),
+                rmse_5s_train_on_real_test_on_generated_m: r
+                    .train_on_real_test_on_generated
+                    .last_rmse_m(),
                 final_per_axis_train_on_generated: r.train_on_generated.final_per_axis,
                 final_per_axis_train_on_real: r.train_on_real.final_per_axis,
             })

@@ -185,5 +185,5 @@ fn scored_predictor(
     let (_vs, model, _card) = checkpoint::load_model(dir, device, Precision::F32)?;
     let rate_hz = train.manifest.scene_params.rate_hz;
     let report = errors(&model, real_val, device, 1024)?.report(rate_hz);
-    Ok(report.rmse_m.last().copied().unwrap_or(f64::NAN))
+    Ok(report.last_rmse_m())
 }

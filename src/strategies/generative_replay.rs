@@ -166,14 +166,9 @@ fn verdict(stage: &Stage, k: usize, dir: &Path) -> Result<MergeVerdict> {
     }
     let model_dir = solver(stage, k, dir)?;
     let (_vs, model, _card) = checkpoint::load_model(&model_dir, stage.device, Precision::F32)?;
-    let last = |r: crate::metrics::ErrorReport| r.rmse_m.last().copied().unwrap_or(f64::NAN);
-    let solver_rmse_m = last(inference::evaluate(&model, task, Split::Val, stage.device)?);
-    let cv_rmse_m = last(baseline::evaluate(
-        task,
-        Split::Val,
-        CvVariant::Kalman,
-        &CvParams::default(),
-    )?);
+    let solver_rmse_m = inference::evaluate(&model, task, Split::Val, stage.device)?.last_rmse_m();
+    let cv_rmse_m = baseline::evaluate(task, Split::Val, CvVariant::Kalman, &CvParams::default())?
+        .last_rmse_m();
     let verdict = MergeVerdict {
         task: task.manifest.name.clone(),
         solver_rmse_m,

@@ -460,7 +460,7 @@ fn run_train(a: TrainArgs, quiet: bool) -> Result<()> {
         a.out.display(),
         card.epoch,
         card.log.len(),
-        v.and_then(|r| r.rmse_m.last().copied()).unwrap_or(f64::NAN),
+        v.map_or(f64::NAN, |r| r.last_rmse_m()),
         a.out.display()
     );
     Ok(())
