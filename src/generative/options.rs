@@ -293,7 +293,7 @@ pub struct GanSettings {
     /// Checkpoint selection of single-task generators: every this many epochs (and
     /// after the last) a fresh predictor learns generated scenes and is scored on the
     /// task's real validation scenes; the generator files keep the best epoch (0: off,
-    /// the last epoch) [10; 0].
+    /// the last epoch; off too where it is not below the epochs) [10; 0].
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub select_every: Option<usize>,
@@ -358,6 +358,7 @@ impl CheckedGan {
     pub fn temporary_options(&self) -> GanOptions {
         GanOptions {
             epochs: self.merge_epochs,
+            selection: choosing(self.gan.selection, self.merge_epochs),
             ..self.gan
         }
     }
@@ -371,6 +372,13 @@ impl CheckedGan {
             ..self.temporary_options()
         }
     }
+}
+
+/// `selection` for a run of `epochs` epochs: none where it could score only the last
+/// epoch, which is kept either way (the demo's 4-epoch LTM temporaries trained a
+/// reference predictor and scored once for nothing, about 35 s each).
+fn choosing(selection: Option<SelectionOptions>, epochs: usize) -> Option<SelectionOptions> {
+    selection.filter(|s| s.every < epochs)
 }
 
 impl GanSettings {
@@ -425,7 +433,7 @@ impl GanSettings {
             seed,
             ema_decay: self.ema_decay.unwrap_or(base.ema_decay),
             lr_decay_start: self.lr_decay_start.unwrap_or(base.lr_decay_start),
-            selection,
+            selection: choosing(selection, self.epochs.unwrap_or(base.epochs)),
         };
         options.check()?;
         let merge_epochs = self.merge_epochs.unwrap_or(options.epochs);
@@ -612,10 +620,12 @@ mod tests {
         let demo: GanSettings = toml::from_str("epochs = 32\nmerge_epochs = 4").unwrap();
         let demo = demo.check(1).unwrap();
         assert_eq!(demo.gan.epochs, 32);
+        // Selection every 10 epochs could score only a 4-epoch temporary's last.
         assert_eq!(
             demo.temporary_options(),
             GanOptions {
                 epochs: 4,
+                selection: None,
                 ..demo.gan
             }
         );
@@ -654,6 +664,15 @@ mod tests {
         assert!(e.contains("select_every (--select-every)"), "{e}");
         let tstr = flags("--select-ckld-within off").check(1).unwrap();
         assert_eq!(tstr.gan.selection.unwrap().ckld_within, None);
+        // Selection that could score only the last epoch is off, for the run and for
+        // LTM's temporaries alike.
+        let short = flags("--epochs 8 --select-every 8").check(1).unwrap();
+        assert_eq!(short.gan.selection, None);
+        let long = flags("--epochs 32 --merge-epochs 9 --select-every 8")
+            .check(1)
+            .unwrap();
+        assert_eq!(long.gan.selection.unwrap().every, 8);
+        assert_eq!(long.temporary_options().selection, long.gan.selection);
         // Kinematics need anchored output; the reference's positions refuse them.
         let e = flags("--recipe reference --kinematics velocity")
             .check(1)
