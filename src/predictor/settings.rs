@@ -50,7 +50,8 @@ pub struct TrainSettings {
     /// Early stopping: epochs without a better validation RMSE.
     #[arg(long, default_value_t = TrainSettings::default().patience)]
     pub patience: usize,
-    /// Training scenes used per task (a fixed seeded subset; 0: all).
+    /// Training scenes used per task (a fixed seeded subset, with the same share of
+    /// its validation scenes; 0: all).
     #[arg(long, default_value_t = TrainSettings::default().max_train_scenes)]
     pub max_train_scenes: usize,
 }
@@ -137,7 +138,8 @@ pub struct TrainOptions {
     pub patience: usize,
     /// Seed of the initialisation and of the batch order.
     pub seed: u64,
-    /// Training scenes used per task: a fixed seeded subset (0 = all).
+    /// Training scenes used per task: a fixed seeded subset, with the same share of its
+    /// validation scenes (0 = all).
     #[serde(default)]
     pub max_train_scenes: usize,
 }

@@ -98,6 +98,21 @@ pub fn train(
     train_with(&refs, out, opts, device, quiet, &mut Plain)
 }
 
+/// Salt of the seed of a task's validation subset (its training subset's is unsalted).
+const VAL_SUBSET_SALT: u64 = 0x76_616C;
+
+/// Validation scenes early stopping uses of a task with `val` of them and `train`
+/// training scenes, of which at most `cap` are learned: the same share as of its
+/// training scenes, at least one (the demo's us-congested learns 6000 of 74 307
+/// training scenes and validates on 963 of 11 919).
+fn val_scenes(val: usize, train: usize, cap: usize) -> usize {
+    if train <= cap {
+        val
+    } else {
+        (val * cap).div_ceil(train).max(1)
+    }
+}
+
 /// [`train`] with the continual-learning hooks of `regime`.
 pub fn train_with(
     tasks: &[&Task],
@@ -110,20 +125,26 @@ pub fn train_with(
     ensure!(!tasks.is_empty(), "no task given (use --task TASK)");
     opts.check()?;
     let norm = opts.model.normalisation;
-    let train = if opts.max_train_scenes > 0 {
-        let parts = tasks
-            .iter()
-            .enumerate()
-            .map(|(i, t)| {
-                let all = Samples::from_tasks(&[t], Split::Train, norm)?;
-                Ok(all.subset(opts.max_train_scenes, opts.seed ^ i as u64))
-            })
-            .collect::<Result<Vec<_>>>()?;
-        Samples::concat(&parts)?.ok_or_else(|| anyhow::anyhow!("no task given"))?
+    let (train, val) = if opts.max_train_scenes > 0 {
+        let (mut train, mut val) = (Vec::new(), Vec::new());
+        for (i, t) in tasks.iter().enumerate() {
+            let all = Samples::from_tasks(&[t], Split::Train, norm)?;
+            let all_val = Samples::from_tasks(&[t], Split::Val, norm)?;
+            let keep = val_scenes(all_val.len(), all.len(), opts.max_train_scenes);
+            val.push(all_val.subset(keep, opts.seed ^ i as u64 ^ VAL_SUBSET_SALT));
+            train.push(all.subset(opts.max_train_scenes, opts.seed ^ i as u64));
+        }
+        let none = || anyhow::anyhow!("no task given");
+        (
+            Samples::concat(&train)?.ok_or_else(none)?,
+            Samples::concat(&val)?.ok_or_else(none)?,
+        )
     } else {
-        Samples::from_tasks(tasks, Split::Train, norm)?
+        (
+            Samples::from_tasks(tasks, Split::Train, norm)?,
+            Samples::from_tasks(tasks, Split::Val, norm)?,
+        )
     };
-    let val = Samples::from_tasks(tasks, Split::Val, norm)?;
     let names = tasks
         .iter()
         .map(|t| t.manifest.name.as_str())
@@ -237,4 +258,17 @@ pub fn train_with(
         }
     }
     checkpoint::read_card(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::val_scenes;
+
+    #[test]
+    fn validation_is_subsampled_as_training_is() {
+        assert_eq!(val_scenes(11_919, 74_307, 6000), 963);
+        assert_eq!(val_scenes(419, 3084, 6000), 419);
+        assert_eq!(val_scenes(1, 10_000, 10), 1);
+        assert_eq!(val_scenes(700, 7000, 7000), 700);
+    }
 }
