@@ -576,6 +576,16 @@ fn the_demo_simulates_and_ingests_its_five_tasks_once() {
     // The fifth task is the first site in another period: same preset, other seed.
     assert_eq!(tasks[4]["preset"], "us-dense");
     assert_ne!(tasks[4]["seed"], tasks[0]["seed"]);
+    // The urban merge is recorded four times as long as the others.
+    let simulated_s = |task: &str| {
+        let sim: Value = serde_json::from_slice(
+            &std::fs::read(out.join("raw").join(task).join("simulation.json")).unwrap(),
+        )
+        .unwrap();
+        sim["simulated_s"].as_f64().unwrap()
+    };
+    assert_eq!(simulated_s("autobahn"), 60.0);
+    assert_eq!(simulated_s("urban-merge"), 240.0);
     // A second run with the same settings keeps the tasks.
     let manifest = out.join("tasks/autobahn/manifest.json");
     let before = std::fs::metadata(&manifest).unwrap().modified().unwrap();

@@ -14,20 +14,24 @@ use crate::strategies::{Strategy, StrategySettings};
 use anyhow::{bail, Result};
 use std::path::{Path, PathBuf};
 
-/// The demo's tasks: (task name, simulator preset, seed offset). The fifth is the
-/// us-dense site at another time: the same preset, another random period.
-pub const TASKS: [(&str, &str, u64); 5] = [
-    ("us-dense", "us-dense", 0),
-    ("us-congested", "us-congested", 0),
-    ("autobahn", "autobahn", 0),
-    ("urban-merge", "urban-merge", 0),
-    ("us-dense-later", "us-dense", 1000),
+/// The demo's tasks: (task name, simulator preset, seed offset, recorded minutes per
+/// demo minute). The fifth is the us-dense site at another time: the same preset,
+/// another random period. The urban merge's 200-m road holds a dozen vehicles at a
+/// time, so it is recorded four times as long: 10 minutes gave 3084 training scenes,
+/// too few for a task model to beat constant velocity by more than 8 %
+/// (docs/experiments.md).
+pub const TASKS: [(&str, &str, u64, f64); 5] = [
+    ("us-dense", "us-dense", 0, 1.0),
+    ("us-congested", "us-congested", 0, 1.0),
+    ("autobahn", "autobahn", 0, 1.0),
+    ("urban-merge", "urban-merge", 0, 4.0),
+    ("us-dense-later", "us-dense", 1000, 1.0),
 ];
 
 /// How big a demo is.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DemoSize {
-    /// Simulated minutes per preset.
+    /// Simulated minutes per preset (times each task's factor in [`TASKS`]).
     pub minutes: f64,
     /// The paper's sizes: large task model, the recipe's GAN training, every scene.
     pub full: bool,
@@ -53,8 +57,9 @@ impl DemoSize {
 /// statistics) and returns the chain's task entries and that table.
 pub fn tasks(out: &Path, size: &DemoSize, quiet: bool) -> Result<(Vec<TaskSpec>, String)> {
     let stride = size.scene_stride();
-    let settings =
-        serde_json::json!({ "minutes": size.minutes, "scene_stride": stride, "seed": size.seed });
+    let settings = serde_json::json!({
+        "minutes": size.minutes, "scene_stride": stride, "seed": size.seed, "tasks": TASKS,
+    });
     let summary = out.join("demo.json");
     let reuse = std::fs::read(&summary)
         .ok()
@@ -70,11 +75,17 @@ pub fn tasks(out: &Path, size: &DemoSize, quiet: bool) -> Result<(Vec<TaskSpec>,
          |---|---|---|---:|---:|---:|---:|---:|---:|\n",
     );
     let mut entries = Vec::new();
-    for (name, preset, offset) in TASKS {
+    for (name, preset, offset, factor) in TASKS {
         let dir = out.join("tasks").join(name);
         if !(reuse && dir.join(store::MANIFEST_FILE).exists()) {
             let raw = out.join("raw").join(name);
-            let sim = crate::sim::simulate(preset, size.minutes, size.seed + offset, &raw, !quiet)?;
+            let sim = crate::sim::simulate(
+                preset,
+                size.minutes * factor,
+                size.seed + offset,
+                &raw,
+                !quiet,
+            )?;
             let format = match sim.format.as_str() {
                 "ngsim" => Format::Ngsim,
                 "highd" => Format::Highd,
@@ -127,13 +138,14 @@ pub fn tasks(out: &Path, size: &DemoSize, quiet: bool) -> Result<(Vec<TaskSpec>,
     Ok((specs, table))
 }
 
-/// The demo's chain config over `tasks`: every default, with the budget of about 20
-/// minutes on two CPU cores (or the paper's sizes with `full`). The GAN is the
-/// recommended recipe; the small demo trains on 1024 scenes per epoch, the first
-/// task's generator for 32 epochs, keeping the epoch (of every 8th) whose scenes teach
-/// the best validation TSTR to a predictor trained as the demo's task models are, and
-/// each merge (and LTM temporary), which continues the old GAN, for 4, all with the
-/// kinematics start, which such short runs need.
+/// The demo's chain config over `tasks`: every default, with the budget of about half
+/// an hour on two CPU cores (or the paper's sizes with `full`). Task models learn 6000
+/// scenes per task for 10 epochs. The GAN is the recommended recipe; the small demo
+/// trains on 1024 scenes per epoch, the first task's generator for 32 epochs, keeping
+/// the epoch (of every 8th) whose scenes teach the best validation TSTR to a scoring
+/// predictor of 3000 scenes and 6 epochs, and each merge (and LTM temporary), which
+/// continues the old GAN, for 4, all with the kinematics start, which such short runs
+/// need.
 pub fn config(tasks: Vec<TaskSpec>, size: &DemoSize) -> ChainConfig {
     let (predictor, gan, divergence) = if size.full {
         (
@@ -146,10 +158,12 @@ pub fn config(tasks: Vec<TaskSpec>, size: &DemoSize) -> ChainConfig {
             DivergenceSettings::default(),
         )
     } else {
+        // 3000 scenes × 6 epochs left the task model 8–21 % better than CV per task;
+        // 6000 × 10 makes it 27–40 % better (docs/experiments.md).
         let predictor = TrainSettings {
-            epochs: 6,
-            patience: 2,
-            max_train_scenes: 3000,
+            epochs: 10,
+            patience: 3,
+            max_train_scenes: 6000,
             ..TrainSettings::default()
         };
         let gan = GanSettings {
@@ -157,9 +171,9 @@ pub fn config(tasks: Vec<TaskSpec>, size: &DemoSize) -> ChainConfig {
             merge_epochs: Some(4),
             max_scenes: Some(1024),
             select_every: Some(8),
-            select_scenes: Some(predictor.max_train_scenes),
-            select_epochs: Some(predictor.epochs),
-            select_patience: Some(predictor.patience),
+            select_scenes: Some(3000),
+            select_epochs: Some(6),
+            select_patience: Some(2),
             select_ckld_within: Some(CkldBar::Off),
             generator_start: Some(GeneratorStart::Kinematics),
             ..GanSettings::default()
