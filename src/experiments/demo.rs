@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 
 /// The demo's tasks: (task name, simulator preset, seed offset, recorded minutes per
 /// demo minute). The fifth is the us-dense site at another time: the same preset,
-/// another random period. The urban merge's 200-m road holds a dozen vehicles at a
+/// another random period. The urban merge's 200-m road holds about nine vehicles at a
 /// time, so it is recorded four times as long: 10 minutes gave 3084 training scenes,
 /// too few for a task model to beat constant velocity by more than 8 %
 /// (docs/experiments.md).
