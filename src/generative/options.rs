@@ -417,6 +417,7 @@ impl GanSettings {
                 })
             }
         };
+        let epochs = self.epochs.unwrap_or(base.epochs);
         let options = GanOptions {
             generator: kinematics.apply(GeneratorConfig {
                 output: self.generator_output.unwrap_or(base.generator.output),
@@ -424,7 +425,7 @@ impl GanSettings {
                 ..base.generator
             }),
             discriminator: base.discriminator,
-            epochs: self.epochs.unwrap_or(base.epochs),
+            epochs,
             batch_size: self.batch_size.unwrap_or(base.batch_size),
             learning_rate: self.learning_rate.unwrap_or(base.learning_rate),
             critic_steps: self.critic_steps.unwrap_or(base.critic_steps),
@@ -433,7 +434,7 @@ impl GanSettings {
             seed,
             ema_decay: self.ema_decay.unwrap_or(base.ema_decay),
             lr_decay_start: self.lr_decay_start.unwrap_or(base.lr_decay_start),
-            selection: choosing(selection, self.epochs.unwrap_or(base.epochs)),
+            selection: choosing(selection, epochs),
         };
         options.check()?;
         let merge_epochs = self.merge_epochs.unwrap_or(options.epochs);
