@@ -265,8 +265,9 @@ fn gan_train_resumes_exactly_from_every_kill_point() {
 }
 
 /// The lifelong run's kill points in `share` (the run has 40; three tests share them,
-/// about 50 s each on one core, where one test took 145 s).
-fn lifelong_resumes_exactly(share: Share) {
+/// about 50 s each on one core, where one test took 145 s), in `jobs` jobs of one
+/// thread each (with two, both processes abort at their N-th commit point).
+fn lifelong_resumes_exactly(share: Share, jobs: usize) {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     small_task(d, "us-dense", "dense");
@@ -292,12 +293,14 @@ fn lifelong_resumes_exactly(share: Share) {
         "--out",
         out.to_str().unwrap(),
         "--threads",
-        "1",
+        &jobs.to_string(),
+        "--jobs",
+        &jobs.to_string(),
     ]);
     let points = every_kill_point_resumes_exactly(d, &out, &args, share);
     assert!(points >= 4, "{points} kill points");
     eprintln!(
-        "lifelong: {points} kill points (number {} of every {}), each resumed exactly",
+        "lifelong in {jobs} job(s): {points} kill points (number {} of every {}), each resumed exactly",
         share.index + 1,
         share.of
     );
@@ -305,15 +308,20 @@ fn lifelong_resumes_exactly(share: Share) {
 
 #[test]
 fn lifelong_resumes_exactly_from_kill_points_1_4_7_and_on() {
-    lifelong_resumes_exactly(Share { index: 0, of: 3 });
+    lifelong_resumes_exactly(Share { index: 0, of: 3 }, 1);
 }
 
 #[test]
 fn lifelong_resumes_exactly_from_kill_points_2_5_8_and_on() {
-    lifelong_resumes_exactly(Share { index: 1, of: 3 });
+    lifelong_resumes_exactly(Share { index: 1, of: 3 }, 1);
 }
 
 #[test]
 fn lifelong_resumes_exactly_from_kill_points_3_6_9_and_on() {
-    lifelong_resumes_exactly(Share { index: 2, of: 3 });
+    lifelong_resumes_exactly(Share { index: 2, of: 3 }, 1);
+}
+
+#[test]
+fn lifelong_in_two_jobs_resumes_exactly_from_kill_points_1_5_9_and_on() {
+    lifelong_resumes_exactly(Share { index: 0, of: 4 }, 2);
 }

@@ -299,6 +299,42 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
     run_chain();
     same_as_first(&results(&run));
 
+    // Two jobs at once (two processes of one thread each): the same numbers.
+    let parallel = d.join("run-jobs");
+    let in_jobs = |out: &Path| {
+        grtp(&[
+            "-q",
+            "lifelong",
+            "--config",
+            cfg_s,
+            "--out",
+            out.to_str().unwrap(),
+            "--device",
+            "cpu",
+            "--threads",
+            "2",
+            "--jobs",
+            "2",
+        ])
+    };
+    ok(in_jobs(&parallel));
+    same_as_first(&results(&parallel));
+    // A job that fails stops the run with its error, and the same command resumes.
+    let failing = d.join("run-failing");
+    std::fs::create_dir_all(&failing).unwrap();
+    std::fs::write(failing.join("gan"), b"not a directory").unwrap();
+    let o = in_jobs(&failing);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(
+        err.contains("the job running GRTP-D, GRTP-T, GRTP-D+R, GRTP-T+R failed"),
+        "{err}"
+    );
+    assert!(!failing.join("results.json").exists());
+    std::fs::remove_file(failing.join("gan")).unwrap();
+    ok(in_jobs(&failing));
+    same_as_first(&results(&failing));
+
     // The same as separate jobs: `--only` redoes one strategy's lost stages, and the
     // report waits for every job.
     std::fs::remove_dir_all(run.join("strategies/MIR/stage-2")).unwrap();

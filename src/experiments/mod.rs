@@ -7,6 +7,7 @@ pub mod compare;
 pub mod config;
 pub mod demo;
 pub mod metrics;
+pub mod parallel;
 pub mod report;
 pub mod runner;
 pub mod summary;

@@ -5,6 +5,7 @@
 
 use super::config::ChainConfig;
 use super::metrics::ChainMetrics;
+use super::parallel::{self, Children, Workers};
 use super::summary::{MatrixOf, Summary};
 use crate::baseline::{self, CvParams, CvVariant};
 use crate::divergence::{self, CkldReport};
@@ -21,8 +22,11 @@ use crate::store::{self, Task};
 use crate::strategies::{self, run_stage, Stage, StageOutcome, Strategy};
 use anyhow::{bail, ensure, Context, Result};
 use serde::{Deserialize, Serialize};
+use std::cell::RefCell;
 use std::collections::BTreeMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
 use tch::{nn::VarStore, Device};
 
 const RESULT_FILE: &str = "result.json";
@@ -132,8 +136,11 @@ impl Scope {
     }
 }
 
-/// What every strategy's stages share: the tasks, the settings and the test sets.
+/// What every strategy's stages share: the run directory, the device, the tasks, the
+/// settings and the test sets.
 struct Chain {
+    out: PathBuf,
+    device: Device,
     tasks: Vec<Task>,
     names: Vec<String>,
     train: TrainOptions,
@@ -143,7 +150,7 @@ struct Chain {
 }
 
 impl Chain {
-    fn load(config: &ChainConfig, out: &Path, quiet: bool) -> Result<Chain> {
+    fn load(config: &ChainConfig, out: &Path, device: Device, quiet: bool) -> Result<Chain> {
         let tasks = load_tasks(config, out, quiet)?;
         let names: Vec<String> = tasks.iter().map(|t| t.manifest.name.clone()).collect();
         let train = config.train_options()?;
@@ -162,6 +169,8 @@ impl Chain {
             }
         }
         Ok(Chain {
+            out: out.to_path_buf(),
+            device,
             tasks,
             names,
             train,
@@ -174,12 +183,11 @@ impl Chain {
     fn stage<'a>(
         &'a self,
         config: &'a ChainConfig,
-        out: &Path,
         strategy: Strategy,
         index: usize,
-        device: Device,
         quiet: bool,
     ) -> Stage<'a> {
+        let out = &self.out;
         Stage {
             tasks: &self.tasks,
             index,
@@ -190,36 +198,37 @@ impl Chain {
             settings: &config.baselines,
             grtp: &self.grtp,
             memory_budget: self.memory_budget,
-            device,
+            device: self.device,
             quiet,
         }
     }
 
-    /// Runs `strategy`'s stages that have no result yet; returns every stage's result.
+    /// Runs `strategy`'s stages that have no result yet, calling `before` ahead of
+    /// each (an error there stops the strategy); returns every stage's result.
     fn run_strategy(
         &self,
         config: &ChainConfig,
-        out: &Path,
         strategy: Strategy,
-        device: Device,
         bar: &indicatif::ProgressBar,
         quiet: bool,
+        before: &dyn Fn() -> Result<()>,
     ) -> Result<Vec<StageResult>> {
         let mut stages = Vec::new();
         for (index, name) in self.names.iter().enumerate() {
             bar.set_message(format!("{} on {name}", strategy.name()));
-            let stage = self.stage(config, out, strategy, index, device, quiet);
+            let stage = self.stage(config, strategy, index, quiet);
             let done = stage.dir().join(RESULT_FILE);
             let result = match read_result(&done)? {
                 Some(r) => r,
                 None => {
+                    before()?;
                     let started = std::time::Instant::now();
                     let outcome =
                         bar.suspend(|| run_stage(strategy, &stage))
                             .with_context(|| {
                                 format!("{} stage {} ({name})", strategy.name(), index + 1)
                             })?;
-                    let errors = self.errors_of(&outcome.model, out, device)?;
+                    let errors = self.errors_of(&outcome.model)?;
                     let r = StageResult {
                         stage: index + 1,
                         outcome,
@@ -239,9 +248,9 @@ impl Chain {
 
     /// The test errors of the model in `dir` on every task; those of the shared first
     /// model are computed once and kept beside it.
-    fn errors_of(&self, dir: &Path, out: &Path, device: Device) -> Result<Vec<ErrorReport>> {
-        let shared = dir == out.join(FIRST_MODEL_DIR);
-        let cache = out.join(FIRST_MODEL_ERRORS);
+    fn errors_of(&self, dir: &Path) -> Result<Vec<ErrorReport>> {
+        let shared = dir == self.out.join(FIRST_MODEL_DIR);
+        let cache = self.out.join(FIRST_MODEL_ERRORS);
         if shared {
             if let Some(errors) = std::fs::read(&cache)
                 .ok()
@@ -250,28 +259,93 @@ impl Chain {
                 return Ok(errors);
             }
         }
-        let (_vs, model, _) = load_model(dir, device, Precision::F32)?;
-        let errors = evaluate_all(&model, &self.tasks, &self.tests, device)?;
+        let (_vs, model, _) = load_model(dir, self.device, Precision::F32)?;
+        let errors = evaluate_all(&model, &self.tasks, &self.tests, self.device)?;
         if shared {
             crate::atomic::write_file(&cache, &serde_json::to_vec_pretty(&errors)?)?;
         }
         Ok(errors)
     }
 
-    /// Every strategy's stage results, read from `out`; refused, naming what is
-    /// missing and the job that makes it, when a stage has none.
-    fn read_all(
+    /// Runs `strategies` (and the CKLD table when `ckld`) in the jobs of `workers`: the
+    /// first task's shared model first, then one group of [`parallel::spread`] here
+    /// and each other in a child job; any job's failure stops the others.
+    fn run_in_jobs(
         &self,
         config: &ChainConfig,
-        out: &Path,
-        device: Device,
-    ) -> Result<Vec<Vec<StageResult>>> {
+        strategies: &[Strategy],
+        ckld: bool,
+        workers: &Workers,
+        quiet: bool,
+    ) -> Result<()> {
+        tch::set_num_threads(workers.jobs.threads as i32);
+        if let Some(&s) = strategies.iter().find(|s| s.starts_from_first_model()) {
+            let dir = self.stage(config, s, 0, quiet).first_model()?;
+            self.errors_of(&dir)?;
+        }
+        let groups = parallel::spread(strategies, ckld, workers.jobs.count);
+        let children = RefCell::new(Children::spawn(&groups[1..], workers.command)?);
+        let results: Vec<PathBuf> = strategies
+            .iter()
+            .flat_map(|&s| (0..self.tasks.len()).map(move |i| self.stage(config, s, i, true).dir()))
+            .map(|d| d.join(RESULT_FILE))
+            .collect();
+        let bar = crate::progress::bar(
+            results.len() as u64,
+            &format!(
+                "lifelong [{{bar:30}}] {{pos}}/{{len}} stages in {} jobs ({{elapsed}})",
+                groups.len()
+            ),
+            quiet,
+        );
+        let stop = AtomicBool::new(false);
+        let here = &groups[0];
+        let outcome = std::thread::scope(|scope| {
+            scope.spawn(|| {
+                while !stop.load(Ordering::Relaxed) {
+                    bar.set_position(results.iter().filter(|p| p.exists()).count() as u64);
+                    std::thread::sleep(Duration::from_millis(300));
+                }
+            });
+            let ran = (|| {
+                let before = || children.borrow_mut().finished().map(drop);
+                let hidden = indicatif::ProgressBar::hidden();
+                for &s in &here.strategies {
+                    self.run_strategy(config, s, &hidden, true, &before)?;
+                }
+                if here.ckld {
+                    before()?;
+                    ckld_table(
+                        config,
+                        &self.tasks,
+                        &self.out.join("ckld"),
+                        self.device,
+                        true,
+                    )?;
+                }
+                children.borrow_mut().wait()
+            })();
+            stop.store(true, Ordering::Relaxed);
+            ran
+        });
+        bar.finish_and_clear();
+        if outcome.is_err() {
+            // Kills the jobs still running, then removes what they were writing.
+            drop(children);
+            crate::atomic::clean(&self.out).ok();
+        }
+        outcome
+    }
+
+    /// Every strategy's stage results, read from `out`; refused, naming what is
+    /// missing and the job that makes it, when a stage has none.
+    fn read_all(&self, config: &ChainConfig) -> Result<Vec<Vec<StageResult>>> {
         let mut missing: Vec<(Strategy, String)> = Vec::new();
         let mut all = Vec::new();
         for &strategy in &config.strategies {
             let mut stages = Vec::new();
             for (index, name) in self.names.iter().enumerate() {
-                let stage = self.stage(config, out, strategy, index, device, true);
+                let stage = self.stage(config, strategy, index, true);
                 match read_result(&stage.dir().join(RESULT_FILE))? {
                     Some(r) => stages.push(r),
                     None => missing.push((
@@ -288,7 +362,7 @@ impl Chain {
             bail!(
                 "{}: the run is not complete, {} stage(s) have no result: {}; run `grtp lifelong \
                  --only {}` with this config and --out first",
-                out.display(),
+                self.out.display(),
                 missing.len(),
                 missing
                     .iter()
@@ -303,44 +377,52 @@ impl Chain {
 }
 
 /// Runs (or resumes) the part `scope` of the chain of `config` in `out`; returns the
-/// run's results, except for [`Scope::Only`], which reports nothing.
+/// run's results, except for [`Scope::Only`], which reports nothing. With `workers`
+/// of more than one job the strategies train in that many processes at once.
 pub fn run(
     config: &ChainConfig,
     out: &Path,
     scope: &Scope,
     device: Device,
     quiet: bool,
+    workers: Option<&Workers>,
 ) -> Result<Option<LifelongResults>> {
     scope.check(config)?;
     crate::atomic::clean(out)?;
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     check_same_config(config, out)?;
-    let chain = Chain::load(config, out, quiet)?;
-    let results = match scope {
-        Scope::All | Scope::Only(_) => {
-            let strategies = match scope {
-                Scope::Only(list) => list.as_slice(),
-                _ => config.strategies.as_slice(),
-            };
-            let total = (strategies.len() * chain.tasks.len()) as u64;
-            let bar = crate::progress::bar(
-                total,
-                "lifelong [{bar:30}] {pos}/{len} stages {msg} ({elapsed})",
-                quiet,
-            );
-            let results = strategies
-                .iter()
-                .map(|&s| chain.run_strategy(config, out, s, device, &bar, quiet))
-                .collect::<Result<Vec<_>>>()?;
-            bar.finish_and_clear();
-            if matches!(scope, Scope::Only(_)) {
-                return Ok(None);
-            }
-            results
-        }
-        Scope::ReportOnly => chain.read_all(config, out, device)?,
+    let chain = Chain::load(config, out, device, quiet)?;
+    let with_ckld = config.divergence.enabled && chain.tasks.len() >= 2;
+    let strategies = match scope {
+        Scope::All => Some(config.strategies.as_slice()),
+        Scope::Only(list) => Some(list.as_slice()),
+        Scope::ReportOnly => None,
     };
-    let ckld = if config.divergence.enabled && chain.tasks.len() >= 2 {
+    if let Some(strategies) = strategies {
+        match workers.filter(|w| w.jobs.count > 1) {
+            Some(w) => {
+                let ckld = with_ckld && *scope == Scope::All;
+                chain.run_in_jobs(config, strategies, ckld, w, quiet)?;
+            }
+            None => {
+                let total = (strategies.len() * chain.tasks.len()) as u64;
+                let bar = crate::progress::bar(
+                    total,
+                    "lifelong [{bar:30}] {pos}/{len} stages {msg} ({elapsed})",
+                    quiet,
+                );
+                for &s in strategies {
+                    chain.run_strategy(config, s, &bar, quiet, &|| Ok(()))?;
+                }
+                bar.finish_and_clear();
+            }
+        }
+        if matches!(scope, Scope::Only(_)) {
+            return Ok(None);
+        }
+    }
+    let results = chain.read_all(config)?;
+    let ckld = if with_ckld {
         Some(ckld_table(
             config,
             &chain.tasks,

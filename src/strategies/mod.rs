@@ -119,6 +119,21 @@ impl Strategy {
     pub fn dir_name(self) -> String {
         self.name().replace('+', "p")
     }
+
+    /// Whether the strategy uses the run's generators (`gan/`), which the GRTP
+    /// strategies share and train on first use.
+    pub fn uses_generators(self) -> bool {
+        matches!(
+            self,
+            Strategy::GrtpD | Strategy::GrtpT | Strategy::GrtpDReal | Strategy::GrtpTReal
+        )
+    }
+
+    /// Whether the strategy's first stage is the run's shared first-task model
+    /// ([`Stage::first_model`]); GRTP-D and GRTP-T train theirs on generated scenes.
+    pub fn starts_from_first_model(self) -> bool {
+        !matches!(self, Strategy::GrtpD | Strategy::GrtpT)
+    }
 }
 
 /// Settings of the strategies beyond task-model training and the GAN: the baselines'

@@ -5,10 +5,12 @@ use anyhow::Result;
 use clap::Args;
 use grtp::experiments::config::ChainConfig;
 use grtp::experiments::demo::{self, DemoSize};
+use grtp::experiments::parallel::{Jobs, Workers};
 use grtp::experiments::runner::{self, Scope};
 use grtp::experiments::write_report;
 use grtp::strategies::Strategy;
 use std::path::{Path, PathBuf};
+use std::process::Command;
 
 #[derive(Args)]
 pub struct LifelongArgs {
@@ -27,7 +29,19 @@ pub struct LifelongArgs {
     #[arg(long)]
     report_only: bool,
     #[command(flatten)]
+    jobs: JobsArgs,
+    #[command(flatten)]
     device: DeviceArgs,
+}
+
+/// How many processes a chain trains in.
+#[derive(Args)]
+pub struct JobsArgs {
+    /// Strategies trained at once, each job a process with an even share of --threads
+    /// (0: one job per thread on a CPU, where a second libtorch thread gains little,
+    /// and one on a GPU).
+    #[arg(long, default_value_t = 0)]
+    jobs: usize,
 }
 
 #[derive(Args)]
@@ -48,6 +62,8 @@ pub struct DemoArgs {
     /// Only simulate and ingest the five tasks.
     #[arg(long)]
     tasks_only: bool,
+    #[command(flatten)]
+    jobs: JobsArgs,
     #[command(flatten)]
     device: DeviceArgs,
 }
@@ -70,41 +86,80 @@ pub fn run(a: LifelongArgs, quiet: bool) -> Result<()> {
                 .collect::<Result<_>>()?,
         )
     };
-    run_chain(&config, &a.out, &scope, device, quiet)
+    let run = Run {
+        config_file: &a.config,
+        out: &a.out,
+        jobs: a.jobs.jobs,
+        threads: a.device.threads,
+    };
+    run.chain(&config, &scope, device, quiet)
 }
 
-fn run_chain(
-    config: &ChainConfig,
-    out: &Path,
-    scope: &Scope,
-    device: tch::Device,
-    quiet: bool,
-) -> Result<()> {
-    let Some(results) = runner::run(config, out, scope, device, quiet)? else {
-        println!(
-            "stages done in {}; merge every job's with `grtp lifelong --report-only`",
-            out.display()
-        );
-        return Ok(());
-    };
-    let files = write_report(&results, out, device)?;
-    println!("| strategy | final mean RMSE@5s (m) | BWT (m, + = forgetting) | memory (kB) |");
-    println!("|---|---:|---:|---:|");
-    for s in &results.strategies {
-        println!(
-            "| {} | {:.3} | {} | {:.1} |",
-            s.name,
-            s.metrics.final_rmse_m,
-            s.metrics.bwt_m.map_or("–".into(), |v| format!("{v:+.3}")),
-            s.memory_bytes as f64 / 1024.0
-        );
+/// Where a chain runs, from the command line.
+struct Run<'a> {
+    config_file: &'a Path,
+    out: &'a Path,
+    /// `--jobs` and `--threads` as given.
+    jobs: usize,
+    threads: usize,
+}
+
+impl Run<'_> {
+    /// A child job: this program running `strategies` of the same chain, quietly.
+    fn worker(&self, strategies: &[Strategy], jobs: Jobs, device: tch::Device) -> Command {
+        let program = std::env::current_exe().unwrap_or_else(|_| "grtp".into());
+        let names: Vec<&str> = strategies.iter().map(|s| s.name()).collect();
+        let mut c = Command::new(program);
+        c.args(["-q", "lifelong", "--config"])
+            .arg(self.config_file)
+            .arg("--out")
+            .arg(self.out)
+            .args(["--only", &names.join(","), "--jobs", "1"])
+            .args(["--threads", &jobs.threads.to_string()])
+            .args(["--device", if device.is_cuda() { "cuda" } else { "cpu" }]);
+        c
     }
-    println!(
-        "report: {}; results: {}",
-        out.join("report.md").display(),
-        files[0].display()
-    );
-    Ok(())
+
+    fn chain(
+        &self,
+        config: &ChainConfig,
+        scope: &Scope,
+        device: tch::Device,
+        quiet: bool,
+    ) -> Result<()> {
+        let jobs = Jobs::resolve(self.jobs, self.threads, device);
+        let command = |s: &[Strategy]| self.worker(s, jobs, device);
+        let workers = Workers {
+            jobs,
+            command: &command,
+        };
+        let out = self.out;
+        let Some(results) = runner::run(config, out, scope, device, quiet, Some(&workers))? else {
+            println!(
+                "stages done in {}; merge every job's with `grtp lifelong --report-only`",
+                out.display()
+            );
+            return Ok(());
+        };
+        let files = write_report(&results, out, device)?;
+        println!("| strategy | final mean RMSE@5s (m) | BWT (m, + = forgetting) | memory (kB) |");
+        println!("|---|---:|---:|---:|");
+        for s in &results.strategies {
+            println!(
+                "| {} | {:.3} | {} | {:.1} |",
+                s.name,
+                s.metrics.final_rmse_m,
+                s.metrics.bwt_m.map_or("–".into(), |v| format!("{v:+.3}")),
+                s.memory_bytes as f64 / 1024.0
+            );
+        }
+        println!(
+            "report: {}; results: {}",
+            out.join("report.md").display(),
+            files[0].display()
+        );
+        Ok(())
+    }
 }
 
 /// The demo: the five presets as a chain, every strategy, the report in `out`.
@@ -127,5 +182,11 @@ pub fn run_demo(a: DemoArgs, quiet: bool) -> Result<()> {
     if !quiet {
         eprintln!("{table}");
     }
-    run_chain(&config, &a.out, &Scope::All, device, quiet)
+    let run = Run {
+        config_file: &a.out.join("chain.toml"),
+        out: &a.out,
+        jobs: a.jobs.jobs,
+        threads: a.device.threads,
+    };
+    run.chain(&config, &Scope::All, device, quiet)
 }

@@ -1,0 +1,291 @@
+//! A chain's strategies trained in several processes at once (`--jobs`).
+//!
+//! On the 2-core machines here a libtorch process gains almost nothing from its second
+//! thread (the demo's FT stages took 13.3–14.3 s on one thread and 14.6–17.8 s on two;
+//! four GAN epochs 21.2 against 19.6 s), while two one-thread processes side by side
+//! each keep their speed. So a run spreads its strategies over one-thread jobs: this
+//! process runs one group, and a child process (the caller's command, `grtp lifelong
+//! --only …`) each other. Jobs are processes, not threads, because libtorch's random
+//! generator is global to a process; every stage draws from its own seed, so a
+//! strategy's numbers do not depend on which job ran it or beside what.
+
+use crate::error::failure;
+use crate::strategies::Strategy;
+use anyhow::{bail, Result};
+use std::process::{Child, Command, Stdio};
+use tch::Device;
+
+/// How many jobs a run trains in at once, and the libtorch threads of each.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Jobs {
+    /// Processes training at once (1: this one alone).
+    pub count: usize,
+    /// libtorch CPU threads of each.
+    pub threads: usize,
+}
+
+impl Jobs {
+    /// `--jobs` and `--threads` (0: automatic) resolved for `device`. By default a run
+    /// has one job per CPU thread (`threads`, else the CPUs this process may use) on a
+    /// CPU and one job on a GPU; the threads are shared out evenly, at least one each.
+    pub fn resolve(jobs: usize, threads: usize, device: Device) -> Jobs {
+        let threads = match threads {
+            0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+            t => t,
+        };
+        let count = match jobs {
+            0 if device.is_cuda() => 1,
+            0 => threads,
+            j => j,
+        };
+        Jobs {
+            count,
+            threads: (threads / count).max(1),
+        }
+    }
+}
+
+/// What a run needs to train in several jobs.
+pub struct Workers<'a> {
+    /// How many, with how many threads.
+    pub jobs: Jobs,
+    /// The command of a child job that runs the stages of these strategies of the same
+    /// chain config and run directory, in one job of `jobs.threads` threads, quietly
+    /// (`grtp -q lifelong --config … --out … --only A,B --jobs 1 --threads T`).
+    pub command: &'a dyn Fn(&[Strategy]) -> Command,
+}
+
+/// The strategies one job runs, and whether it also computes the CKLD table.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub(crate) struct Group {
+    pub strategies: Vec<Strategy>,
+    pub ckld: bool,
+}
+
+/// The seconds a strategy took in the seed-1 demo on two threads (2026-12-24), used
+/// only to balance the jobs.
+fn demo_seconds(s: Strategy) -> f64 {
+    match s {
+        Strategy::Jt => 209.0,
+        Strategy::Fm => 1.0,
+        Strategy::Ft => 53.0,
+        Strategy::GrtpD => 453.0,
+        Strategy::GrtpT => 341.0,
+        Strategy::GrtpDReal => 197.0,
+        Strategy::GrtpTReal => 190.0,
+        Strategy::Er => 123.0,
+        Strategy::Ewc => 61.0,
+        Strategy::DerPp => 158.0,
+        Strategy::Mir => 219.0,
+        Strategy::AGem => 106.0,
+    }
+}
+
+/// The CKLD table's seconds in the same demo.
+const CKLD_SECONDS: f64 = 100.0;
+
+/// Spreads `strategies` (and the CKLD table when `ckld`) over at most `jobs` groups:
+/// the strategies that share the run's generators stay together (they train them on
+/// first use), and the longest unit goes to the least loaded group first. The group
+/// with the CKLD table comes first; no group is empty.
+pub(crate) fn spread(strategies: &[Strategy], ckld: bool, jobs: usize) -> Vec<Group> {
+    let shared: Vec<Strategy> = strategies
+        .iter()
+        .copied()
+        .filter(|s| s.uses_generators())
+        .collect();
+    // (seconds, strategies, is the CKLD table)
+    let mut units: Vec<(f64, Vec<Strategy>, bool)> = strategies
+        .iter()
+        .filter(|s| !s.uses_generators())
+        .map(|&s| (demo_seconds(s), vec![s], false))
+        .collect();
+    if !shared.is_empty() {
+        let seconds = shared.iter().map(|&s| demo_seconds(s)).sum();
+        units.push((seconds, shared, false));
+    }
+    if ckld {
+        units.push((CKLD_SECONDS, Vec::new(), true));
+    }
+    // Stable: equal costs keep the config's order.
+    units.sort_by(|a, b| b.0.total_cmp(&a.0));
+    let count = jobs.clamp(1, units.len().max(1));
+    let mut load = vec![0.0_f64; count];
+    let mut groups = vec![
+        Group {
+            strategies: Vec::new(),
+            ckld: false,
+        };
+        count
+    ];
+    for (seconds, members, is_ckld) in units {
+        let i = (0..count)
+            .min_by(|&a, &b| load[a].total_cmp(&load[b]))
+            .expect("at least one group");
+        load[i] += seconds;
+        groups[i].strategies.extend(members);
+        groups[i].ckld |= is_ckld;
+    }
+    for g in &mut groups {
+        g.strategies
+            .sort_by_key(|s| strategies.iter().position(|x| x == s));
+    }
+    groups.sort_by_key(|g| !g.ckld);
+    groups
+}
+
+/// The child jobs of a run; those still running when this is dropped (an error in
+/// this process or another job) are killed.
+pub(crate) struct Children {
+    running: Vec<(Vec<Strategy>, Child)>,
+}
+
+impl Children {
+    /// Starts one child job per group. On Linux a child is killed when this process
+    /// dies, so a killed run leaves no job writing behind it.
+    pub fn spawn(groups: &[Group], command: &dyn Fn(&[Strategy]) -> Command) -> Result<Children> {
+        let mut children = Children {
+            running: Vec::new(),
+        };
+        for g in groups {
+            let mut c = command(&g.strategies);
+            // A job's results are its files; its errors go to this process's stderr.
+            c.stdout(Stdio::null());
+            die_with_parent(&mut c);
+            let child = c.spawn().map_err(|e| {
+                failure(format!(
+                    "cannot start the job of {}: {e}",
+                    names(&g.strategies)
+                ))
+            })?;
+            children.running.push((g.strategies.clone(), child));
+        }
+        Ok(children)
+    }
+
+    /// Whether every child has finished; the first failed child's error.
+    pub fn finished(&mut self) -> Result<bool> {
+        let mut i = 0;
+        while i < self.running.len() {
+            let (strategies, child) = &mut self.running[i];
+            let status = child.try_wait().map_err(|e| {
+                failure(format!(
+                    "cannot watch the job of {}: {e}",
+                    names(strategies)
+                ))
+            })?;
+            match status {
+                None => i += 1,
+                Some(s) if s.success() => {
+                    self.running.swap_remove(i);
+                }
+                Some(s) => {
+                    let what = format!(
+                        "the job running {} failed ({s}; its error is above); the other jobs \
+                         were stopped, and the same command resumes the run",
+                        names(strategies)
+                    );
+                    self.running.swap_remove(i);
+                    // Bad input gives status 2 in the job as it would here.
+                    if s.code() == Some(2) {
+                        bail!(what);
+                    }
+                    return Err(failure(what));
+                }
+            }
+        }
+        Ok(self.running.is_empty())
+    }
+
+    /// Waits for every child; the first failed child's error.
+    pub fn wait(&mut self) -> Result<()> {
+        while !self.finished()? {
+            std::thread::sleep(std::time::Duration::from_millis(200));
+        }
+        Ok(())
+    }
+}
+
+impl Drop for Children {
+    fn drop(&mut self) {
+        for (_, child) in &mut self.running {
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+fn names(strategies: &[Strategy]) -> String {
+    strategies
+        .iter()
+        .map(|s| s.name())
+        .collect::<Vec<_>>()
+        .join(", ")
+}
+
+#[cfg(target_os = "linux")]
+fn die_with_parent(c: &mut Command) {
+    use std::os::unix::process::CommandExt;
+    // SAFETY: prctl, getppid and _exit are async-signal-safe, as code between fork and
+    // exec must be.
+    let parent = std::process::id() as libc::pid_t;
+    unsafe {
+        c.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            // This process may have died before the prctl.
+            if libc::getppid() != parent {
+                libc::_exit(1);
+            }
+            Ok(())
+        });
+    }
+}
+
+#[cfg(not(target_os = "linux"))]
+fn die_with_parent(_: &mut Command) {}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_demo_spreads_over_two_jobs_with_the_generators_together() {
+        let groups = spread(&Strategy::ALL, true, 2);
+        assert_eq!(groups.len(), 2);
+        assert!(groups[0].ckld && !groups[1].ckld);
+        let grtp: Vec<Strategy> = Strategy::ALL
+            .into_iter()
+            .filter(|s| s.uses_generators())
+            .collect();
+        assert_eq!(groups[1].strategies, grtp);
+        assert_eq!(groups[0].strategies.len() + grtp.len(), Strategy::ALL.len());
+        // One job, or more jobs than units: no empty group.
+        assert_eq!(spread(&Strategy::ALL, true, 1).len(), 1);
+        let many = spread(&[Strategy::Ft, Strategy::Er], false, 8);
+        assert_eq!(many.len(), 2);
+        assert!(many.iter().all(|g| g.strategies.len() == 1));
+    }
+
+    #[test]
+    fn jobs_default_to_one_per_thread_on_a_cpu_and_one_on_a_gpu() {
+        assert_eq!(
+            Jobs::resolve(0, 2, Device::Cpu),
+            Jobs {
+                count: 2,
+                threads: 1
+            }
+        );
+        assert_eq!(Jobs::resolve(0, 1, Device::Cpu).count, 1);
+        assert_eq!(Jobs::resolve(0, 4, Device::Cuda(0)).count, 1);
+        assert_eq!(
+            Jobs::resolve(2, 5, Device::Cpu),
+            Jobs {
+                count: 2,
+                threads: 2
+            }
+        );
+        assert_eq!(Jobs::resolve(3, 1, Device::Cpu).threads, 1);
+    }
+}
