@@ -309,11 +309,19 @@ pub fn discard(path: &Path) -> Result<()> {
 pub fn sweep(root: &Path) -> Result<usize> {
     fn walk(dir: &Path, removed: &mut usize) -> Result<()> {
         let entries: Vec<_> = {
-            let _lock = DirLock::of(dir)?;
+            // A directory another writer removed since it was listed is swept.
+            let _lock = match DirLock::of(dir) {
+                Err(_) if !dir.exists() => return Ok(()),
+                lock => lock?,
+            };
+            let listing = match fs::read_dir(dir) {
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+                listing => {
+                    listing.map_err(|e| failure(format!("cannot read {}: {e}", dir.display())))?
+                }
+            };
             let mut keep = Vec::new();
-            for entry in fs::read_dir(dir)
-                .map_err(|e| failure(format!("cannot read {}: {e}", dir.display())))?
-            {
+            for entry in listing {
                 let entry =
                     entry.map_err(|e| failure(format!("cannot read {}: {e}", dir.display())))?;
                 if is_temporary(&entry.file_name()) {

@@ -327,7 +327,7 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success(), "{err}");
     assert!(
-        err.contains("the job running GRTP-D, GRTP-T, GRTP-D+R, GRTP-T+R failed"),
+        err.contains("the job running GRTP-D, GRTP-T, GRTP-D+R, GRTP-T+R"),
         "{err}"
     );
     assert!(!failing.join("results.json").exists());

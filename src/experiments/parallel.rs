@@ -7,27 +7,31 @@
 //! process runs one group, and a child process (the caller's command, `grtp lifelong
 //! --only …`) each other. Jobs are processes, not threads, because libtorch's random
 //! generator is global to a process; every stage draws from its own seed, so a
-//! strategy's numbers do not depend on which job ran it or beside what.
+//! strategy's numbers do not depend on which job ran it or beside what. They can depend
+//! on a job's thread count, where libtorch sums in another order (EWC's last two demo
+//! stages moved by up to 2e-5 m between one and two threads; the predictor's and GAN's
+//! numbers did not move).
 
 use crate::error::failure;
 use crate::strategies::Strategy;
 use anyhow::{bail, Result};
 use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
 use tch::Device;
 
-/// How many jobs a run trains in at once, and the libtorch threads of each.
+/// How many jobs a run may train in at once, and the libtorch threads they share.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Jobs {
-    /// Processes training at once (1: this one alone).
+    /// Processes training at once, at most (1: this one alone).
     pub count: usize,
-    /// libtorch CPU threads of each.
+    /// libtorch CPU threads of all of them, shared out evenly (at least one each).
     pub threads: usize,
 }
 
 impl Jobs {
     /// `--jobs` and `--threads` (0: automatic) resolved for `device`. By default a run
     /// has one job per CPU thread (`threads`, else the CPUs this process may use) on a
-    /// CPU and one job on a GPU; the threads are shared out evenly, at least one each.
+    /// CPU and one job on a GPU.
     pub fn resolve(jobs: usize, threads: usize, device: Device) -> Jobs {
         let threads = match threads {
             0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
@@ -38,10 +42,7 @@ impl Jobs {
             0 => threads,
             j => j,
         };
-        Jobs {
-            count,
-            threads: (threads / count).max(1),
-        }
+        Jobs { count, threads }
     }
 }
 
@@ -50,15 +51,18 @@ pub struct Workers<'a> {
     /// How many, with how many threads.
     pub jobs: Jobs,
     /// The command of a child job that runs the stages of these strategies of the same
-    /// chain config and run directory, in one job of `jobs.threads` threads, quietly
-    /// (`grtp -q lifelong --config … --out … --only A,B --jobs 1 --threads T`).
-    pub command: &'a dyn Fn(&[Strategy]) -> Command,
+    /// chain config and run directory as [`super::runner::Scope::Job`], on this many
+    /// threads, quietly (`grtp -q lifelong --config … --out … --only A,B --job
+    /// --threads T`).
+    pub command: &'a dyn Fn(&[Strategy], usize) -> Command,
 }
 
 /// The strategies one job runs, and whether it also computes the CKLD table.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub(crate) struct Group {
+    /// In the config's order.
     pub strategies: Vec<Strategy>,
+    /// Whether the job computes the CKLD table after its strategies.
     pub ckld: bool,
 }
 
@@ -143,12 +147,16 @@ pub(crate) struct Children {
 impl Children {
     /// Starts one child job per group. On Linux a child is killed when this process
     /// dies, so a killed run leaves no job writing behind it.
-    pub fn spawn(groups: &[Group], command: &dyn Fn(&[Strategy]) -> Command) -> Result<Children> {
+    pub fn spawn(
+        groups: &[Group],
+        threads: usize,
+        command: &dyn Fn(&[Strategy], usize) -> Command,
+    ) -> Result<Children> {
         let mut children = Children {
             running: Vec::new(),
         };
         for g in groups {
-            let mut c = command(&g.strategies);
+            let mut c = command(&g.strategies, threads);
             // A job's results are its files; its errors go to this process's stderr.
             c.stdout(Stdio::null());
             die_with_parent(&mut c);
@@ -180,17 +188,20 @@ impl Children {
                     self.running.swap_remove(i);
                 }
                 Some(s) => {
-                    let what = format!(
-                        "the job running {} failed ({s}; its error is above); the other jobs \
-                         were stopped, and the same command resumes the run",
-                        names(strategies)
-                    );
+                    let job = format!("the job running {}", names(strategies));
                     self.running.swap_remove(i);
                     // Bad input gives status 2 in the job as it would here.
                     if s.code() == Some(2) {
-                        bail!(what);
+                        bail!("{job} refused its input (its error is above)");
                     }
-                    return Err(failure(what));
+                    let why = match s.code() {
+                        Some(_) => format!("failed ({s}; its error is above)"),
+                        None => format!("was killed ({s})"),
+                    };
+                    return Err(failure(format!(
+                        "{job} {why}; the other jobs were stopped, and the same command \
+                         resumes the run"
+                    )));
                 }
             }
         }
@@ -212,6 +223,15 @@ impl Drop for Children {
             let _ = child.kill();
             let _ = child.wait();
         }
+    }
+}
+
+/// Sets its flag when dropped.
+pub(crate) struct SetOnDrop<'a>(pub &'a AtomicBool);
+
+impl Drop for SetOnDrop<'_> {
+    fn drop(&mut self) {
+        self.0.store(true, Ordering::Relaxed);
     }
 }
 
@@ -270,22 +290,15 @@ mod tests {
 
     #[test]
     fn jobs_default_to_one_per_thread_on_a_cpu_and_one_on_a_gpu() {
-        assert_eq!(
-            Jobs::resolve(0, 2, Device::Cpu),
-            Jobs {
-                count: 2,
-                threads: 1
-            }
-        );
-        assert_eq!(Jobs::resolve(0, 1, Device::Cpu).count, 1);
-        assert_eq!(Jobs::resolve(0, 4, Device::Cuda(0)).count, 1);
-        assert_eq!(
-            Jobs::resolve(2, 5, Device::Cpu),
-            Jobs {
-                count: 2,
-                threads: 2
-            }
-        );
-        assert_eq!(Jobs::resolve(3, 1, Device::Cpu).threads, 1);
+        let jobs = |j, t, d| {
+            let r = Jobs::resolve(j, t, d);
+            (r.count, r.threads)
+        };
+        assert_eq!(jobs(0, 2, Device::Cpu), (2, 2));
+        assert_eq!(jobs(0, 1, Device::Cpu), (1, 1));
+        assert_eq!(jobs(0, 4, Device::Cuda(0)), (1, 4));
+        assert_eq!(jobs(3, 5, Device::Cpu), (3, 5));
+        let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+        assert_eq!(jobs(0, 0, Device::Cpu), (cpus, cpus));
     }
 }

@@ -5,7 +5,7 @@
 
 use super::config::ChainConfig;
 use super::metrics::ChainMetrics;
-use super::parallel::{self, Children, Workers};
+use super::parallel::{self, Children, Group, SetOnDrop, Workers};
 use super::summary::{MatrixOf, Summary};
 use crate::baseline::{self, CvParams, CvVariant};
 use crate::divergence::{self, CkldReport};
@@ -107,6 +107,9 @@ pub enum Scope {
     All,
     /// These strategies' stages only (no CKLD table, no report).
     Only(Vec<Strategy>),
+    /// The same as one job of a run that another process leads (and has cleaned): the
+    /// jobs of [`run`] with several.
+    Job(Vec<Strategy>),
     /// No training: the CKLD table (computed when missing) and the report from the
     /// stage results every strategy's jobs left; refused while any is missing.
     ReportOnly,
@@ -115,7 +118,7 @@ pub enum Scope {
 impl Scope {
     /// Checks that an `Only` list names strategies of `config`, each once.
     pub fn check(&self, config: &ChainConfig) -> Result<()> {
-        if let Scope::Only(list) = self {
+        if let Scope::Only(list) | Scope::Job(list) = self {
             ensure!(!list.is_empty(), "--only names no strategy");
             for (i, s) in list.iter().enumerate() {
                 ensure!(
@@ -267,24 +270,24 @@ impl Chain {
         Ok(errors)
     }
 
-    /// Runs `strategies` (and the CKLD table when `ckld`) in the jobs of `workers`: the
-    /// first task's shared model first, then one group of [`parallel::spread`] here
-    /// and each other in a child job; any job's failure stops the others.
+    /// Runs `groups` (from [`parallel::spread`]) at once, sharing the threads of
+    /// `workers` out evenly: the first task's shared model first, then the first group
+    /// here and each other in a child job; any job's failure stops the others.
     fn run_in_jobs(
         &self,
         config: &ChainConfig,
-        strategies: &[Strategy],
-        ckld: bool,
+        groups: &[Group],
         workers: &Workers,
         quiet: bool,
     ) -> Result<()> {
-        tch::set_num_threads(workers.jobs.threads as i32);
+        let threads = (workers.jobs.threads / groups.len()).max(1);
+        tch::set_num_threads(threads as i32);
+        let strategies: Vec<Strategy> = groups.iter().flat_map(|g| g.strategies.clone()).collect();
         if let Some(&s) = strategies.iter().find(|s| s.starts_from_first_model()) {
             let dir = self.stage(config, s, 0, quiet).first_model()?;
             self.errors_of(&dir)?;
         }
-        let groups = parallel::spread(strategies, ckld, workers.jobs.count);
-        let children = RefCell::new(Children::spawn(&groups[1..], workers.command)?);
+        let children = RefCell::new(Children::spawn(&groups[1..], threads, workers.command)?);
         let results: Vec<PathBuf> = strategies
             .iter()
             .flat_map(|&s| (0..self.tasks.len()).map(move |i| self.stage(config, s, i, true).dir()))
@@ -307,26 +310,24 @@ impl Chain {
                     std::thread::sleep(Duration::from_millis(300));
                 }
             });
-            let ran = (|| {
-                let before = || children.borrow_mut().finished().map(drop);
-                let hidden = indicatif::ProgressBar::hidden();
-                for &s in &here.strategies {
-                    self.run_strategy(config, s, &hidden, true, &before)?;
-                }
-                if here.ckld {
-                    before()?;
-                    ckld_table(
-                        config,
-                        &self.tasks,
-                        &self.out.join("ckld"),
-                        self.device,
-                        true,
-                    )?;
-                }
-                children.borrow_mut().wait()
-            })();
-            stop.store(true, Ordering::Relaxed);
-            ran
+            // Ends the bar's thread however this one ends (a panic included).
+            let _stop = SetOnDrop(&stop);
+            let before = || children.borrow_mut().finished().map(drop);
+            let hidden = indicatif::ProgressBar::hidden();
+            for &s in &here.strategies {
+                self.run_strategy(config, s, &hidden, true, &before)?;
+            }
+            if here.ckld {
+                before()?;
+                ckld_table(
+                    config,
+                    &self.tasks,
+                    &self.out.join("ckld"),
+                    self.device,
+                    true,
+                )?;
+            }
+            children.borrow_mut().wait()
         });
         bar.finish_and_clear();
         if outcome.is_err() {
@@ -377,7 +378,7 @@ impl Chain {
 }
 
 /// Runs (or resumes) the part `scope` of the chain of `config` in `out`; returns the
-/// run's results, except for [`Scope::Only`], which reports nothing. With `workers`
+/// run's results, except for [`Scope::Only`] and [`Scope::Job`], which report nothing. With `workers`
 /// of more than one job the strategies train in that many processes at once.
 pub fn run(
     config: &ChainConfig,
@@ -388,23 +389,28 @@ pub fn run(
     workers: Option<&Workers>,
 ) -> Result<Option<LifelongResults>> {
     scope.check(config)?;
-    crate::atomic::clean(out)?;
+    if !matches!(scope, Scope::Job(_)) {
+        crate::atomic::clean(out)?;
+    }
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     check_same_config(config, out)?;
     let chain = Chain::load(config, out, device, quiet)?;
     let with_ckld = config.divergence.enabled && chain.tasks.len() >= 2;
     let strategies = match scope {
         Scope::All => Some(config.strategies.as_slice()),
-        Scope::Only(list) => Some(list.as_slice()),
+        Scope::Only(list) | Scope::Job(list) => Some(list.as_slice()),
         Scope::ReportOnly => None,
     };
     if let Some(strategies) = strategies {
-        match workers.filter(|w| w.jobs.count > 1) {
+        let groups = match workers {
             Some(w) => {
-                let ckld = with_ckld && *scope == Scope::All;
-                chain.run_in_jobs(config, strategies, ckld, w, quiet)?;
+                parallel::spread(strategies, with_ckld && *scope == Scope::All, w.jobs.count)
             }
-            None => {
+            None => Vec::new(),
+        };
+        match workers {
+            Some(w) if groups.len() > 1 => chain.run_in_jobs(config, &groups, w, quiet)?,
+            _ => {
                 let total = (strategies.len() * chain.tasks.len()) as u64;
                 let bar = crate::progress::bar(
                     total,
@@ -417,7 +423,7 @@ pub fn run(
                 bar.finish_and_clear();
             }
         }
-        if matches!(scope, Scope::Only(_)) {
+        if matches!(scope, Scope::Only(_) | Scope::Job(_)) {
             return Ok(None);
         }
     }

@@ -28,6 +28,9 @@ pub struct LifelongArgs {
     /// in --out (refused, naming them, while any stage is missing).
     #[arg(long)]
     report_only: bool,
+    /// --only as a job of a run that another grtp process leads (and has cleaned).
+    #[arg(long, hide = true, requires = "only")]
+    job: bool,
     #[command(flatten)]
     jobs: JobsArgs,
     #[command(flatten)]
@@ -79,12 +82,16 @@ pub fn run(a: LifelongArgs, quiet: bool) -> Result<()> {
     } else if a.only.is_empty() {
         Scope::All
     } else {
-        Scope::Only(
-            a.only
-                .iter()
-                .map(|n| Strategy::from_name(n).map_err(|e| anyhow::anyhow!("--only: {e}")))
-                .collect::<Result<_>>()?,
-        )
+        let list = a
+            .only
+            .iter()
+            .map(|n| Strategy::from_name(n).map_err(|e| anyhow::anyhow!("--only: {e}")))
+            .collect::<Result<_>>()?;
+        if a.job {
+            Scope::Job(list)
+        } else {
+            Scope::Only(list)
+        }
     };
     let run = Run {
         config_file: &a.config,
@@ -105,17 +112,23 @@ struct Run<'a> {
 }
 
 impl Run<'_> {
-    /// A child job: this program running `strategies` of the same chain, quietly.
-    fn worker(&self, strategies: &[Strategy], jobs: Jobs, device: tch::Device) -> Command {
-        let program = std::env::current_exe().unwrap_or_else(|_| "grtp".into());
+    /// A child job: `program` (this one) running `strategies` of the same chain on
+    /// `threads` threads, quietly.
+    fn worker(
+        &self,
+        program: &Path,
+        strategies: &[Strategy],
+        threads: usize,
+        device: tch::Device,
+    ) -> Command {
         let names: Vec<&str> = strategies.iter().map(|s| s.name()).collect();
         let mut c = Command::new(program);
         c.args(["-q", "lifelong", "--config"])
             .arg(self.config_file)
             .arg("--out")
             .arg(self.out)
-            .args(["--only", &names.join(","), "--jobs", "1"])
-            .args(["--threads", &jobs.threads.to_string()])
+            .args(["--only", &names.join(","), "--job", "--jobs", "1"])
+            .args(["--threads", &threads.to_string()])
             .args(["--device", if device.is_cuda() { "cuda" } else { "cpu" }]);
         c
     }
@@ -128,7 +141,10 @@ impl Run<'_> {
         quiet: bool,
     ) -> Result<()> {
         let jobs = Jobs::resolve(self.jobs, self.threads, device);
-        let command = |s: &[Strategy]| self.worker(s, jobs, device);
+        let program = std::env::current_exe().map_err(|e| {
+            grtp::error::failure(format!("cannot find this program to start its jobs: {e}"))
+        })?;
+        let command = |s: &[Strategy], threads| self.worker(&program, s, threads, device);
         let workers = Workers {
             jobs,
             command: &command,
