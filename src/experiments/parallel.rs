@@ -1,11 +1,11 @@
 //! A chain's strategies trained in several processes at once (`--jobs`).
 //!
-//! On the 2-core machines here a libtorch process gains almost nothing from its second
-//! thread (the demo's FT stages took 13.3–14.3 s on one thread and 14.6–17.8 s on two;
+//! On the 2-core AMD EPYC here a libtorch process gains nothing from its second thread
+//! (stages 2–4 of the demo's FT took 13.3–13.6 s on one thread and 14.1–17.8 s on two;
 //! four GAN epochs 21.2 against 19.6 s), while two one-thread processes side by side
 //! each keep their speed. So a run spreads its strategies over one-thread jobs: this
 //! process runs one group, and a child process (the caller's command, `grtp lifelong
-//! --only …`) each other. Jobs are processes, not threads, because libtorch's random
+//! --only … --job`) each other. Jobs are processes, not threads, because libtorch's random
 //! generator is global to a process; every stage draws from its own seed, so a
 //! strategy's numbers do not depend on which job ran it or beside what. They can depend
 //! on a job's thread count, where libtorch sums in another order (EWC's last two demo
