@@ -330,6 +330,8 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
         err.contains("the job running GRTP-D, GRTP-T, GRTP-D+R, GRTP-T+R"),
         "{err}"
     );
+    // The job's own error, relayed.
+    assert!(err.contains("error: GRTP-D stage 1 (dense)"), "{err}");
     assert!(!failing.join("results.json").exists());
     std::fs::remove_file(failing.join("gan")).unwrap();
     ok(in_jobs(&failing));

@@ -15,8 +15,11 @@
 use crate::error::failure;
 use crate::strategies::Strategy;
 use anyhow::{bail, Result};
+use indicatif::ProgressBar;
+use std::io::{BufRead, BufReader};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
 use tch::Device;
 
 /// How many jobs a run may train in at once, and the libtorch threads they share.
@@ -141,32 +144,66 @@ pub(crate) fn spread(strategies: &[Strategy], ckld: bool, jobs: usize) -> Vec<Gr
 /// The child jobs of a run; those still running when this is dropped (an error in
 /// this process or another job) are killed.
 pub(crate) struct Children {
-    running: Vec<(Vec<Strategy>, Child)>,
+    running: Vec<Job>,
+}
+
+/// One child job, and the thread that relays its stderr.
+struct Job {
+    strategies: Vec<Strategy>,
+    child: Child,
+    relay: Option<JoinHandle<()>>,
+}
+
+impl Job {
+    /// Waits until everything the (ended) child wrote has been relayed.
+    fn relayed(&mut self) {
+        if let Some(r) = self.relay.take() {
+            let _ = r.join();
+        }
+    }
 }
 
 impl Children {
-    /// Starts one child job per group. On Linux a child is killed when this process
-    /// dies, so a killed run leaves no job writing behind it.
+    /// Starts one child job per group. A job's stderr (its errors and warnings) is
+    /// written to this process's, past `bar`. On Linux a child is killed when this
+    /// process dies, so a killed run leaves no job writing behind it.
     pub fn spawn(
         groups: &[Group],
         threads: usize,
         command: &dyn Fn(&[Strategy], usize) -> Command,
+        bar: &ProgressBar,
     ) -> Result<Children> {
         let mut children = Children {
             running: Vec::new(),
         };
         for g in groups {
             let mut c = command(&g.strategies, threads);
-            // A job's results are its files; its errors go to this process's stderr.
-            c.stdout(Stdio::null());
+            // A job's results are its files.
+            c.stdout(Stdio::null()).stderr(Stdio::piped());
             die_with_parent(&mut c);
-            let child = c.spawn().map_err(|e| {
+            let mut child = c.spawn().map_err(|e| {
                 failure(format!(
                     "cannot start the job of {}: {e}",
                     names(&g.strategies)
                 ))
             })?;
-            children.running.push((g.strategies.clone(), child));
+            let relay = child.stderr.take().map(|stderr| {
+                let bar = bar.clone();
+                std::thread::spawn(move || {
+                    let mut lines = BufReader::new(stderr);
+                    let mut line = Vec::new();
+                    while lines.read_until(b'\n', &mut line).is_ok_and(|n| n > 0) {
+                        let text = String::from_utf8_lossy(&line);
+                        bar.suspend(|| eprint!("{text}"));
+                        line.clear();
+                    }
+                })
+            });
+            children.running.push(Job {
+                strategies: g.strategies.clone(),
+                child,
+                relay,
+            });
         }
         Ok(children)
     }
@@ -175,35 +212,35 @@ impl Children {
     pub fn finished(&mut self) -> Result<bool> {
         let mut i = 0;
         while i < self.running.len() {
-            let (strategies, child) = &mut self.running[i];
-            let status = child.try_wait().map_err(|e| {
+            let job = &mut self.running[i];
+            let status = job.child.try_wait().map_err(|e| {
                 failure(format!(
                     "cannot watch the job of {}: {e}",
-                    names(strategies)
+                    names(&job.strategies)
                 ))
             })?;
-            match status {
-                None => i += 1,
-                Some(s) if s.success() => {
-                    self.running.swap_remove(i);
-                }
-                Some(s) => {
-                    let job = format!("the job running {}", names(strategies));
-                    self.running.swap_remove(i);
-                    // Bad input gives status 2 in the job as it would here.
-                    if s.code() == Some(2) {
-                        bail!("{job} refused its input (its error is above)");
-                    }
-                    let why = match s.code() {
-                        Some(_) => format!("failed ({s}; its error is above)"),
-                        None => format!("was killed ({s})"),
-                    };
-                    return Err(failure(format!(
-                        "{job} {why}; the other jobs were stopped, and the same command \
-                         resumes the run"
-                    )));
-                }
+            let Some(s) = status else {
+                i += 1;
+                continue;
+            };
+            let mut job = self.running.swap_remove(i);
+            job.relayed();
+            if s.success() {
+                continue;
             }
+            let what = format!("the job running {}", names(&job.strategies));
+            // Bad input gives status 2 in the job as it would here.
+            if s.code() == Some(2) {
+                bail!("{what} refused its input (its error is above)");
+            }
+            let why = match s.code() {
+                Some(_) => format!("failed ({s}; its error is above)"),
+                None => format!("was killed ({s})"),
+            };
+            return Err(failure(format!(
+                "{what} {why}; the other jobs were stopped, and the same command resumes \
+                 the run"
+            )));
         }
         Ok(self.running.is_empty())
     }
@@ -219,9 +256,10 @@ impl Children {
 
 impl Drop for Children {
     fn drop(&mut self) {
-        for (_, child) in &mut self.running {
-            let _ = child.kill();
-            let _ = child.wait();
+        for job in &mut self.running {
+            let _ = job.child.kill();
+            let _ = job.child.wait();
+            job.relayed();
         }
     }
 }

@@ -287,7 +287,6 @@ impl Chain {
             let dir = self.stage(config, s, 0, quiet).first_model()?;
             self.errors_of(&dir)?;
         }
-        let children = RefCell::new(Children::spawn(&groups[1..], threads, workers.command)?);
         let results: Vec<PathBuf> = strategies
             .iter()
             .flat_map(|&s| (0..self.tasks.len()).map(move |i| self.stage(config, s, i, true).dir()))
@@ -301,6 +300,12 @@ impl Chain {
             ),
             quiet,
         );
+        let children = RefCell::new(Children::spawn(
+            &groups[1..],
+            threads,
+            workers.command,
+            &bar,
+        )?);
         let stop = AtomicBool::new(false);
         let here = &groups[0];
         let outcome = std::thread::scope(|scope| {
