@@ -88,8 +88,8 @@ fn demo_seconds(s: Strategy) -> f64 {
     }
 }
 
-/// The CKLD table's seconds in the same demo.
-const CKLD_SECONDS: f64 = 100.0;
+/// The CKLD table's seconds in the same demo (its MDN fits).
+const CKLD_SECONDS: f64 = 209.0;
 
 /// Spreads `strategies` (and the CKLD table when `ckld`) over at most `jobs` groups:
 /// the strategies that share the run's generators stay together (they train them on

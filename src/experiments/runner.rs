@@ -207,7 +207,7 @@ impl Chain {
     }
 
     /// Runs `strategy`'s stages that have no result yet, calling `before` ahead of
-    /// each (an error there stops the strategy); returns every stage's result.
+    /// each (an error there stops the strategy).
     fn run_strategy(
         &self,
         config: &ChainConfig,
@@ -215,38 +215,31 @@ impl Chain {
         bar: &indicatif::ProgressBar,
         quiet: bool,
         before: &dyn Fn() -> Result<()>,
-    ) -> Result<Vec<StageResult>> {
-        let mut stages = Vec::new();
+    ) -> Result<()> {
         for (index, name) in self.names.iter().enumerate() {
             bar.set_message(format!("{} on {name}", strategy.name()));
             let stage = self.stage(config, strategy, index, quiet);
             let done = stage.dir().join(RESULT_FILE);
-            let result = match read_result(&done)? {
-                Some(r) => r,
-                None => {
-                    before()?;
-                    let started = std::time::Instant::now();
-                    let outcome =
-                        bar.suspend(|| run_stage(strategy, &stage))
-                            .with_context(|| {
-                                format!("{} stage {} ({name})", strategy.name(), index + 1)
-                            })?;
-                    let errors = self.errors_of(&outcome.model)?;
-                    let r = StageResult {
-                        stage: index + 1,
-                        outcome,
-                        errors,
-                        seconds: started.elapsed().as_secs_f64(),
-                    };
-                    stage.made_dir()?;
-                    crate::atomic::write_file(&done, &serde_json::to_vec_pretty(&r)?)?;
-                    r
-                }
-            };
-            stages.push(result);
+            // A damaged result is refused here, naming the file.
+            if read_result(&done)?.is_none() {
+                before()?;
+                let started = std::time::Instant::now();
+                let outcome = bar
+                    .suspend(|| run_stage(strategy, &stage))
+                    .with_context(|| format!("{} stage {} ({name})", strategy.name(), index + 1))?;
+                let errors = self.errors_of(&outcome.model)?;
+                let r = StageResult {
+                    stage: index + 1,
+                    outcome,
+                    errors,
+                    seconds: started.elapsed().as_secs_f64(),
+                };
+                stage.made_dir()?;
+                crate::atomic::write_file(&done, &serde_json::to_vec_pretty(&r)?)?;
+            }
             bar.inc(1);
         }
-        Ok(stages)
+        Ok(())
     }
 
     /// The test errors of the model in `dir` on every task; those of the shared first
@@ -407,15 +400,13 @@ pub fn run(
         Scope::ReportOnly => None,
     };
     if let Some(strategies) = strategies {
-        let groups = match workers {
-            Some(w) => {
-                parallel::spread(strategies, with_ckld && *scope == Scope::All, w.jobs.count)
-            }
-            None => Vec::new(),
-        };
-        match workers {
-            Some(w) if groups.len() > 1 => chain.run_in_jobs(config, &groups, w, quiet)?,
-            _ => {
+        let ckld_in_jobs = with_ckld && *scope == Scope::All;
+        let in_jobs = workers
+            .map(|w| (w, parallel::spread(strategies, ckld_in_jobs, w.jobs.count)))
+            .filter(|(_, groups)| groups.len() > 1);
+        match in_jobs {
+            Some((w, groups)) => chain.run_in_jobs(config, &groups, w, quiet)?,
+            None => {
                 let total = (strategies.len() * chain.tasks.len()) as u64;
                 let bar = crate::progress::bar(
                     total,

@@ -271,7 +271,7 @@ pub(super) fn run(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
     let task = stage.task();
     let memory_dir = merged(stage, evolution, k)?;
     let model = match strategy {
-        s if !s.starts_from_first_model() => solver(stage, k, &memory_dir)?,
+        Strategy::GrtpD | Strategy::GrtpT => solver(stage, k, &memory_dir)?,
         _ if k == 0 => stage.first_model()?,
         _ => {
             let old = merged(stage, evolution, k - 1)?;

@@ -382,7 +382,8 @@ pub fn run_stage(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
         Strategy::Er | Strategy::DerPp | Strategy::Mir | Strategy::AGem => {
             rehearsal::run(strategy, stage)
         }
-        // The GRTP strategies (those that use generators).
-        _ => generative_replay::run(strategy, stage),
+        Strategy::GrtpD | Strategy::GrtpT | Strategy::GrtpDReal | Strategy::GrtpTReal => {
+            generative_replay::run(strategy, stage)
+        }
     }
 }
