@@ -303,6 +303,41 @@ pub fn discard(path: &Path) -> Result<()> {
     remove_any(&tmp)
 }
 
+/// An exclusive lock that other processes wait for, held until dropped: on the file
+/// `.<name>.grtp-tmp.lock` in `dir`, which is removed when the lock is released (a
+/// killed holder's is a temporary, which [`clean`] and [`sweep`] remove).
+pub struct Exclusive {
+    file: fs::File,
+    path: PathBuf,
+}
+
+impl Exclusive {
+    /// Waits until no other process holds the lock `name` in `dir`, then holds it.
+    pub fn wait(dir: &Path, name: &str) -> Result<Exclusive> {
+        fs::create_dir_all(dir)
+            .map_err(|e| failure(format!("cannot create directory {}: {e}", dir.display())))?;
+        let path = dir.join(format!(".{name}{TEMP_MARK}.lock"));
+        let file = fs::OpenOptions::new()
+            .create(true)
+            .truncate(false)
+            .write(true)
+            .open(&path)
+            .map_err(|e| failure(format!("cannot open {}: {e}", path.display())))?;
+        file.lock()
+            .map_err(|e| failure(format!("cannot lock {}: {e}", path.display())))?;
+        Ok(Exclusive { file, path })
+    }
+}
+
+impl Drop for Exclusive {
+    fn drop(&mut self) {
+        // Removed while still held: a process that opened it meanwhile gets the lock
+        // next and finds the work done; a later one makes a new file.
+        fs::remove_file(&self.path).ok();
+        self.file.unlock().ok();
+    }
+}
+
 /// Removes every temporary that a killed run left in the tree under `root` (each
 /// directory is locked while it is swept, so a live writer's temporary is never
 /// touched). Returns how many were removed.

@@ -320,20 +320,19 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
     ok(in_jobs(&parallel));
     same_as_first(&results(&parallel));
     // A job that fails stops the run with its error, and the same command resumes.
+    // GRTP-D's LDM merges (`gan/ldm`, here a file) are in the child job, GRTP-T's LTM
+    // ones in this process's.
     let failing = d.join("run-failing");
-    std::fs::create_dir_all(&failing).unwrap();
-    std::fs::write(failing.join("gan"), b"not a directory").unwrap();
+    std::fs::create_dir_all(failing.join("gan")).unwrap();
+    std::fs::write(failing.join("gan/ldm"), b"not a directory").unwrap();
     let o = in_jobs(&failing);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success(), "{err}");
-    assert!(
-        err.contains("the job running GRTP-D, GRTP-T, GRTP-D+R, GRTP-T+R"),
-        "{err}"
-    );
+    assert!(err.contains("the job running ") && err.contains("GRTP-D+R"), "{err}");
     // The job's own error, relayed.
-    assert!(err.contains("error: GRTP-D stage 1 (dense)"), "{err}");
+    assert!(err.contains("error: GRTP-D stage 2 (autobahn)"), "{err}");
     assert!(!failing.join("results.json").exists());
-    std::fs::remove_file(failing.join("gan")).unwrap();
+    std::fs::remove_file(failing.join("gan/ldm")).unwrap();
     ok(in_jobs(&failing));
     same_as_first(&results(&failing));
 
@@ -435,10 +434,19 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
             .contains("the merge of autobahn was not kept"),
         "{o}"
     );
-    assert_eq!(
-        Path::new(o["model"].as_str().unwrap()),
-        run2.join("gan/single/dense/solver-stage-2/model")
-    );
+    let solver = run2.join("gan/single/dense/solver-stage-2-every-task/model");
+    assert_eq!(Path::new(o["model"].as_str().unwrap()), solver);
+    // The stage-2 solver learned scenes for the current task's configurations and as
+    // many for the first task's from the generator's bank (`solver_scenes`).
+    let card: Value =
+        serde_json::from_slice(&std::fs::read(solver.join("model.json")).unwrap()).unwrap();
+    let learned: Vec<&str> = card["data"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(learned.len(), 2, "{card}");
     let stage1 = |run: &Path| -> Value {
         let path = run.join("strategies/GRTP-D/stage-1/result.json");
         let r: Value = serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap();

@@ -13,6 +13,7 @@
 //! numbers did not move).
 
 use crate::error::failure;
+use crate::generative::evolve::Evolution;
 use crate::strategies::Strategy;
 use anyhow::{bail, Result};
 use indicatif::ProgressBar;
@@ -70,14 +71,15 @@ pub(crate) struct Group {
 }
 
 /// The seconds a strategy took in the seed-1 demo on two threads (2026-12-24), used
-/// only to balance the jobs.
+/// only to balance the jobs; GRTP-D's and GRTP-T's with the solvers of every task
+/// (2026-12-25: about 370 and 330 s more on one thread).
 fn demo_seconds(s: Strategy) -> f64 {
     match s {
         Strategy::Jt => 209.0,
         Strategy::Fm => 1.0,
         Strategy::Ft => 53.0,
-        Strategy::GrtpD => 453.0,
-        Strategy::GrtpT => 341.0,
+        Strategy::GrtpD => 850.0,
+        Strategy::GrtpT => 670.0,
         Strategy::GrtpDReal => 197.0,
         Strategy::GrtpTReal => 190.0,
         Strategy::Er => 123.0,
@@ -92,24 +94,27 @@ fn demo_seconds(s: Strategy) -> f64 {
 const CKLD_SECONDS: f64 = 209.0;
 
 /// Spreads `strategies` (and the CKLD table when `ckld`) over at most `jobs` groups:
-/// the strategies that share the run's generators stay together (they train them on
-/// first use), and the longest unit goes to the least loaded group first. The group
-/// with the CKLD table comes first; no group is empty.
+/// the strategies that share merged generators stay together (they train them on first
+/// use; the first task's generator, which all of them use, is trained by the first job
+/// to need it while the others wait), and the longest unit goes to the least loaded
+/// group first. The group with the CKLD table comes first; no group is empty.
 pub(crate) fn spread(strategies: &[Strategy], ckld: bool, jobs: usize) -> Vec<Group> {
-    let shared: Vec<Strategy> = strategies
-        .iter()
-        .copied()
-        .filter(|s| s.uses_generators())
-        .collect();
     // (seconds, strategies, is the CKLD table)
     let mut units: Vec<(f64, Vec<Strategy>, bool)> = strategies
         .iter()
-        .filter(|s| !s.uses_generators())
+        .filter(|s| s.merged_generators().is_none())
         .map(|&s| (demo_seconds(s), vec![s], false))
         .collect();
-    if !shared.is_empty() {
-        let seconds = shared.iter().map(|&s| demo_seconds(s)).sum();
-        units.push((seconds, shared, false));
+    for evolution in [Evolution::Ldm, Evolution::Ltm] {
+        let shared: Vec<Strategy> = strategies
+            .iter()
+            .copied()
+            .filter(|s| s.merged_generators() == Some(evolution))
+            .collect();
+        if !shared.is_empty() {
+            let seconds = shared.iter().map(|&s| demo_seconds(s)).sum();
+            units.push((seconds, shared, false));
+        }
     }
     if ckld {
         units.push((CKLD_SECONDS, Vec::new(), true));
@@ -309,16 +314,17 @@ mod tests {
     use super::*;
 
     #[test]
-    fn the_demo_spreads_over_two_jobs_with_the_generators_together() {
+    fn the_demo_spreads_over_two_jobs_with_each_merged_generator_in_one() {
         let groups = spread(&Strategy::ALL, true, 2);
         assert_eq!(groups.len(), 2);
         assert!(groups[0].ckld && !groups[1].ckld);
-        let grtp: Vec<Strategy> = Strategy::ALL
-            .into_iter()
-            .filter(|s| s.uses_generators())
-            .collect();
-        assert_eq!(groups[1].strategies, grtp);
-        assert_eq!(groups[0].strategies.len() + grtp.len(), Strategy::ALL.len());
+        let job_of = |s: Strategy| groups.iter().position(|g| g.strategies.contains(&s));
+        assert_eq!(job_of(Strategy::GrtpD), job_of(Strategy::GrtpDReal));
+        assert_eq!(job_of(Strategy::GrtpT), job_of(Strategy::GrtpTReal));
+        // The LDM and LTM chains, the demo's two longest units, go to different jobs.
+        assert_ne!(job_of(Strategy::GrtpD), job_of(Strategy::GrtpT));
+        let all = groups[0].strategies.len() + groups[1].strategies.len();
+        assert_eq!(all, Strategy::ALL.len());
         // One job, or more jobs than units: no empty group.
         assert_eq!(spread(&Strategy::ALL, true, 1).len(), 1);
         let many = spread(&[Strategy::Ft, Strategy::Er], false, 8);

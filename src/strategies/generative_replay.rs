@@ -11,7 +11,7 @@
 //! previous task model on the real new scenes plus scenes the previous merged generator
 //! draws from its condition bank (the old tasks' configurations).
 
-use super::{FineTune, Stage, StageOutcome, Strategy};
+use super::{FineTune, SolverScenes, Stage, StageOutcome, Strategy};
 use crate::atomic;
 use crate::baseline::{self, CvParams, CvVariant};
 use crate::generative::bank::ConditionBank;
@@ -27,7 +27,7 @@ use crate::predictor::training::{train_with, Plain};
 use crate::predictor::{checkpoint, inference, Precision};
 use crate::scenes::Split;
 use crate::store::{self, Task};
-use anyhow::Result;
+use anyhow::{Context, Result};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use tch::nn::VarStore;
@@ -47,11 +47,18 @@ fn seeded(grtp: &CheckedGan, offset: u64) -> CheckedGan {
     }
 }
 
-/// The generator of the first task alone.
+/// The generator of the first task alone. Every GRTP strategy needs it, and a chain in
+/// several jobs runs them in more than one: the first to need it trains it while the
+/// others wait.
 fn first(stage: &Stage) -> Result<PathBuf> {
     let task = &stage.tasks[0];
-    let dir = stage.gan_root.join("single").join(&task.manifest.name);
+    let single = stage.gan_root.join("single");
+    let dir = single.join(&task.manifest.name);
     let grtp = seeded(stage.grtp, 0);
+    if finished(&dir, &grtp.gan) {
+        return Ok(dir);
+    }
+    let _training = atomic::Exclusive::wait(&single, &task.manifest.name)?;
     if !finished(&dir, &grtp.gan) {
         if !stage.quiet {
             eprintln!("GAN: single-task generator of {}", task.manifest.name);
@@ -135,6 +142,9 @@ pub struct MergeVerdict {
     pub cv_rmse_m: f64,
     /// The largest solver / CV ratio a kept merge may have (0: every merge is kept).
     pub max_cv_ratio: f64,
+    /// What the solver learned (verdicts written before it could be set: `current`).
+    #[serde(default = "solver_scenes_before")]
+    pub solver_scenes: SolverScenes,
     /// Whether the chain keeps the merge.
     pub kept: bool,
 }
@@ -149,6 +159,7 @@ pub struct MergeVerdict {
 fn verdict(stage: &Stage, k: usize, dir: &Path) -> Result<MergeVerdict> {
     let task = &stage.tasks[k];
     let max_cv_ratio = stage.settings.merge_max_cv_ratio;
+    let solver_scenes = stage.settings.solver_scenes;
     if max_cv_ratio == 0.0 || task.split_range(Split::Val).is_empty() {
         // Off, or nothing to judge on.
         return Ok(MergeVerdict {
@@ -156,10 +167,13 @@ fn verdict(stage: &Stage, k: usize, dir: &Path) -> Result<MergeVerdict> {
             solver_rmse_m: f64::NAN,
             cv_rmse_m: f64::NAN,
             max_cv_ratio,
+            solver_scenes,
             kept: true,
         });
     }
-    if let Some(v) = read_verdict(dir).filter(|v| v.max_cv_ratio == max_cv_ratio) {
+    if let Some(v) = read_verdict(dir)
+        .filter(|v| v.max_cv_ratio == max_cv_ratio && v.solver_scenes == solver_scenes)
+    {
         // Judged before (a merge's directory is discarded when what it merged into
         // changes, so its verdict stands).
         return Ok(v);
@@ -174,6 +188,7 @@ fn verdict(stage: &Stage, k: usize, dir: &Path) -> Result<MergeVerdict> {
         solver_rmse_m,
         cv_rmse_m,
         max_cv_ratio,
+        solver_scenes,
         kept: solver_rmse_m <= max_cv_ratio * cv_rmse_m,
     };
     atomic::write_file(&dir.join(GUARD_FILE), &serde_json::to_vec_pretty(&verdict)?)?;
@@ -190,6 +205,11 @@ fn verdict(stage: &Stage, k: usize, dir: &Path) -> Result<MergeVerdict> {
     Ok(verdict)
 }
 
+/// What solvers learned before [`SolverScenes`] could be set.
+fn solver_scenes_before() -> SolverScenes {
+    SolverScenes::Current
+}
+
 /// The guard's file beside a merged generator.
 const GUARD_FILE: &str = "guard.json";
 
@@ -200,10 +220,14 @@ fn read_verdict(dir: &Path) -> Option<MergeVerdict> {
 
 /// GRTP-D/T's task model at stage `k` when the chain keeps generator `gen` after task
 /// `k`: a fresh model trained on scenes `gen` draws for task `k`'s training
-/// configurations (as the paper's solver). Kept beside the generator
-/// (`solver-stage-<k + 1>/`), where the guard and both rows find it.
+/// configurations (as the paper's solver) and, with [`SolverScenes::EveryTask`], as
+/// many again per earlier task from its condition bank. Kept beside the generator
+/// (`solver-stage-<k + 1>[-every-task]/`), where the guard and both rows find it.
 fn solver(stage: &Stage, k: usize, gen: &Path) -> Result<PathBuf> {
-    let root = gen.join(format!("solver-stage-{}", k + 1));
+    let root = gen.join(match stage.settings.solver_scenes {
+        SolverScenes::Current => format!("solver-stage-{}", k + 1),
+        SolverScenes::EveryTask => format!("solver-stage-{}-every-task", k + 1),
+    });
     let task = &stage.tasks[k];
     let replay = generated_task(
         stage,
@@ -212,10 +236,32 @@ fn solver(stage: &Stage, k: usize, gen: &Path) -> Result<PathBuf> {
         Some(task),
         train_scenes(stage, k),
         &root.join("replay"),
+        0,
     )?;
+    // Each earlier task's share as a task of its own: the chain's cap on training
+    // scenes applies per task, as it does to JT.
+    let earlier = match stage.settings.solver_scenes {
+        SolverScenes::EveryTask => k,
+        SolverScenes::Current => 0,
+    };
+
+    let bank = (0..earlier)
+        .map(|j| {
+            generated_task(
+                stage,
+                k,
+                gen,
+                None,
+                train_scenes(stage, k),
+                &root.join(format!("replay-bank-{}", j + 1)),
+                j as u64 + 1,
+            )
+        })
+        .collect::<Result<Vec<Task>>>()?;
+    let all: Vec<&Task> = std::iter::once(&replay).chain(&bank).collect();
     let out = root.join("model");
     train_with(
-        &[&replay],
+        &all,
         &out,
         &stage.options_at(k),
         stage.device,
@@ -244,6 +290,7 @@ fn generated_task(
     conditions: Option<&Task>,
     n: usize,
     dir: &Path,
+    salt: u64,
 ) -> Result<Task> {
     if let Ok(task) = store::read_task(dir) {
         return Ok(task);
@@ -255,7 +302,7 @@ fn generated_task(
     };
     let total = scenes_for_training(n);
     let name = format!("{}-replay", stage.tasks[k].manifest.name);
-    let seed = stage.options_at(k).seed ^ 0x6E_7265_706C;
+    let seed = (stage.options_at(k).seed ^ 0x6E_7265_706C).wrapping_add(salt * 7919);
     let (mut manifest, scenes) =
         sample_task(&gen, source, total.max(10), &name, seed, stage.device)?;
     store::write_task(dir, &mut manifest, &scenes, true)?;
@@ -263,10 +310,9 @@ fn generated_task(
 }
 
 pub(super) fn run(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
-    let evolution = match strategy {
-        Strategy::GrtpD | Strategy::GrtpDReal => Evolution::Ldm,
-        _ => Evolution::Ltm,
-    };
+    let evolution = strategy
+        .merged_generators()
+        .context("only the GRTP strategies replay generators")?;
     let k = stage.index;
     let task = stage.task();
     let memory_dir = merged(stage, evolution, k)?;
@@ -279,7 +325,7 @@ pub(super) fn run(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
                 ReplayMix::Paper => train_scenes(stage, k),
                 ReplayMix::Balanced => k * train_scenes(stage, k),
             };
-            let replay = generated_task(stage, k, &old, None, n, &stage.dir().join("replay"))?;
+            let replay = generated_task(stage, k, &old, None, n, &stage.dir().join("replay"), 0)?;
             stage.fit(&[task, &replay], &mut FineTune::of(stage))?
         }
     };

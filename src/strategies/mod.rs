@@ -14,6 +14,7 @@ mod rehearsal;
 
 pub use generative_replay::generator_memory_bytes;
 
+use crate::generative::evolve::Evolution;
 use crate::generative::options::CheckedGan;
 use crate::predictor::settings::TrainOptions;
 use crate::predictor::training::{train_with, Plain, Regime};
@@ -120,13 +121,23 @@ impl Strategy {
         self.name().replace('+', "p")
     }
 
-    /// Whether the strategy uses the run's generators (`gan/`), which the GRTP
-    /// strategies share and train on first use.
-    pub fn uses_generators(self) -> bool {
-        matches!(
-            self,
-            Strategy::GrtpD | Strategy::GrtpT | Strategy::GrtpDReal | Strategy::GrtpTReal
-        )
+    /// The run's merged generators the strategy uses (`gan/ldm` or `gan/ltm`), which it
+    /// shares with its `+R` sibling and trains on first use; every GRTP strategy also
+    /// uses the first task's generator (`gan/single`), which one trains while any other
+    /// that needs it meanwhile waits.
+    pub fn merged_generators(self) -> Option<Evolution> {
+        match self {
+            Strategy::GrtpD | Strategy::GrtpDReal => Some(Evolution::Ldm),
+            Strategy::GrtpT | Strategy::GrtpTReal => Some(Evolution::Ltm),
+            Strategy::Jt
+            | Strategy::Fm
+            | Strategy::Ft
+            | Strategy::Er
+            | Strategy::Ewc
+            | Strategy::DerPp
+            | Strategy::Mir
+            | Strategy::AGem => None,
+        }
     }
 
     /// Whether the strategy's first stage is the run's shared first-task model
@@ -162,6 +173,23 @@ pub struct StrategySettings {
     /// that task's real validation scenes; otherwise the chain keeps the previous
     /// generator (0: keep every merge).
     pub merge_max_cv_ratio: f64,
+    /// GRTP-D/T: what the solver of stage k learns from the merged generator.
+    pub solver_scenes: SolverScenes,
+}
+
+/// What GRTP-D/T's solver learns at stage k, all of it drawn from the merged generator.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SolverScenes {
+    /// Scenes for task k's training configurations, and as many again for each earlier
+    /// task from the generator's condition bank (which holds every task's): as much of
+    /// every task as JT learns. On the demo's seed 1 GRTP-D's worst task went from +121 %
+    /// to +30 % over JT (experiments.md, 2026-12-25).
+    #[default]
+    EveryTask,
+    /// Scenes for task k's training configurations only, as the reference code: the
+    /// earlier tasks' configurations are never replayed.
+    Current,
 }
 
 impl StrategySettings {
@@ -190,6 +218,7 @@ impl Default for StrategySettings {
             mir_candidates: 2,
             mir_virtual_lr: 0.01,
             merge_max_cv_ratio: 1.2,
+            solver_scenes: SolverScenes::default(),
         }
     }
 }
