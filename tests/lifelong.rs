@@ -328,7 +328,10 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
     let o = in_jobs(&failing);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success(), "{err}");
-    assert!(err.contains("the job running ") && err.contains("GRTP-D+R"), "{err}");
+    assert!(
+        err.contains("the job running ") && err.contains("GRTP-D+R"),
+        "{err}"
+    );
     // The job's own error, relayed.
     assert!(err.contains("error: GRTP-D stage 2 (autobahn)"), "{err}");
     assert!(!failing.join("results.json").exists());
