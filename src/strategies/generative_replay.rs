@@ -220,8 +220,8 @@ fn read_verdict(dir: &Path) -> Option<MergeVerdict> {
 
 /// GRTP-D/T's task model at stage `k` when the chain keeps generator `gen` after task
 /// `k`: a fresh model trained on scenes `gen` draws for task `k`'s training
-/// configurations (as the paper's solver) and, with [`SolverScenes::EveryTask`], as
-/// many again per earlier task from its condition bank. Kept beside the generator
+/// configurations (as the paper's solver) and, with [`SolverScenes::EveryTask`], one
+/// more share per earlier task drawn from its condition bank. Kept beside the generator
 /// (`solver-stage-<k + 1>[-every-task]/`), where the guard and both rows find it.
 fn solver(stage: &Stage, k: usize, gen: &Path) -> Result<PathBuf> {
     let root = gen.join(match stage.settings.solver_scenes {
@@ -238,13 +238,13 @@ fn solver(stage: &Stage, k: usize, gen: &Path) -> Result<PathBuf> {
         &root.join("replay"),
         0,
     )?;
-    // Each earlier task's share as a task of its own: the chain's cap on training
-    // scenes applies per task, as it does to JT.
+    // One more share per earlier task, each drawn from the whole bank (every task's
+    // configurations in equal parts) and a task of its own: the chain's cap on
+    // training scenes applies per task, as it does to JT.
     let earlier = match stage.settings.solver_scenes {
         SolverScenes::EveryTask => k,
         SolverScenes::Current => 0,
     };
-
     let bank = (0..earlier)
         .map(|j| {
             generated_task(
@@ -282,7 +282,7 @@ fn train_scenes(stage: &Stage, k: usize) -> usize {
 
 /// Samples `n` training scenes (plus the matching validation and test shares) from
 /// the generator in `gen` into the task store `dir` and reads it back; seeded by stage
-/// `k`.
+/// `k` and `salt` (which tells apart several draws of one stage).
 fn generated_task(
     stage: &Stage,
     k: usize,
