@@ -71,8 +71,10 @@ pub(crate) struct Group {
 }
 
 /// The seconds a strategy took in the seed-1 demo on two threads (2026-12-24), used
-/// only to balance the jobs; GRTP-D's and GRTP-T's with the solvers of every task
-/// (2026-12-25: about 370 and 330 s more on one thread).
+/// only to balance the jobs. GRTP-D's and GRTP-T's are estimates for the solvers of
+/// every task, made before the demo measured them (2026-12-25, one thread: 478 s, and
+/// 812 s with the first task's generator, which whichever GRTP row gets there first
+/// pays); these estimates put the LDM and LTM chains in different jobs.
 fn demo_seconds(s: Strategy) -> f64 {
     match s {
         Strategy::Jt => 209.0,
