@@ -320,22 +320,22 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
     ok(in_jobs(&parallel));
     same_as_first(&results(&parallel));
     // A job that fails stops the run with its error, and the same command resumes.
-    // GRTP-D's LDM merges (`gan/ldm`, here a file) are in the child job, GRTP-T's LTM
-    // ones in this process's.
+    // GRTP-T's LTM merges (`gan/ltm`, here a file) are in the child job, GRTP-D's LDM
+    // ones in this process's, after the first task's generator.
     let failing = d.join("run-failing");
     std::fs::create_dir_all(failing.join("gan")).unwrap();
-    std::fs::write(failing.join("gan/ldm"), b"not a directory").unwrap();
+    std::fs::write(failing.join("gan/ltm"), b"not a directory").unwrap();
     let o = in_jobs(&failing);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success(), "{err}");
     assert!(
-        err.contains("the job running ") && err.contains("GRTP-D+R"),
+        err.contains("the job running ") && err.contains("GRTP-T+R"),
         "{err}"
     );
     // The job's own error, relayed.
-    assert!(err.contains("error: GRTP-D stage 2 (autobahn)"), "{err}");
+    assert!(err.contains("error: GRTP-T stage 2 (autobahn)"), "{err}");
     assert!(!failing.join("results.json").exists());
-    std::fs::remove_file(failing.join("gan/ldm")).unwrap();
+    std::fs::remove_file(failing.join("gan/ltm")).unwrap();
     ok(in_jobs(&failing));
     same_as_first(&results(&failing));
 

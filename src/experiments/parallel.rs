@@ -61,51 +61,56 @@ pub struct Workers<'a> {
     pub command: &'a dyn Fn(&[Strategy], usize) -> Command,
 }
 
-/// The strategies one job runs, and whether it also computes the CKLD table.
+/// The strategies one job runs, and what it does besides.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub(crate) struct Group {
-    /// In the config's order.
+    /// In the order the job runs them.
     pub strategies: Vec<Strategy>,
+    /// Whether the job trains the first task's generator before its strategies.
+    pub first_generator: bool,
     /// Whether the job computes the CKLD table after its strategies.
     pub ckld: bool,
 }
 
-/// The seconds a strategy took in the seed-1 demo on two threads (2026-12-24), used
-/// only to balance the jobs. GRTP-D's and GRTP-T's are estimates for the solvers of
-/// every task, made before the demo measured them (2026-12-25, one thread: 478 s, and
-/// 812 s with the first task's generator, which whichever GRTP row gets there first
-/// pays); these estimates put the LDM and LTM chains in different jobs.
+/// The seconds a strategy took in the second seed-1 demo of 2026-12-25 (one thread per
+/// job), used only to balance the jobs. GRTP-T's exclude the first task's generator.
 fn demo_seconds(s: Strategy) -> f64 {
     match s {
-        Strategy::Jt => 209.0,
+        Strategy::Jt => 164.0,
         Strategy::Fm => 1.0,
-        Strategy::Ft => 53.0,
-        Strategy::GrtpD => 850.0,
-        Strategy::GrtpT => 670.0,
-        Strategy::GrtpDReal => 197.0,
-        Strategy::GrtpTReal => 190.0,
-        Strategy::Er => 123.0,
-        Strategy::Ewc => 61.0,
-        Strategy::DerPp => 158.0,
-        Strategy::Mir => 219.0,
-        Strategy::AGem => 106.0,
+        Strategy::Ft => 45.0,
+        Strategy::GrtpD => 453.0,
+        Strategy::GrtpT => 547.0,
+        Strategy::GrtpDReal => 170.0,
+        Strategy::GrtpTReal => 182.0,
+        Strategy::Er => 91.0,
+        Strategy::Ewc => 50.0,
+        Strategy::DerPp => 132.0,
+        Strategy::Mir => 171.0,
+        Strategy::AGem => 93.0,
     }
 }
 
-/// The CKLD table's seconds in the same demo (its MDN fits).
-const CKLD_SECONDS: f64 = 209.0;
+/// The first task's generator's seconds in the same demo.
+const FIRST_GENERATOR_SECONDS: f64 = 209.0;
 
-/// Spreads `strategies` (and the CKLD table when `ckld`) over at most `jobs` groups:
-/// the strategies that share merged generators stay together (they train them on first
-/// use; the first task's generator, which all of them use, is trained by the first job
-/// to need it while the others wait), and the longest unit goes to the least loaded
-/// group first. The group with the CKLD table comes first; no group is empty.
+/// The CKLD table's seconds in the same demo (its MDN fits).
+const CKLD_SECONDS: f64 = 203.0;
+
+/// Spreads `strategies` (and the CKLD table when `ckld`) over at most `jobs` groups.
+/// The first group, which this process runs, also trains the first task's generator
+/// (when a strategy needs it) and computes the CKLD table. The strategies that share
+/// merged generators stay together (they train them on first use), and the longest
+/// unit goes to the least loaded group first. In the other groups the strategies
+/// without generators come first, so that their jobs do not wait for the first
+/// generator; no group but the first is empty.
 pub(crate) fn spread(strategies: &[Strategy], ckld: bool, jobs: usize) -> Vec<Group> {
-    // (seconds, strategies, is the CKLD table)
-    let mut units: Vec<(f64, Vec<Strategy>, bool)> = strategies
+    let first_generator = strategies.iter().any(|s| s.merged_generators().is_some());
+    // (seconds, strategies)
+    let mut units: Vec<(f64, Vec<Strategy>)> = strategies
         .iter()
         .filter(|s| s.merged_generators().is_none())
-        .map(|&s| (demo_seconds(s), vec![s], false))
+        .map(|&s| (demo_seconds(s), vec![s]))
         .collect();
     for evolution in [Evolution::Ldm, Evolution::Ltm] {
         let shared: Vec<Strategy> = strategies
@@ -115,36 +120,45 @@ pub(crate) fn spread(strategies: &[Strategy], ckld: bool, jobs: usize) -> Vec<Gr
             .collect();
         if !shared.is_empty() {
             let seconds = shared.iter().map(|&s| demo_seconds(s)).sum();
-            units.push((seconds, shared, false));
+            units.push((seconds, shared));
         }
-    }
-    if ckld {
-        units.push((CKLD_SECONDS, Vec::new(), true));
     }
     // Stable: equal costs keep the config's order.
     units.sort_by(|a, b| b.0.total_cmp(&a.0));
-    let count = jobs.clamp(1, units.len().max(1));
+    // The CKLD table may be a group's only work; the first generator goes with
+    // strategies that need it.
+    let count = jobs.clamp(1, (units.len() + usize::from(ckld)).max(1));
     let mut load = vec![0.0_f64; count];
+    if first_generator {
+        load[0] += FIRST_GENERATOR_SECONDS;
+    }
+    if ckld {
+        load[0] += CKLD_SECONDS;
+    }
     let mut groups = vec![
         Group {
             strategies: Vec::new(),
+            first_generator: false,
             ckld: false,
         };
         count
     ];
-    for (seconds, members, is_ckld) in units {
+    groups[0].first_generator = first_generator;
+    groups[0].ckld = ckld;
+    for (seconds, members) in units {
         let i = (0..count)
             .min_by(|&a, &b| load[a].total_cmp(&load[b]))
             .expect("at least one group");
         load[i] += seconds;
         groups[i].strategies.extend(members);
-        groups[i].ckld |= is_ckld;
     }
     for g in &mut groups {
-        g.strategies
-            .sort_by_key(|s| strategies.iter().position(|x| x == s));
+        let waits = !g.first_generator;
+        g.strategies.sort_by_key(|s| {
+            let position = strategies.iter().position(|x| x == s);
+            (waits && s.merged_generators().is_some(), position)
+        });
     }
-    groups.sort_by_key(|g| !g.ckld);
     groups
 }
 
@@ -320,6 +334,12 @@ mod tests {
         let groups = spread(&Strategy::ALL, true, 2);
         assert_eq!(groups.len(), 2);
         assert!(groups[0].ckld && !groups[1].ckld);
+        assert!(groups[0].first_generator && !groups[1].first_generator);
+        // The other job reaches its generators last.
+        let other = &groups[1].strategies;
+        let with_generators = other.iter().position(|s| s.merged_generators().is_some());
+        assert!(with_generators
+            .is_some_and(|i| other[i..].iter().all(|s| s.merged_generators().is_some())));
         let job_of = |s: Strategy| groups.iter().position(|g| g.strategies.contains(&s));
         assert_eq!(job_of(Strategy::GrtpD), job_of(Strategy::GrtpDReal));
         assert_eq!(job_of(Strategy::GrtpT), job_of(Strategy::GrtpTReal));
@@ -329,6 +349,8 @@ mod tests {
         assert_eq!(all, Strategy::ALL.len());
         // One job, or more jobs than units: no empty group.
         assert_eq!(spread(&Strategy::ALL, true, 1).len(), 1);
+        // A strategy and its generator alone stay in one job.
+        assert_eq!(spread(&[Strategy::GrtpD], false, 2).len(), 1);
         let many = spread(&[Strategy::Ft, Strategy::Er], false, 8);
         assert_eq!(many.len(), 2);
         assert!(many.iter().all(|g| g.strategies.len() == 1));

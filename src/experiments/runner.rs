@@ -265,7 +265,8 @@ impl Chain {
 
     /// Runs `groups` (from [`parallel::spread`]) at once, sharing the threads of
     /// `workers` out evenly: the first task's shared model first, then the first group
-    /// here and each other in a child job; any job's failure stops the others.
+    /// here (the first task's generator, its strategies, the CKLD table) and each other
+    /// in a child job; any job's failure stops the others.
     fn run_in_jobs(
         &self,
         config: &ChainConfig,
@@ -312,6 +313,11 @@ impl Chain {
             let _stop = SetOnDrop(&stop);
             let before = || children.borrow_mut().finished().map(drop);
             let hidden = indicatif::ProgressBar::hidden();
+            if here.first_generator {
+                if let Some(&s) = strategies.iter().find(|s| s.merged_generators().is_some()) {
+                    crate::strategies::first_generator(&self.stage(config, s, 0, true))?;
+                }
+            }
             for &s in &here.strategies {
                 self.run_strategy(config, s, &hidden, true, &before)?;
             }

@@ -47,10 +47,10 @@ fn seeded(grtp: &CheckedGan, offset: u64) -> CheckedGan {
     }
 }
 
-/// The generator of the first task alone. Every GRTP strategy needs it, and a chain in
-/// several jobs runs them in more than one: the first to need it trains it while the
-/// others wait.
-fn first(stage: &Stage) -> Result<PathBuf> {
+/// The generator of the first task alone, trained when missing. Every GRTP strategy
+/// needs it, and a chain in several jobs trains it in one job ahead of that job's
+/// strategies; a job (or a hand-started run) that needs it meanwhile waits.
+pub fn first_generator(stage: &Stage) -> Result<PathBuf> {
     let task = &stage.tasks[0];
     let single = stage.gan_root.join("single");
     let dir = single.join(&task.manifest.name);
@@ -73,7 +73,7 @@ fn first(stage: &Stage) -> Result<PathBuf> {
 /// the one kept after task `k − 1` itself.
 fn merged(stage: &Stage, evolution: Evolution, k: usize) -> Result<PathBuf> {
     if k == 0 {
-        return first(stage);
+        return first_generator(stage);
     }
     let previous = merged(stage, evolution, k - 1)?;
     let dir = merge_dir(stage, evolution, k);

@@ -12,7 +12,7 @@ mod ewc;
 mod generative_replay;
 mod rehearsal;
 
-pub use generative_replay::generator_memory_bytes;
+pub use generative_replay::{first_generator, generator_memory_bytes};
 
 use crate::generative::evolve::Evolution;
 use crate::generative::options::CheckedGan;
