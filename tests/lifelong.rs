@@ -376,11 +376,22 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
     }
 
     // The merge guard: the chain keeps a merge only when the solver that learned its
-    // scenes of the merged task is at most `merge_max_cv_ratio` (1.2) times the Kalman
-    // CV on that task's validation scenes.
+    // scenes of the merged task alone, and GRTP-D/T's solver that also learned the
+    // bank's share of the first task, are at most `merge_max_cv_ratio` (1.2) times the
+    // Kalman CV on that task's validation scenes.
     let verdict = |run: &Path, evolution: &str| -> Value {
         let path = run.join(format!("gan/{evolution}/stage-2/guard.json"));
         serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap()
+    };
+    let learned = |model: &Path| -> Vec<String> {
+        let card: Value =
+            serde_json::from_slice(&std::fs::read(model.join("model.json")).unwrap()).unwrap();
+        card["data"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|t| t["name"].as_str().unwrap().to_string())
+            .collect()
     };
     let outcome = |run: &Path, row: &str| -> Value {
         let path = run.join(format!("strategies/{row}/stage-2/result.json"));
@@ -389,12 +400,16 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
     };
     for (evolution, row) in [("ldm", "GRTP-D"), ("ltm", "GRTP-T")] {
         let v = verdict(&run, evolution);
-        let (solver, cv) = (
+        let (solver, every_task, cv) = (
             v["solver_rmse_m"].as_f64().unwrap(),
+            v["every_task_solver_rmse_m"].as_f64().unwrap(),
             v["cv_rmse_m"].as_f64().unwrap(),
         );
         assert_eq!(v["task"], "autobahn");
-        assert_eq!(v["kept"], solver <= 1.2 * cv, "{v}");
+        assert_eq!(v["kept"], solver.max(every_task) <= 1.2 * cv, "{v}");
+        assert_eq!(v["solver_scenes"], "every-task", "{v}");
+        let judged = run.join(format!("gan/{evolution}/stage-2/solver-stage-2/model"));
+        assert_eq!(learned(&judged), ["autobahn-replay"]);
         let memory = outcome(&run, row)["memory"].as_str().unwrap().to_string();
         assert_eq!(
             memory.contains("was not kept"),
@@ -441,15 +456,7 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
     assert_eq!(Path::new(o["model"].as_str().unwrap()), solver);
     // The stage-2 solver learned scenes for the current task's configurations and as
     // many for the first task's from the generator's bank (`solver_scenes`).
-    let card: Value =
-        serde_json::from_slice(&std::fs::read(solver.join("model.json")).unwrap()).unwrap();
-    let learned: Vec<&str> = card["data"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|t| t["name"].as_str().unwrap())
-        .collect();
-    assert_eq!(learned.len(), 2, "{card}");
+    assert_eq!(learned(&solver).len(), 2);
     let stage1 = |run: &Path| -> Value {
         let path = run.join("strategies/GRTP-D/stage-1/result.json");
         let r: Value = serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap();

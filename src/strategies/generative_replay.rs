@@ -6,10 +6,13 @@
 //! both), `ldm/stage-k` and `ltm/stage-k` (merged over tasks 1..k; LTM's temporary
 //! generator of task k in `ltm/stage-k/temporary`).
 //!
-//! Solvers: GRTP-D/T as the paper, a fresh task model trained on scenes the merged
-//! generator draws for the current task's configurations; GRTP-D+R/T+R fine-tune the
-//! previous task model on the real new scenes plus scenes the previous merged generator
-//! draws from its condition bank (the old tasks' configurations).
+//! Solvers: GRTP-D/T train a fresh task model on the merged generator's scenes only: for
+//! the current task's configurations (the paper's solver) and, by default, as many
+//! more per earlier task from its condition bank; GRTP-D+R/T+R fine-tune the previous
+//! task model on the real new scenes plus scenes the previous merged generator draws
+//! from its condition bank (the old tasks' configurations). A merge is kept only when
+//! its solvers (of its current-task scenes alone, and GRTP-D/T's) are not far worse
+//! than CV ([`verdict`]).
 
 use super::{FineTune, SolverScenes, Stage, StageOutcome, Strategy};
 use crate::atomic;
@@ -136,26 +139,57 @@ pub struct MergeVerdict {
     /// The task merged in.
     pub task: String,
     /// RMSE (m) at the last horizon on its real validation scenes of the solver that
-    /// learned the merged generator's scenes of it ([`solver`]).
+    /// learned the merged generator's scenes of it alone ([`solver`] with
+    /// [`SolverScenes::Current`]).
     pub solver_rmse_m: f64,
+    /// The same of GRTP-D/T's solver that also learned the bank's shares of the earlier
+    /// tasks (with `solver_scenes = "every-task"`; absent with `"current"`, where the
+    /// two solvers are one).
+    #[serde(default)]
+    pub every_task_solver_rmse_m: Option<f64>,
     /// The Kalman CV's on the same scenes.
     pub cv_rmse_m: f64,
     /// The largest solver / CV ratio a kept merge may have (0: every merge is kept).
     pub max_cv_ratio: f64,
-    /// What the solver learned (verdicts written before it could be set: `current`).
+    /// What GRTP-D/T's solver learns in the run (verdicts written before it could be
+    /// set: `current`).
     #[serde(default = "solver_scenes_before")]
     pub solver_scenes: SolverScenes,
     /// Whether the chain keeps the merge.
     pub kept: bool,
 }
 
-/// Judges the merge of task `k` in `dir`: a merge is kept unless its solver on task
-/// `k`'s real validation scenes is worse than `merge_max_cv_ratio` times the Kalman
-/// CV's (a predictor of corrections to CV that is far worse than CV has learned
+impl MergeVerdict {
+    /// The larger of the solvers' RMSE (m).
+    fn worst_rmse_m(&self) -> f64 {
+        self.solver_rmse_m
+            .max(self.every_task_solver_rmse_m.unwrap_or(f64::NEG_INFINITY))
+    }
+
+    /// The larger of the solvers' RMSE over the Kalman CV's.
+    pub fn worst_cv_ratio(&self) -> f64 {
+        self.worst_rmse_m() / self.cv_rmse_m
+    }
+
+    /// Whether it was judged as a run with these settings judges.
+    fn judged_as(&self, max_cv_ratio: f64, solver_scenes: SolverScenes) -> bool {
+        let every_task = solver_scenes == SolverScenes::EveryTask;
+        self.max_cv_ratio == max_cv_ratio
+            && self.solver_scenes == solver_scenes
+            && self.every_task_solver_rmse_m.is_some() == every_task
+    }
+}
+
+/// Judges the merge of task `k` in `dir`: a merge is kept unless a solver of its scenes
+/// on task `k`'s real validation scenes is worse than `merge_max_cv_ratio` times the
+/// Kalman CV's (a predictor of corrections to CV that is far worse than CV has learned
 /// something broken; such merges were bad on the earlier tasks too). Those scenes are
-/// what the chain legitimately holds at that stage. The solver is the one GRTP-D/T
-/// train at that stage, so judging costs them nothing. A task without validation
-/// scenes keeps its merge.
+/// what the chain legitimately holds at that stage. Two solvers are judged, and both
+/// must pass: one of the merge's scenes of task `k` alone (the reference's solver), and
+/// with `solver_scenes = "every-task"` GRTP-D/T's own, which also learns the bank's
+/// shares of the earlier tasks. Those shares lift it on task `k` too and hid a merge
+/// that learned task `k` poorly (seed 1's LDM merge of urban-merge: 5.95 m alone, 5.08
+/// m with the bank, CV 4.45 m). A task without validation scenes keeps its merge.
 fn verdict(stage: &Stage, k: usize, dir: &Path) -> Result<MergeVerdict> {
     let task = &stage.tasks[k];
     let max_cv_ratio = stage.settings.merge_max_cv_ratio;
@@ -165,39 +199,46 @@ fn verdict(stage: &Stage, k: usize, dir: &Path) -> Result<MergeVerdict> {
         return Ok(MergeVerdict {
             task: task.manifest.name.clone(),
             solver_rmse_m: f64::NAN,
+            every_task_solver_rmse_m: None,
             cv_rmse_m: f64::NAN,
             max_cv_ratio,
             solver_scenes,
             kept: true,
         });
     }
-    if let Some(v) = read_verdict(dir)
-        .filter(|v| v.max_cv_ratio == max_cv_ratio && v.solver_scenes == solver_scenes)
-    {
+    if let Some(v) = read_verdict(dir).filter(|v| v.judged_as(max_cv_ratio, solver_scenes)) {
         // Judged before (a merge's directory is discarded when what it merged into
         // changes, so its verdict stands).
         return Ok(v);
     }
-    let model_dir = solver(stage, k, dir)?;
-    let (_vs, model, _card) = checkpoint::load_model(&model_dir, stage.device, Precision::F32)?;
-    let solver_rmse_m = inference::evaluate(&model, task, Split::Val, stage.device)?.last_rmse_m();
+    let validation_rmse = |scenes: SolverScenes| -> Result<f64> {
+        let model_dir = solver(stage, k, dir, scenes)?;
+        let (_vs, model, _) = checkpoint::load_model(&model_dir, stage.device, Precision::F32)?;
+        Ok(inference::evaluate(&model, task, Split::Val, stage.device)?.last_rmse_m())
+    };
+    let solver_rmse_m = validation_rmse(SolverScenes::Current)?;
+    let every_task_solver_rmse_m = match solver_scenes {
+        SolverScenes::EveryTask => Some(validation_rmse(SolverScenes::EveryTask)?),
+        SolverScenes::Current => None,
+    };
     let cv_rmse_m = baseline::evaluate(task, Split::Val, CvVariant::Kalman, &CvParams::default())?
         .last_rmse_m();
-    let verdict = MergeVerdict {
+    let mut verdict = MergeVerdict {
         task: task.manifest.name.clone(),
         solver_rmse_m,
+        every_task_solver_rmse_m,
         cv_rmse_m,
         max_cv_ratio,
         solver_scenes,
-        kept: solver_rmse_m <= max_cv_ratio * cv_rmse_m,
+        kept: false,
     };
+    verdict.kept = verdict.worst_rmse_m() <= max_cv_ratio * cv_rmse_m;
     atomic::write_file(&dir.join(GUARD_FILE), &serde_json::to_vec_pretty(&verdict)?)?;
     if !verdict.kept && !stage.quiet {
         eprintln!(
-            "GAN: the merge of {} is not kept: its solver reaches {:.2} m on validation, {:.2}× the Kalman CV's {:.2} m (merge_max_cv_ratio {})",
+            "GAN: the merge of {} is not kept: a solver of it reaches {:.2}× the Kalman CV's {:.2} m on validation (merge_max_cv_ratio {})",
             verdict.task,
-            solver_rmse_m,
-            solver_rmse_m / cv_rmse_m,
+            verdict.worst_cv_ratio(),
             cv_rmse_m,
             max_cv_ratio
         );
@@ -218,13 +259,15 @@ fn read_verdict(dir: &Path) -> Option<MergeVerdict> {
     serde_json::from_slice(&std::fs::read(dir.join(GUARD_FILE)).ok()?).ok()
 }
 
-/// GRTP-D/T's task model at stage `k` when the chain keeps generator `gen` after task
-/// `k`: a fresh model trained on scenes `gen` draws for task `k`'s training
-/// configurations (as the paper's solver) and, with [`SolverScenes::EveryTask`], one
-/// more share per earlier task drawn from its condition bank. Kept beside the generator
-/// (`solver-stage-<k + 1>[-every-task]/`), where the guard and both rows find it.
-fn solver(stage: &Stage, k: usize, gen: &Path) -> Result<PathBuf> {
-    let root = gen.join(match stage.settings.solver_scenes {
+/// A task model for stage `k` learned from generator `gen` alone: a fresh model trained
+/// on scenes `gen` draws for task `k`'s training configurations (as the paper's solver)
+/// and, with [`SolverScenes::EveryTask`], one more share per earlier task drawn from its
+/// condition bank. GRTP-D/T's at stage `k` when the chain keeps `gen` after task `k`
+/// (with the run's `solver_scenes`), and the guard's (with `current`). Kept beside the
+/// generator (`solver-stage-<k + 1>[-every-task]/`), where both rows and the guard find
+/// it.
+fn solver(stage: &Stage, k: usize, gen: &Path, scenes: SolverScenes) -> Result<PathBuf> {
+    let root = gen.join(match scenes {
         SolverScenes::Current => format!("solver-stage-{}", k + 1),
         SolverScenes::EveryTask => format!("solver-stage-{}-every-task", k + 1),
     });
@@ -241,7 +284,7 @@ fn solver(stage: &Stage, k: usize, gen: &Path) -> Result<PathBuf> {
     // One more share per earlier task, each drawn from the whole bank (every task's
     // configurations in equal parts) and a task of its own: the chain's cap on
     // training scenes applies per task, as it does to JT.
-    let earlier = match stage.settings.solver_scenes {
+    let earlier = match scenes {
         SolverScenes::EveryTask => k,
         SolverScenes::Current => 0,
     };
@@ -317,7 +360,9 @@ pub(super) fn run(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
     let task = stage.task();
     let memory_dir = merged(stage, evolution, k)?;
     let model = match strategy {
-        Strategy::GrtpD | Strategy::GrtpT => solver(stage, k, &memory_dir)?,
+        Strategy::GrtpD | Strategy::GrtpT => {
+            solver(stage, k, &memory_dir, stage.settings.solver_scenes)?
+        }
         _ if k == 0 => stage.first_model()?,
         _ => {
             let old = merged(stage, evolution, k - 1)?;
@@ -344,9 +389,9 @@ pub(super) fn run(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
     if k > 0 {
         if let Some(v) = read_verdict(&merge_dir(stage, evolution, k)).filter(|v| !v.kept) {
             memory += &format!(
-                "; the merge of {} was not kept (its solver {:.2}× the Kalman CV on validation)",
+                "; the merge of {} was not kept (a solver of it {:.2}× the Kalman CV on validation)",
                 v.task,
-                v.solver_rmse_m / v.cv_rmse_m
+                v.worst_cv_ratio()
             );
         }
     }
@@ -375,4 +420,40 @@ pub fn generator_memory_bytes(grtp: &CheckedGan, first: &Task) -> Result<u64> {
     let scenes = GanScenes::from_task(first, Split::Train)?;
     let bank = ConditionBank::of_task(&scenes, 0, grtp.gan.bank_scenes, grtp.gan.seed);
     Ok(weight_bytes(&vs) + bank.bytes() + kept_discriminator_bytes(grtp))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn verdicts_of_other_settings_or_of_one_solver_are_judged_again() {
+        let written = |json: &str| -> MergeVerdict { serde_json::from_str(json).unwrap() };
+        // Eighth session: one solver of the current task's share, no `solver_scenes`.
+        let eighth = written(
+            r#"{"task": "u", "solver_rmse_m": 5.95, "cv_rmse_m": 4.45,
+                "max_cv_ratio": 1.2, "kept": false}"#,
+        );
+        assert!(eighth.judged_as(1.2, SolverScenes::Current));
+        assert!(!eighth.judged_as(1.2, SolverScenes::EveryTask));
+        assert!(!eighth.judged_as(1.5, SolverScenes::Current));
+        // Ninth session: the every-task solver alone.
+        let ninth = written(
+            r#"{"task": "u", "solver_rmse_m": 5.08, "cv_rmse_m": 4.45,
+                "max_cv_ratio": 1.2, "solver_scenes": "every-task", "kept": true}"#,
+        );
+        assert!(!ninth.judged_as(1.2, SolverScenes::EveryTask));
+        let both = MergeVerdict {
+            every_task_solver_rmse_m: Some(5.08),
+            solver_rmse_m: 5.95,
+            ..ninth
+        };
+        assert!(both.judged_as(1.2, SolverScenes::EveryTask));
+        assert!((both.worst_cv_ratio() - 5.95 / 4.45).abs() < 1e-12);
+        let lifted = MergeVerdict {
+            every_task_solver_rmse_m: Some(6.2),
+            ..both
+        };
+        assert!((lifted.worst_cv_ratio() - 6.2 / 4.45).abs() < 1e-12);
+    }
 }
