@@ -376,7 +376,7 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
     }
 
     // The merge guard: the chain keeps a merge only when the solver that learned its
-    // scenes of the merged task alone, and GRTP-D/T's solver that also learned the
+    // scenes of the merged task alone, and then GRTP-D/T's solver that also learned the
     // bank's share of the first task, are at most `merge_max_cv_ratio` (1.2) times the
     // Kalman CV on that task's validation scenes.
     let verdict = |run: &Path, evolution: &str| -> Value {
@@ -400,13 +400,15 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
     };
     for (evolution, row) in [("ldm", "GRTP-D"), ("ltm", "GRTP-T")] {
         let v = verdict(&run, evolution);
-        let (solver, every_task, cv) = (
-            v["solver_rmse_m"].as_f64().unwrap(),
-            v["every_task_solver_rmse_m"].as_f64().unwrap(),
-            v["cv_rmse_m"].as_f64().unwrap(),
+        let (current, every_task, bar) = (
+            v["current_solver_rmse_m"].as_f64().unwrap(),
+            v["every_task_solver_rmse_m"].as_f64(),
+            1.2 * v["cv_rmse_m"].as_f64().unwrap(),
         );
         assert_eq!(v["task"], "autobahn");
-        assert_eq!(v["kept"], solver.max(every_task) <= 1.2 * cv, "{v}");
+        // The second solver is judged only when the first passes.
+        assert_eq!(every_task.is_some(), current <= bar, "{v}");
+        assert_eq!(v["kept"], every_task.is_some_and(|e| e <= bar), "{v}");
         assert_eq!(v["solver_scenes"], "every-task", "{v}");
         let judged = run.join(format!("gan/{evolution}/stage-2/solver-stage-2/model"));
         assert_eq!(learned(&judged), ["autobahn-replay"]);
@@ -443,7 +445,10 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
     ]));
     let v = verdict(&run2, "ldm");
     assert_eq!(v["kept"], false, "{v}");
-    assert_eq!(v["solver_rmse_m"], verdict(&run, "ldm")["solver_rmse_m"]);
+    assert_eq!(
+        v["current_solver_rmse_m"],
+        verdict(&run, "ldm")["current_solver_rmse_m"]
+    );
     let o = outcome(&run2, "GRTP-D");
     assert!(
         o["memory"]

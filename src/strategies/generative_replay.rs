@@ -141,42 +141,36 @@ pub struct MergeVerdict {
     /// RMSE (m) at the last horizon on its real validation scenes of the solver that
     /// learned the merged generator's scenes of it alone ([`solver`] with
     /// [`SolverScenes::Current`]).
-    pub solver_rmse_m: f64,
+    pub current_solver_rmse_m: f64,
     /// The same of GRTP-D/T's solver that also learned the bank's shares of the earlier
-    /// tasks (with `solver_scenes = "every-task"`; absent with `"current"`, where the
-    /// two solvers are one).
+    /// tasks (with `solver_scenes = "every-task"`); absent with `"current"`, where the
+    /// two solvers are one, and when the first solver already failed.
     #[serde(default)]
     pub every_task_solver_rmse_m: Option<f64>,
     /// The Kalman CV's on the same scenes.
     pub cv_rmse_m: f64,
     /// The largest solver / CV ratio a kept merge may have (0: every merge is kept).
     pub max_cv_ratio: f64,
-    /// What GRTP-D/T's solver learns in the run (verdicts written before it could be
-    /// set: `current`).
-    #[serde(default = "solver_scenes_before")]
+    /// What GRTP-D/T's solver learns in the run.
     pub solver_scenes: SolverScenes,
     /// Whether the chain keeps the merge.
     pub kept: bool,
 }
 
 impl MergeVerdict {
-    /// The larger of the solvers' RMSE (m).
-    fn worst_rmse_m(&self) -> f64 {
-        self.solver_rmse_m
-            .max(self.every_task_solver_rmse_m.unwrap_or(f64::NEG_INFINITY))
-    }
-
     /// The larger of the solvers' RMSE over the Kalman CV's.
     pub fn worst_cv_ratio(&self) -> f64 {
-        self.worst_rmse_m() / self.cv_rmse_m
+        self.current_solver_rmse_m
+            .max(self.every_task_solver_rmse_m.unwrap_or(f64::NEG_INFINITY))
+            / self.cv_rmse_m
     }
 
     /// Whether it was judged as a run with these settings judges.
     fn judged_as(&self, max_cv_ratio: f64, solver_scenes: SolverScenes) -> bool {
-        let every_task = solver_scenes == SolverScenes::EveryTask;
-        self.max_cv_ratio == max_cv_ratio
-            && self.solver_scenes == solver_scenes
-            && self.every_task_solver_rmse_m.is_some() == every_task
+        let complete = solver_scenes == SolverScenes::Current
+            || self.every_task_solver_rmse_m.is_some()
+            || !self.kept;
+        self.max_cv_ratio == max_cv_ratio && self.solver_scenes == solver_scenes && complete
     }
 }
 
@@ -187,9 +181,10 @@ impl MergeVerdict {
 /// what the chain legitimately holds at that stage. Two solvers are judged, and both
 /// must pass: one of the merge's scenes of task `k` alone (the reference's solver), and
 /// with `solver_scenes = "every-task"` GRTP-D/T's own, which also learns the bank's
-/// shares of the earlier tasks. Those shares lift it on task `k` too and hid a merge
-/// that learned task `k` poorly (seed 1's LDM merge of urban-merge: 5.95 m alone, 5.08
-/// m with the bank, CV 4.45 m). A task without validation scenes keeps its merge.
+/// shares of the earlier tasks (trained only when the first passes). Those shares lift
+/// it on task `k` too and hid a merge that learned task `k` poorly (seed 1's LDM merge
+/// of urban-merge: 5.95 m alone, 5.08 m with the bank, CV 4.45 m). A task without
+/// validation scenes keeps its merge.
 fn verdict(stage: &Stage, k: usize, dir: &Path) -> Result<MergeVerdict> {
     let task = &stage.tasks[k];
     let max_cv_ratio = stage.settings.merge_max_cv_ratio;
@@ -198,7 +193,7 @@ fn verdict(stage: &Stage, k: usize, dir: &Path) -> Result<MergeVerdict> {
         // Off, or nothing to judge on.
         return Ok(MergeVerdict {
             task: task.manifest.name.clone(),
-            solver_rmse_m: f64::NAN,
+            current_solver_rmse_m: f64::NAN,
             every_task_solver_rmse_m: None,
             cv_rmse_m: f64::NAN,
             max_cv_ratio,
@@ -206,6 +201,7 @@ fn verdict(stage: &Stage, k: usize, dir: &Path) -> Result<MergeVerdict> {
             kept: true,
         });
     }
+    // Verdicts of earlier versions (without the current solver's RMSE) do not parse.
     if let Some(v) = read_verdict(dir).filter(|v| v.judged_as(max_cv_ratio, solver_scenes)) {
         // Judged before (a merge's directory is discarded when what it merged into
         // changes, so its verdict stands).
@@ -216,23 +212,25 @@ fn verdict(stage: &Stage, k: usize, dir: &Path) -> Result<MergeVerdict> {
         let (_vs, model, _) = checkpoint::load_model(&model_dir, stage.device, Precision::F32)?;
         Ok(inference::evaluate(&model, task, Split::Val, stage.device)?.last_rmse_m())
     };
-    let solver_rmse_m = validation_rmse(SolverScenes::Current)?;
-    let every_task_solver_rmse_m = match solver_scenes {
-        SolverScenes::EveryTask => Some(validation_rmse(SolverScenes::EveryTask)?),
-        SolverScenes::Current => None,
-    };
     let cv_rmse_m = baseline::evaluate(task, Split::Val, CvVariant::Kalman, &CvParams::default())?
         .last_rmse_m();
-    let mut verdict = MergeVerdict {
+    let bar = max_cv_ratio * cv_rmse_m;
+    let current_solver_rmse_m = validation_rmse(SolverScenes::Current)?;
+    let every_task_solver_rmse_m = match solver_scenes {
+        SolverScenes::EveryTask if current_solver_rmse_m <= bar => {
+            Some(validation_rmse(SolverScenes::EveryTask)?)
+        }
+        _ => None,
+    };
+    let verdict = MergeVerdict {
         task: task.manifest.name.clone(),
-        solver_rmse_m,
+        current_solver_rmse_m,
         every_task_solver_rmse_m,
         cv_rmse_m,
         max_cv_ratio,
         solver_scenes,
-        kept: false,
+        kept: current_solver_rmse_m <= bar && every_task_solver_rmse_m.is_none_or(|r| r <= bar),
     };
-    verdict.kept = verdict.worst_rmse_m() <= max_cv_ratio * cv_rmse_m;
     atomic::write_file(&dir.join(GUARD_FILE), &serde_json::to_vec_pretty(&verdict)?)?;
     if !verdict.kept && !stage.quiet {
         eprintln!(
@@ -244,11 +242,6 @@ fn verdict(stage: &Stage, k: usize, dir: &Path) -> Result<MergeVerdict> {
         );
     }
     Ok(verdict)
-}
-
-/// What solvers learned before [`SolverScenes`] could be set.
-fn solver_scenes_before() -> SolverScenes {
-    SolverScenes::Current
 }
 
 /// The guard's file beside a merged generator.
@@ -427,33 +420,35 @@ mod tests {
     use super::*;
 
     #[test]
-    fn verdicts_of_other_settings_or_of_one_solver_are_judged_again() {
-        let written = |json: &str| -> MergeVerdict { serde_json::from_str(json).unwrap() };
-        // Eighth session: one solver of the current task's share, no `solver_scenes`.
-        let eighth = written(
-            r#"{"task": "u", "solver_rmse_m": 5.95, "cv_rmse_m": 4.45,
-                "max_cv_ratio": 1.2, "kept": false}"#,
-        );
-        assert!(eighth.judged_as(1.2, SolverScenes::Current));
-        assert!(!eighth.judged_as(1.2, SolverScenes::EveryTask));
-        assert!(!eighth.judged_as(1.5, SolverScenes::Current));
-        // Ninth session: the every-task solver alone.
-        let ninth = written(
+    fn verdicts_of_other_settings_or_versions_are_judged_again() {
+        let written = |json: &str| serde_json::from_str::<MergeVerdict>(json).ok();
+        // Eighth and ninth sessions' verdicts, of one solver, do not parse.
+        assert!(written(
             r#"{"task": "u", "solver_rmse_m": 5.08, "cv_rmse_m": 4.45,
-                "max_cv_ratio": 1.2, "solver_scenes": "every-task", "kept": true}"#,
-        );
-        assert!(!ninth.judged_as(1.2, SolverScenes::EveryTask));
+                "max_cv_ratio": 1.2, "solver_scenes": "every-task", "kept": true}"#
+        )
+        .is_none());
+        let failed = written(
+            r#"{"task": "u", "current_solver_rmse_m": 5.95, "cv_rmse_m": 4.45,
+                "max_cv_ratio": 1.2, "solver_scenes": "every-task", "kept": false}"#,
+        )
+        .unwrap();
+        // The first solver failed: the second was not needed.
+        assert!(failed.judged_as(1.2, SolverScenes::EveryTask));
+        assert!(!failed.judged_as(1.5, SolverScenes::EveryTask));
+        assert!(!failed.judged_as(1.2, SolverScenes::Current));
+        assert!((failed.worst_cv_ratio() - 5.95 / 4.45).abs() < 1e-12);
+        let kept = MergeVerdict {
+            current_solver_rmse_m: 4.0,
+            kept: true,
+            ..failed.clone()
+        };
+        assert!(!kept.judged_as(1.2, SolverScenes::EveryTask));
         let both = MergeVerdict {
             every_task_solver_rmse_m: Some(5.08),
-            solver_rmse_m: 5.95,
-            ..ninth
+            ..kept
         };
         assert!(both.judged_as(1.2, SolverScenes::EveryTask));
-        assert!((both.worst_cv_ratio() - 5.95 / 4.45).abs() < 1e-12);
-        let lifted = MergeVerdict {
-            every_task_solver_rmse_m: Some(6.2),
-            ..both
-        };
-        assert!((lifted.worst_cv_ratio() - 6.2 / 4.45).abs() < 1e-12);
+        assert!((both.worst_cv_ratio() - 5.08 / 4.45).abs() < 1e-12);
     }
 }

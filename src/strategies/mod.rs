@@ -168,10 +168,10 @@ pub struct StrategySettings {
     pub mir_candidates: usize,
     /// Step size of MIR's virtual SGD update.
     pub mir_virtual_lr: f64,
-    /// GRTP: a merge is kept only when a solver that learns its scenes of the merged
-    /// task alone reaches at most this many times the Kalman CV's RMSE at the last
-    /// horizon on that task's real validation scenes; otherwise the chain keeps the
-    /// previous generator (0: keep every merge).
+    /// GRTP: a merge is kept only when the solver that learns its scenes of the merged
+    /// task alone, and GRTP-D/T's solver, reach at most this many times the Kalman CV's
+    /// RMSE at the last horizon on that task's real validation scenes; otherwise the
+    /// chain keeps the previous generator (0: keep every merge).
     pub merge_max_cv_ratio: f64,
     /// GRTP-D/T: what the solver of stage k learns from the merged generator.
     pub solver_scenes: SolverScenes,
