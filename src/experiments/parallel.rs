@@ -72,30 +72,31 @@ pub(crate) struct Group {
     pub ckld: bool,
 }
 
-/// The seconds a strategy took in the second seed-1 demo of 2026-12-25 (one thread per
-/// job), used only to balance the jobs. GRTP-T's exclude the first task's generator.
+/// The seconds a strategy took in the seed-1 demo of the tenth session of 2026-12-25
+/// (one thread per job), used only to balance the jobs. GRTP-D's and GRTP-T's exclude
+/// the first task's generator and include the merge guard's solvers.
 fn demo_seconds(s: Strategy) -> f64 {
     match s {
-        Strategy::Jt => 164.0,
+        Strategy::Jt => 167.0,
         Strategy::Fm => 1.0,
-        Strategy::Ft => 45.0,
-        Strategy::GrtpD => 453.0,
-        Strategy::GrtpT => 547.0,
-        Strategy::GrtpDReal => 170.0,
-        Strategy::GrtpTReal => 182.0,
-        Strategy::Er => 91.0,
-        Strategy::Ewc => 50.0,
-        Strategy::DerPp => 132.0,
-        Strategy::Mir => 171.0,
-        Strategy::AGem => 93.0,
+        Strategy::Ft => 47.0,
+        Strategy::GrtpD => 566.0,
+        Strategy::GrtpT => 630.0,
+        Strategy::GrtpDReal => 164.0,
+        Strategy::GrtpTReal => 153.0,
+        Strategy::Er => 90.0,
+        Strategy::Ewc => 54.0,
+        Strategy::DerPp => 136.0,
+        Strategy::Mir => 173.0,
+        Strategy::AGem => 90.0,
     }
 }
 
-/// The first task's generator's seconds in the same demo.
-const FIRST_GENERATOR_SECONDS: f64 = 209.0;
+/// The first task's generator's seconds in the same demo (with the shared first model).
+const FIRST_GENERATOR_SECONDS: f64 = 180.0;
 
 /// The CKLD table's seconds in the same demo (its MDN fits).
-const CKLD_SECONDS: f64 = 203.0;
+const CKLD_SECONDS: f64 = 188.0;
 
 /// Spreads `strategies` (and the CKLD table when `ckld`) over at most `jobs` groups.
 /// The first group, which this process runs, also trains the first task's generator
@@ -345,6 +346,8 @@ mod tests {
         assert_eq!(job_of(Strategy::GrtpT), job_of(Strategy::GrtpTReal));
         // The LDM and LTM chains, the demo's two longest units, go to different jobs.
         assert_ne!(job_of(Strategy::GrtpD), job_of(Strategy::GrtpT));
+        // As the demo of the tenth session measured them: this process with the LDM chain.
+        assert_eq!(job_of(Strategy::GrtpD), Some(0));
         let all = groups[0].strategies.len() + groups[1].strategies.len();
         assert_eq!(all, Strategy::ALL.len());
         // One job, or more jobs than units: no empty group.
