@@ -383,16 +383,19 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
         let path = run.join(format!("gan/{evolution}/stage-2/guard.json"));
         serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap()
     };
-    let learned = |model: &Path| -> Vec<String> {
+    // What a model's card says of each task it learned.
+    let data = |model: &Path, field: &str| -> Vec<String> {
         let card: Value =
             serde_json::from_slice(&std::fs::read(model.join("model.json")).unwrap()).unwrap();
         card["data"]
             .as_array()
             .unwrap()
             .iter()
-            .map(|t| t["name"].as_str().unwrap().to_string())
+            .map(|t| t[field].as_str().unwrap().to_string())
             .collect()
     };
+    let learned = |model: &Path| data(model, "name");
+    let drawn = |model: &Path| data(model, "tensors_blake3");
     let outcome = |run: &Path, row: &str| -> Value {
         let path = run.join(format!("strategies/{row}/stage-2/result.json"));
         let r: Value = serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap();
@@ -460,8 +463,13 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
     let solver = run2.join("gan/single/dense/solver-stage-2-every-task/model");
     assert_eq!(Path::new(o["model"].as_str().unwrap()), solver);
     // The stage-2 solver learned scenes for the current task's configurations and as
-    // many for the first task's from the generator's bank (`solver_scenes`).
+    // many for the first task's from the generator's bank (`solver_scenes`); the
+    // former are drawn where the guard's solver of that generator would find them.
     assert_eq!(learned(&solver).len(), 2);
+    let share = run2.join("gan/single/dense/solver-stage-2/replay/manifest.json");
+    let share: Value = serde_json::from_slice(&std::fs::read(share).unwrap()).unwrap();
+    assert_eq!(drawn(&solver)[0], share["tensors_blake3"].as_str().unwrap());
+    assert!(!solver.parent().unwrap().join("replay").exists());
     let stage1 = |run: &Path| -> Value {
         let path = run.join("strategies/GRTP-D/stage-1/result.json");
         let r: Value = serde_json::from_slice(&std::fs::read(path).unwrap()).unwrap();

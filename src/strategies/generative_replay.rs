@@ -258,20 +258,22 @@ fn read_verdict(dir: &Path) -> Option<MergeVerdict> {
 /// condition bank. GRTP-D/T's at stage `k` when the chain keeps `gen` after task `k`
 /// (with the run's `solver_scenes`), and the guard's (with `current`). Kept beside the
 /// generator (`solver-stage-<k + 1>[-every-task]/`), where both rows and the guard find
-/// it.
+/// it; the current task's share, which both learn, in `solver-stage-<k + 1>/replay`.
 fn solver(stage: &Stage, k: usize, gen: &Path, scenes: SolverScenes) -> Result<PathBuf> {
     let root = gen.join(match scenes {
         SolverScenes::Current => format!("solver-stage-{}", k + 1),
         SolverScenes::EveryTask => format!("solver-stage-{}-every-task", k + 1),
     });
     let task = &stage.tasks[k];
+    // The current task's share is the same draw for both solvers, drawn once into the
+    // guard's solver directory.
     let replay = generated_task(
         stage,
         k,
         gen,
         Some(task),
         train_scenes(stage, k),
-        &root.join("replay"),
+        &gen.join(format!("solver-stage-{}", k + 1)).join("replay"),
         0,
     )?;
     // One more share per earlier task, each drawn from the whole bank (every task's
