@@ -9,7 +9,7 @@ use grtp::generative::evolve::{evolve, Evolution, Merge};
 use grtp::generative::generator::{GeneratorConfig, GeneratorOutput};
 use grtp::generative::options::{CheckedGan, ConditionSource, GanOptions, MergeStart, ReplayMix};
 use grtp::generative::replay::Replay;
-use grtp::generative::sample::{sample_task, SampleConditions};
+use grtp::generative::sample::{sample_task, DrawnSplits, SampleConditions};
 use grtp::generative::scenes::{GanScenes, CONDITION_WIDTH};
 use grtp::generative::store::load_generator;
 use grtp::generative::training::train_gan;
@@ -101,15 +101,88 @@ fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
     assert_eq!(old.bank.tasks(), 1);
 
     // Sampling: a valid task store in metres, readable by every task command.
-    let (mut m, s) = sample_task(&old, SampleConditions::Bank, 300, "gen", 3, Device::Cpu).unwrap();
+    let (mut m, s) = sample_task(
+        &old,
+        SampleConditions::Bank,
+        300,
+        DrawnSplits::All,
+        "gen",
+        3,
+        Device::Cpu,
+    )
+    .unwrap();
     assert_eq!(m.counts.train + m.counts.val + m.counts.test, 300);
     let out = d.join("gen-task");
     store::write_task(&out, &mut m, &s, false).unwrap();
     let generated = store::read_task(&out).unwrap();
-    let (m2, s2) = sample_task(&old, SampleConditions::Bank, 300, "gen", 3, Device::Cpu).unwrap();
+    let (m2, s2) = sample_task(
+        &old,
+        SampleConditions::Bank,
+        300,
+        DrawnSplits::All,
+        "gen",
+        3,
+        Device::Cpu,
+    )
+    .unwrap();
     // Compared before any JSON round trip (which may change a float's last bit).
     assert_eq!(m2.summary, m.summary, "same seed, same samples");
     assert_eq!(s2.track_xy, s.track_xy, "same seed, same samples");
+    // A draw without its test share generates the other scenes as the whole draw does:
+    // the same configurations and noise (the generator runs on other batches, so a
+    // coordinate may differ in its last bit).
+    let (ml, sl) = sample_task(
+        &old,
+        SampleConditions::Bank,
+        300,
+        DrawnSplits::Learning,
+        "gen",
+        3,
+        Device::Cpu,
+    )
+    .unwrap();
+    assert_eq!(
+        (ml.counts.train, ml.counts.val, ml.counts.test),
+        (m.counts.train, m.counts.val, 0)
+    );
+    // Per training or validation scene: split, grid cells, vehicle ids and points.
+    type Drawn = (u8, Vec<u8>, Vec<i64>, Vec<f32>);
+    let learning_scenes = |set: &grtp::scenes::SceneSet| -> Vec<Drawn> {
+        (0..set.len())
+            .filter(|&i| set.split[i] != Split::Test as u8)
+            .map(|i| {
+                let rows = set.rows(i);
+                let tracks: Vec<usize> = rows.clone().map(|r| set.row_track[r] as usize).collect();
+                let xy = tracks
+                    .iter()
+                    .flat_map(|&t| {
+                        let (a, b) = (
+                            set.track_offsets[t] as usize,
+                            set.track_offsets[t + 1] as usize,
+                        );
+                        set.track_xy[2 * a..2 * b].to_vec()
+                    })
+                    .collect();
+                let vehicles = tracks.iter().map(|&t| set.track_vehicle_id[t]).collect();
+                (set.split[i], set.row_grid[rows].to_vec(), vehicles, xy)
+            })
+            .collect()
+    };
+    let (whole, learning) = (learning_scenes(&s), learning_scenes(&sl));
+    assert_eq!(whole.len(), learning.len());
+    for (w, l) in whole.iter().zip(&learning) {
+        assert_eq!(
+            (w.0, &w.1, &w.2),
+            (l.0, &l.1, &l.2),
+            "the same scene configurations"
+        );
+        let off =
+            w.3.iter()
+                .zip(&l.3)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0f32, f32::max);
+        assert!(off < 1e-3, "a scene {off} m off the whole draw's");
+    }
     let samples = grtp::samples::Samples::from_tasks(
         &[&generated],
         grtp::scenes::Split::Train,
@@ -464,8 +537,16 @@ fn real_and_anchored_scenes_sit_on_their_grid_anchors() {
             let g = dir.path().join("anchored");
             train_gan(&t, None, None, &g, &opts, Device::Cpu, true).unwrap();
             let gen = load_generator(&g, Device::Cpu).unwrap();
-            let (manifest, scenes) =
-                sample_task(&gen, SampleConditions::Bank, 200, "gen", 1, Device::Cpu).unwrap();
+            let (manifest, scenes) = sample_task(
+                &gen,
+                SampleConditions::Bank,
+                200,
+                DrawnSplits::All,
+                "gen",
+                1,
+                Device::Cpu,
+            )
+            .unwrap();
             let sampled = Task { manifest, scenes };
             let offsets = largest_anchor_offsets(&sampled);
             for a in 0..2 {

@@ -7,7 +7,7 @@
 //! [`QualityReport`] (`quality.json`; [`QualityReport::markdown`] is `quality.md`).
 
 use super::quality::{self, Comparison, Coverage, Dependence};
-use super::sample::{sample_task, scenes_for_training, SampleConditions};
+use super::sample::{sample_task, scenes_for_training, DrawnSplits, SampleConditions};
 use super::selection::scoring_predictor;
 use super::store::LoadedGenerator;
 use crate::divergence::{self, DivergenceOptions, FloorEntry};
@@ -204,6 +204,7 @@ pub fn evaluate(
             gen,
             SampleConditions::Task(real),
             n,
+            DrawnSplits::All,
             &format!("{}-generated", real.manifest.name),
             seed,
             device,

@@ -9,7 +9,9 @@
 
 use super::bank::ConditionBank;
 use super::generator::Generator;
-use super::sample::{generated_manifest, sample_scenes, scenes_for_training, SampleConditions};
+use super::sample::{
+    generated_manifest, sample_scenes, scenes_for_training, DrawnSplits, SampleConditions,
+};
 use super::selection_options::SelectionOptions;
 use crate::divergence::mdn::Mdn;
 use crate::divergence::{self, DivergenceOptions, FitScenes};
@@ -109,7 +111,16 @@ pub fn score_epoch(
     let p = &task.manifest.scene_params;
     let n = scenes_for_training(opts.training_scenes(task.manifest.counts.train as usize));
     let conditions = SampleConditions::Task(task);
-    let scenes = sample_scenes(generator, bank, p, &conditions, n, seed, device)?;
+    let scenes = sample_scenes(
+        generator,
+        bank,
+        p,
+        &conditions,
+        n,
+        DrawnSplits::Learning,
+        seed,
+        device,
+    )?;
     let name = format!("{}-selection", task.manifest.name);
     let reader = serde_json::json!({ "selection_of": task.manifest.name, "seed": seed });
     let generated = Task {

@@ -21,7 +21,7 @@ use crate::generative::bank::ConditionBank;
 use crate::generative::evolve::{evolve, Evolution, Merge};
 use crate::generative::generator::Generator;
 use crate::generative::options::{CheckedGan, GanOptions, MergeStart, ReplayMix};
-use crate::generative::sample::{sample_task, scenes_for_training, SampleConditions};
+use crate::generative::sample::{sample_task, scenes_for_training, DrawnSplits, SampleConditions};
 use crate::generative::scenes::GanScenes;
 use crate::generative::store::{
     self as genstore, discriminator_bytes, load_generator, weight_bytes,
@@ -318,7 +318,7 @@ fn train_scenes(stage: &Stage, k: usize) -> usize {
     }
 }
 
-/// Samples `n` training scenes (plus the matching validation and test shares) from
+/// Samples `n` training scenes (plus the matching validation share) from
 /// the generator in `gen` into the task store `dir` and reads it back; seeded by stage
 /// `k` and `salt` (which tells apart several draws of one stage).
 fn generated_task(
@@ -341,8 +341,15 @@ fn generated_task(
     let total = scenes_for_training(n);
     let name = format!("{}-replay", stage.tasks[k].manifest.name);
     let seed = (stage.options_at(k).seed ^ 0x6E_7265_706C).wrapping_add(salt * 7919);
-    let (mut manifest, scenes) =
-        sample_task(&gen, source, total.max(10), &name, seed, stage.device)?;
+    let (mut manifest, scenes) = sample_task(
+        &gen,
+        source,
+        total.max(10),
+        DrawnSplits::Learning,
+        &name,
+        seed,
+        stage.device,
+    )?;
     store::write_task(dir, &mut manifest, &scenes, true)?;
     store::read_task(dir)
 }

@@ -184,8 +184,8 @@ pub enum SolverScenes {
     /// Scenes for task k's training configurations, and one more share of as many for
     /// each earlier task, drawn from the generator's condition bank (which holds every
     /// task's configurations in equal parts): as many scenes as JT learns. On the
-    /// demo's seed 1 GRTP-D's worst task went from +121 % to +30 % over JT, and is
-    /// +47 % with the guard that judges by both solvers (experiments.md, 2026-12-25).
+    /// demo's seed 1 GRTP-D's worst task went from +121 % to +28–47 % over JT
+    /// (draws that differ in a few last bits, experiments.md, 2026-12-25).
     #[default]
     EveryTask,
     /// Scenes for task k's training configurations only, as the reference code: the

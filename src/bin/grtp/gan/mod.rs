@@ -8,7 +8,7 @@ use clap::{Args, Subcommand};
 use eval::{run_eval, GanEvalArgs};
 use grtp::generative::evolve::{evolve, Evolution, Merge};
 use grtp::generative::options::GanSettings;
-use grtp::generative::sample::{sample_task, SampleConditions};
+use grtp::generative::sample::{sample_task, DrawnSplits, SampleConditions};
 use grtp::generative::store::{load_generator, GanEpoch, LoadedGenerator};
 use grtp::predictor;
 use grtp::store;
@@ -203,8 +203,15 @@ fn run_sample(a: GanSampleArgs) -> Result<()> {
         None => SampleConditions::Bank,
     };
     let name = super::task_name(a.name.clone(), &a.out)?;
-    let (mut manifest, scenes) =
-        sample_task(&gen, conditions, a.n as usize, &name, a.seed, device)?;
+    let (mut manifest, scenes) = sample_task(
+        &gen,
+        conditions,
+        a.n as usize,
+        DrawnSplits::All,
+        &name,
+        a.seed,
+        device,
+    )?;
     store::write_task(&a.out, &mut manifest, &scenes, a.force)?;
     let c = manifest.counts;
     println!(
