@@ -101,46 +101,31 @@ fn samples_form_a_task_the_predictor_reads_and_evolution_covers_both_tasks() {
     assert_eq!(old.bank.tasks(), 1);
 
     // Sampling: a valid task store in metres, readable by every task command.
-    let (mut m, s) = sample_task(
-        &old,
-        SampleConditions::Bank,
-        300,
-        DrawnSplits::All,
-        "gen",
-        3,
-        Device::Cpu,
-    )
-    .unwrap();
+    let draw = |splits| {
+        sample_task(
+            &old,
+            SampleConditions::Bank,
+            300,
+            splits,
+            "gen",
+            3,
+            Device::Cpu,
+        )
+        .unwrap()
+    };
+    let (mut m, s) = draw(DrawnSplits::All);
     assert_eq!(m.counts.train + m.counts.val + m.counts.test, 300);
     let out = d.join("gen-task");
     store::write_task(&out, &mut m, &s, false).unwrap();
     let generated = store::read_task(&out).unwrap();
-    let (m2, s2) = sample_task(
-        &old,
-        SampleConditions::Bank,
-        300,
-        DrawnSplits::All,
-        "gen",
-        3,
-        Device::Cpu,
-    )
-    .unwrap();
+    let (m2, s2) = draw(DrawnSplits::All);
     // Compared before any JSON round trip (which may change a float's last bit).
     assert_eq!(m2.summary, m.summary, "same seed, same samples");
     assert_eq!(s2.track_xy, s.track_xy, "same seed, same samples");
     // A draw without its test share generates the other scenes as the whole draw does:
     // the same configurations and noise (the generator runs on other batches, so a
     // coordinate may differ in its last bit).
-    let (ml, sl) = sample_task(
-        &old,
-        SampleConditions::Bank,
-        300,
-        DrawnSplits::Learning,
-        "gen",
-        3,
-        Device::Cpu,
-    )
-    .unwrap();
+    let (ml, sl) = draw(DrawnSplits::Learning);
     assert_eq!(
         (ml.counts.train, ml.counts.val, ml.counts.test),
         (m.counts.train, m.counts.val, 0)

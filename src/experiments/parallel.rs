@@ -72,23 +72,23 @@ pub(crate) struct Group {
     pub ckld: bool,
 }
 
-/// The seconds a strategy took in the seed-1 demo of the tenth session of 2026-12-25
+/// The seconds a strategy took in the seed-1 demo of the eleventh session of 2026-12-25
 /// (one thread per job), used only to balance the jobs. GRTP-D's and GRTP-T's exclude
 /// the first task's generator and include the merge guard's solvers.
 fn demo_seconds(s: Strategy) -> f64 {
     match s {
-        Strategy::Jt => 167.0,
-        Strategy::Fm => 1.0,
-        Strategy::Ft => 47.0,
-        Strategy::GrtpD => 566.0,
-        Strategy::GrtpT => 630.0,
-        Strategy::GrtpDReal => 164.0,
-        Strategy::GrtpTReal => 153.0,
+        Strategy::Jt => 170.0,
+        Strategy::Fm => 0.0,
+        Strategy::Ft => 45.0,
+        Strategy::GrtpD => 507.0,
+        Strategy::GrtpT => 559.0,
+        Strategy::GrtpDReal => 145.0,
+        Strategy::GrtpTReal => 147.0,
         Strategy::Er => 90.0,
-        Strategy::Ewc => 54.0,
-        Strategy::DerPp => 136.0,
-        Strategy::Mir => 173.0,
-        Strategy::AGem => 90.0,
+        Strategy::Ewc => 52.0,
+        Strategy::DerPp => 132.0,
+        Strategy::Mir => 169.0,
+        Strategy::AGem => 95.0,
     }
 }
 
@@ -96,7 +96,7 @@ fn demo_seconds(s: Strategy) -> f64 {
 const FIRST_GENERATOR_SECONDS: f64 = 180.0;
 
 /// The CKLD table's seconds in the same demo (its MDN fits).
-const CKLD_SECONDS: f64 = 188.0;
+const CKLD_SECONDS: f64 = 187.0;
 
 /// Spreads `strategies` (and the CKLD table when `ckld`) over at most `jobs` groups.
 /// The first group, which this process runs, also trains the first task's generator
