@@ -346,7 +346,7 @@ mod tests {
         assert_eq!(job_of(Strategy::GrtpT), job_of(Strategy::GrtpTReal));
         // The LDM and LTM chains, the demo's two longest units, go to different jobs.
         assert_ne!(job_of(Strategy::GrtpD), job_of(Strategy::GrtpT));
-        // As the demo of the tenth session measured them: this process with the LDM chain.
+        // As the demo of the eleventh session measured them: this process with the LDM chain.
         assert_eq!(job_of(Strategy::GrtpD), Some(0));
         let all = groups[0].strategies.len() + groups[1].strategies.len();
         assert_eq!(all, Strategy::ALL.len());

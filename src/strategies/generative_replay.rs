@@ -260,10 +260,7 @@ fn read_verdict(dir: &Path) -> Option<MergeVerdict> {
 /// generator (`solver-stage-<k + 1>[-every-task]/`), where both rows and the guard find
 /// it; the current task's share, which both learn, in `solver-stage-<k + 1>/replay`.
 fn solver(stage: &Stage, k: usize, gen: &Path, scenes: SolverScenes) -> Result<PathBuf> {
-    let root = gen.join(match scenes {
-        SolverScenes::Current => format!("solver-stage-{}", k + 1),
-        SolverScenes::EveryTask => format!("solver-stage-{}-every-task", k + 1),
-    });
+    let root = solver_dir(gen, k, scenes);
     let task = &stage.tasks[k];
     // The current task's share is the same draw for both solvers, drawn once into the
     // guard's solver directory.
@@ -273,7 +270,7 @@ fn solver(stage: &Stage, k: usize, gen: &Path, scenes: SolverScenes) -> Result<P
         gen,
         Some(task),
         train_scenes(stage, k),
-        &gen.join(format!("solver-stage-{}", k + 1)).join("replay"),
+        &solver_dir(gen, k, SolverScenes::Current).join("replay"),
         0,
     )?;
     // One more share per earlier task, each drawn from the whole bank (every task's
@@ -307,6 +304,14 @@ fn solver(stage: &Stage, k: usize, gen: &Path, scenes: SolverScenes) -> Result<P
         &mut Plain,
     )?;
     Ok(out)
+}
+
+/// Where the stage-`k` solver of generator `gen` that learns `scenes` lives.
+fn solver_dir(gen: &Path, k: usize, scenes: SolverScenes) -> PathBuf {
+    gen.join(match scenes {
+        SolverScenes::Current => format!("solver-stage-{}", k + 1),
+        SolverScenes::EveryTask => format!("solver-stage-{}-every-task", k + 1),
+    })
 }
 
 /// Real training scenes a stage-`k` model learns from (the chain's cap, if any).
