@@ -13,7 +13,8 @@
 //!   removed ([`sweep`] removes every leftover of a tree).
 //!
 //! `GRTP_FAULT_AT_WRITE=N` aborts the process at the N-th commit point (a rename, an
-//! exchange, or the removal of a replaced version), for the fault-injection tests.
+//! exchange, or the removal of a replaced version), for the fault-injection tests;
+//! `GRTP_FAULT_AT_WRITE=0` lists every commit point on stderr and aborts at none.
 
 use crate::error::failure;
 use anyhow::{Context, Result};
@@ -31,13 +32,35 @@ pub const FAULT_ENV: &str = "GRTP_FAULT_AT_WRITE";
 
 static COMMITS: AtomicUsize = AtomicUsize::new(0);
 
-/// Counts a commit point and aborts the process at the one `GRTP_FAULT_AT_WRITE` names.
-fn commit_point() {
+/// What a commit point is about to do to its path.
+#[derive(Debug, Clone, Copy)]
+enum Step {
+    /// Put a new version in place (a rename, or an exchange with the old version).
+    Publish,
+    /// Remove a version already moved aside (replaced, or discarded).
+    RemoveOld,
+}
+
+/// Counts a commit point and aborts the process at the one `GRTP_FAULT_AT_WRITE` names
+/// (lists each one with 0). The message names the step and its path: a run resumed
+/// after a `publish` kill publishes that path again, one resumed after a `remove-old`
+/// kill has nothing left to do there but sweep.
+fn commit_point(step: Step, path: &Path) {
     static AT: OnceLock<Option<usize>> = OnceLock::new();
     let at = AT.get_or_init(|| std::env::var(FAULT_ENV).ok().and_then(|v| v.parse().ok()));
+    let Some(at) = *at else { return };
     let n = COMMITS.fetch_add(1, Ordering::SeqCst) + 1;
-    if *at == Some(n) {
-        eprintln!("{FAULT_ENV}={n}: aborting at this commit point");
+    let what = match step {
+        Step::Publish => "publish",
+        Step::RemoveOld => "remove-old",
+    };
+    if at == 0 {
+        eprintln!("{FAULT_ENV}: commit point {n} ({what} {})", path.display());
+    } else if at == n {
+        eprintln!(
+            "{FAULT_ENV}={n}: aborting at this commit point ({what} {})",
+            path.display()
+        );
         std::process::abort();
     }
 }
@@ -100,14 +123,50 @@ fn remove_any(path: &Path) -> Result<()> {
     result.map_err(|e| failure(format!("cannot remove {}: {e}", path.display())))
 }
 
+/// Whether the files `a` and `b` hold the same bytes (read in chunks, up to the first
+/// difference).
+fn same_contents(a: &Path, b: &Path) -> bool {
+    use std::io::Read;
+    let size = |p: &Path| {
+        fs::metadata(p)
+            .ok()
+            .filter(|m| m.is_file())
+            .map(|m| m.len())
+    };
+    if size(a).is_none() || size(a) != size(b) {
+        return false;
+    }
+    let (Ok(mut fa), Ok(mut fb)) = (fs::File::open(a), fs::File::open(b)) else {
+        return false;
+    };
+    let (mut ba, mut bb) = (vec![0u8; 1 << 16], vec![0u8; 1 << 16]);
+    loop {
+        let n = match fa.read(&mut ba) {
+            Ok(n) => n,
+            Err(_) => return false,
+        };
+        if n == 0 {
+            return true;
+        }
+        if fb.read_exact(&mut bb[..n]).is_err() || ba[..n] != bb[..n] {
+            return false;
+        }
+    }
+}
+
 /// Writes `path` atomically: `write` fills a temporary sibling, which is renamed to
-/// `path` only when `write` succeeds (and removed when it fails).
+/// `path` only when `write` succeeds (and removed when it fails). A `path` that already
+/// holds exactly those bytes is left as it is (a finished run started again rewrites
+/// nothing).
 pub fn write_via(path: &Path, write: impl FnOnce(&Path) -> Result<()>) -> Result<()> {
     let _lock = DirLock::of(parent_of(path))?;
     let tmp = temp_sibling(path);
     remove_any(&tmp)?;
     let result = write(&tmp).and_then(|()| {
-        commit_point();
+        if same_contents(&tmp, path) {
+            return remove_any(&tmp);
+        }
+        commit_point(Step::Publish, path);
         fs::rename(&tmp, path).map_err(|e| {
             failure(format!(
                 "cannot rename {} to {}: {e}",
@@ -197,11 +256,11 @@ fn build_dir(dir: &Path, existing: Existing, fill: impl FnOnce(&Path) -> Result<
         fs::remove_dir_all(&tmp).ok();
         return Err(e);
     }
-    commit_point();
+    commit_point(Step::Publish, dir);
     // Without overwrite, `place` refuses a `dir` that appeared meanwhile.
     if existing != Existing::Refuse && dir.exists() {
         exchange(&tmp, dir)?;
-        commit_point();
+        commit_point(Step::RemoveOld, dir);
         remove_any(&tmp)?;
     } else {
         place(&tmp, dir)?;
@@ -299,7 +358,7 @@ pub fn discard(path: &Path) -> Result<()> {
     }
     fs::rename(path, &tmp)
         .map_err(|e| failure(format!("cannot move {} aside: {e}", path.display())))?;
-    commit_point();
+    commit_point(Step::RemoveOld, path);
     remove_any(&tmp)
 }
 

@@ -1,8 +1,8 @@
 //! Fault injection: `grtp train`, `grtp gan train` and `grtp lifelong` are aborted at
-//! every commit point of a small run in turn (`GRTP_FAULT_AT_WRITE=N`: each rename,
-//! exchange and removal of a replaced version), then resumed; every resumed run must
-//! end with the uninterrupted run's weights and numbers, bit for bit, and leave no
-//! temporary file or directory behind.
+//! every commit point of a small run (`GRTP_FAULT_AT_WRITE=N`: each rename, exchange
+//! and removal of a replaced version), then resumed; every resumed run must end with
+//! the uninterrupted run's weights and numbers, bit for bit, and leave no temporary
+//! file or directory behind.
 
 mod common;
 
@@ -104,38 +104,135 @@ fn check(out: &Output, what: &str) {
     );
 }
 
-/// Which kill points a test checks: those N = 1, 2, … with (N − 1) mod `of` = `index`.
-/// A long run's points are shared by several tests, which the test harness runs side
-/// by side on the cores its one-thread runs leave idle.
-#[derive(Clone, Copy)]
-struct Share {
-    index: usize,
-    of: usize,
+/// Removes `out` if it exists.
+fn remove(out: &Path) {
+    if out.exists() {
+        std::fs::remove_dir_all(out).unwrap();
+    }
 }
 
-const ALL: Share = Share { index: 0, of: 1 };
+/// Asserts that `out` holds the `reference` outputs and that nothing under `work` is a
+/// temporary; `when` says after what.
+fn ends_as(work: &Path, out: &Path, reference: &BTreeMap<String, String>, when: &str) {
+    let left = temporaries(work);
+    assert!(left.is_empty(), "{when}: left {left:?}");
+    let got = fingerprint(out);
+    if &got != reference {
+        let differ: Vec<&String> = reference
+            .keys()
+            .chain(got.keys())
+            .filter(|k| reference.get(*k) != got.get(*k))
+            .collect();
+        panic!("{when} the run differs in {differ:?}");
+    }
+}
 
-/// Runs `args` (writing into `out`, inside `work`) uninterrupted, then aborted at each
-/// commit point N of `share` and resumed, until a run passes no N-th point. Returns the
-/// number of kill points checked.
-fn every_kill_point_resumes_exactly(
-    work: &Path,
-    out: &Path,
-    args: &[String],
-    share: Share,
-) -> usize {
-    let reset = || {
-        if out.exists() {
-            std::fs::remove_dir_all(out).unwrap();
+/// The commit points a run's stderr names, each as "(step path)": every one with
+/// `GRTP_FAULT_AT_WRITE=0`, the one it aborted at otherwise.
+fn commit_points(stderr: &str) -> Vec<String> {
+    stderr
+        .lines()
+        .filter(|l| l.starts_with(FAULT_ENV) && l.contains("commit point"))
+        .filter_map(|l| l.find(" (").map(|i| l[i + 1..].to_string()))
+        .collect()
+}
+
+/// Runs `args` (writing into `out`, inside `work`) uninterrupted, listing its commit
+/// points; then again from nothing, killed at each of those points in turn: every run
+/// resumes what the one before left and is aborted at the next point it reaches, until
+/// one finishes. Each point is killed once, in the uninterrupted run's order, and the
+/// last run must end with the uninterrupted run's outputs and no temporary anywhere.
+/// A run started again on finished outputs must pass no commit point. Returns the
+/// number of kill points.
+fn killed_at_every_commit_point_in_turn(work: &Path, out: &Path, args: &[String]) -> usize {
+    remove(out);
+    let listed = run(args, Some(0));
+    check(&listed, "the uninterrupted run");
+    let points = commit_points(&String::from_utf8_lossy(&listed.stderr));
+    assert!(
+        !points.is_empty(),
+        "the uninterrupted run listed no commit point"
+    );
+    let reference = fingerprint(out);
+    let again = run(args, Some(0));
+    check(&again, "the run started again on finished outputs");
+    let rewritten = commit_points(&String::from_utf8_lossy(&again.stderr));
+    assert!(rewritten.is_empty(), "a finished run rewrote {rewritten:?}");
+    assert_eq!(fingerprint(out), reference);
+    remove(out);
+    let mut killed = Vec::new();
+    // A run resumed after a kill just before publishing publishes that path again,
+    // after republishing what only that publication would have made unnecessary (the
+    // bookkeeping of work since the last checkpoint); one killed after publishing,
+    // with the old version still to remove, has nothing left to do there. So each run
+    // is aborted at its second point, its first after a removal, and one more point
+    // along after a run that reached the same point again having published nothing
+    // new (a repeat, not counted).
+    let published = |out: &Path| {
+        if !out.exists() {
+            return BTreeMap::new();
         }
+        let mut f = fingerprint(out);
+        f.retain(|path, _| !path.contains(".grtp-tmp"));
+        f
     };
-    reset();
+    let (mut at, mut before, mut last) = (1, BTreeMap::new(), None);
+    let mut finished = false;
+    for _ in 0..4 * points.len() + 4 {
+        let aborted = run(args, Some(at));
+        if aborted.status.success() {
+            finished = true;
+            break;
+        }
+        let stderr = String::from_utf8_lossy(&aborted.stderr);
+        assert!(
+            stderr.contains(&format!("{FAULT_ENV}={at}: aborting")),
+            "after {} kills: the run failed otherwise: {stderr}",
+            killed.len()
+        );
+        let point = commit_points(&stderr).pop().unwrap();
+        let now = published(out);
+        if now == before && last.as_ref() == Some(&point) {
+            at += 1;
+        } else {
+            at = if point.starts_with("(publish") { 2 } else { 1 };
+            killed.push(point.clone());
+        }
+        (before, last) = (now, Some(point));
+    }
+    assert!(finished, "no run finished after {} kills", killed.len());
+    if let Some(i) = (0..points.len()).find(|&i| killed.get(i) != Some(&points[i])) {
+        panic!(
+            "kill {} was at {:?} instead of commit point {}, {}",
+            i + 1,
+            killed.get(i),
+            i + 1,
+            points[i]
+        );
+    }
+    assert_eq!(killed.len(), points.len());
+    ends_as(
+        work,
+        out,
+        &reference,
+        &format!("after {} kills", killed.len()),
+    );
+    killed.len()
+}
+
+/// Runs `args` (writing into `out`, inside `work`) uninterrupted, then from nothing
+/// aborted at commit point N = 1, 1 + `every`, 1 + 2·`every`, … and resumed each time,
+/// until a run passes no N-th point: each resumed run must end with the uninterrupted
+/// run's outputs. Returns the number of kill points checked. (Slower per point than
+/// [`killed_at_every_commit_point_in_turn`], which needs one process to count in.)
+fn kill_points_resume_exactly(work: &Path, out: &Path, args: &[String], every: usize) -> usize {
+    remove(out);
     check(&run(args, None), "the uninterrupted run");
     let reference = fingerprint(out);
     assert!(!reference.is_empty());
-    for (checked, n) in (1 + share.index..).step_by(share.of).enumerate() {
+    for (checked, n) in (1..).step_by(every).enumerate() {
         assert!(n < 1000, "more than 1000 commit points");
-        reset();
+        remove(out);
         let aborted = run(args, Some(n));
         let stderr = String::from_utf8_lossy(&aborted.stderr);
         if aborted.status.success() {
@@ -158,17 +255,7 @@ fn every_kill_point_resumes_exactly(
             &run(args, None),
             &format!("the run resumed after kill point {n}"),
         );
-        let left = temporaries(work);
-        assert!(left.is_empty(), "kill point {n} left {left:?}");
-        let got = fingerprint(out);
-        if got != reference {
-            let differ: Vec<&String> = reference
-                .keys()
-                .chain(got.keys())
-                .filter(|k| reference.get(*k) != got.get(*k))
-                .collect();
-            panic!("after kill point {n} the resumed run differs in {differ:?}");
-        }
+        ends_as(work, out, &reference, &format!("after kill point {n}"));
     }
     unreachable!()
 }
@@ -221,7 +308,7 @@ fn train_resumes_exactly_from_every_kill_point() {
         "--threads",
         "1",
     ]);
-    let points = every_kill_point_resumes_exactly(d, &out, &args, ALL);
+    let points = killed_at_every_commit_point_in_turn(d, &out, &args);
     assert!(points >= 3, "{points} kill points");
     eprintln!("train: {points} kill points, each resumed exactly");
 }
@@ -259,15 +346,15 @@ fn gan_train_resumes_exactly_from_every_kill_point() {
         "--threads",
         "1",
     ]);
-    let points = every_kill_point_resumes_exactly(d, &out, &args, ALL);
+    let points = killed_at_every_commit_point_in_turn(d, &out, &args);
     assert!(points >= 3, "{points} kill points");
     eprintln!("gan train: {points} kill points, each resumed exactly");
 }
 
-/// The lifelong run's kill points in `share` (the run has 40; three tests share them,
-/// about 50 s each on one core, where one test took 145 s), in `jobs` jobs of one
-/// thread each (with two, both processes abort at their N-th commit point).
-fn lifelong_resumes_exactly(share: Share, jobs: usize) {
+/// A small chain (FT, ER and GRTP-T over two tasks, CKLD included) in `jobs` jobs of
+/// one thread each, written to `run/` in a fresh directory; returns the directory,
+/// the output and the arguments.
+fn small_chain(jobs: usize) -> (tempfile::TempDir, PathBuf, Vec<String>) {
     let dir = tempfile::tempdir().unwrap();
     let d = dir.path();
     small_task(d, "us-dense", "dense");
@@ -297,31 +384,23 @@ fn lifelong_resumes_exactly(share: Share, jobs: usize) {
         "--jobs",
         &jobs.to_string(),
     ]);
-    let points = every_kill_point_resumes_exactly(d, &out, &args, share);
-    assert!(points >= 4, "{points} kill points");
-    eprintln!(
-        "lifelong in {jobs} job(s): {points} kill points (number {} of every {}), each resumed exactly",
-        share.index + 1,
-        share.of
-    );
+    (dir, out, args)
 }
 
 #[test]
-fn lifelong_resumes_exactly_from_kill_points_1_4_7_and_on() {
-    lifelong_resumes_exactly(Share { index: 0, of: 3 }, 1);
+fn lifelong_resumes_exactly_from_every_kill_point() {
+    let (dir, out, args) = small_chain(1);
+    let points = killed_at_every_commit_point_in_turn(dir.path(), &out, &args);
+    assert!(points >= 30, "{points} kill points");
+    eprintln!("lifelong: {points} kill points, each resumed exactly");
 }
 
-#[test]
-fn lifelong_resumes_exactly_from_kill_points_2_5_8_and_on() {
-    lifelong_resumes_exactly(Share { index: 1, of: 3 }, 1);
-}
-
-#[test]
-fn lifelong_resumes_exactly_from_kill_points_3_6_9_and_on() {
-    lifelong_resumes_exactly(Share { index: 2, of: 3 }, 1);
-}
-
+/// In two jobs both processes abort at their N-th commit point, and the run resumed
+/// after that must finish as the uninterrupted one (every fourth N).
 #[test]
 fn lifelong_in_two_jobs_resumes_exactly_from_kill_points_1_5_9_and_on() {
-    lifelong_resumes_exactly(Share { index: 0, of: 4 }, 2);
+    let (dir, out, args) = small_chain(2);
+    let points = kill_points_resume_exactly(dir.path(), &out, &args, 4);
+    assert!(points >= 4, "{points} kill points");
+    eprintln!("lifelong in 2 jobs: {points} kill points (every fourth), each resumed exactly");
 }
