@@ -405,7 +405,7 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
         let v = verdict(&run, evolution);
         let (current, every_task, bar) = (
             v["current_solver_rmse_m"].as_f64().unwrap(),
-            v["every_task_solver_rmse_m"].as_f64(),
+            v["continued_solver_rmse_m"].as_f64(),
             1.2 * v["cv_rmse_m"].as_f64().unwrap(),
         );
         assert_eq!(v["task"], "autobahn");
@@ -460,12 +460,22 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
             .contains("the merge of autobahn was not kept"),
         "{o}"
     );
-    let solver = run2.join("gan/single/dense/solver-stage-2-every-task/model");
+    let solver = run2.join("gan/single/dense/solver-stage-2-continued/model");
     assert_eq!(Path::new(o["model"].as_str().unwrap()), solver);
     // The stage-2 solver learned scenes for the current task's configurations and as
     // many for the first task's from the generator's bank (`solver_scenes`); the
     // former are drawn where the guard's solver of that generator would find them.
     assert_eq!(learned(&solver).len(), 2);
+    // It continued from the stage-1 solver of the generator kept then, which started
+    // afresh.
+    let started_from = |model: &Path| -> Value {
+        let card: Value =
+            serde_json::from_slice(&std::fs::read(model.join("model.json")).unwrap()).unwrap();
+        card["started_from"].clone()
+    };
+    let first = run2.join("gan/single/dense/solver-stage-1-continued/model");
+    assert_eq!(started_from(&solver), first.display().to_string());
+    assert_eq!(started_from(&first), Value::Null);
     let share = run2.join("gan/single/dense/solver-stage-2/replay/manifest.json");
     let share: Value = serde_json::from_slice(&std::fs::read(share).unwrap()).unwrap();
     assert_eq!(drawn(&solver)[0], share["tensors_blake3"].as_str().unwrap());

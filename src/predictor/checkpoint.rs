@@ -10,7 +10,7 @@ use crate::optim::Adam;
 use crate::store::TaskRef;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use tch::{nn::VarStore, Device};
 
 /// Best weights.
@@ -49,6 +49,9 @@ pub struct ModelCard {
     pub options: TrainOptions,
     /// Training data.
     pub data: Vec<TaskRef>,
+    /// The model whose weights training started from (None: a fresh initialisation).
+    #[serde(default)]
+    pub started_from: Option<PathBuf>,
     /// Epoch of these weights.
     pub epoch: usize,
     /// Validation errors of these weights.
@@ -62,6 +65,7 @@ impl ModelCard {
     pub fn new(
         opts: &TrainOptions,
         data: &[TaskRef],
+        started_from: Option<&Path>,
         log: &[EpochLog],
         validation: Option<&ErrorReport>,
     ) -> ModelCard {
@@ -70,6 +74,7 @@ impl ModelCard {
             config: opts.model,
             options: opts.clone(),
             data: data.to_vec(),
+            started_from: started_from.map(Path::to_path_buf),
             epoch: log.len(),
             validation: validation.cloned(),
             log: log.to_vec(),

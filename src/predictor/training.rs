@@ -26,6 +26,10 @@ pub trait Regime {
     fn prepare(&mut self, _vs: &mut VarStore) -> Result<()> {
         Ok(())
     }
+    /// The model whose weights `prepare` starts from (written in the model's card).
+    fn started_from(&self) -> Option<&Path> {
+        None
+    }
     /// Called at the start of every epoch with that epoch's seed.
     fn start_epoch(&mut self, _epoch_seed: u64) {}
     /// The loss to minimise on `batch`, given its plain loss.
@@ -236,7 +240,13 @@ pub fn train_with(
             seconds: started.elapsed().as_secs_f64(),
             best: is_best,
         });
-        let card = ModelCard::new(opts, &data, &log, is_best.then_some(&report));
+        let card = ModelCard::new(
+            opts,
+            &data,
+            regime.started_from(),
+            &log,
+            is_best.then_some(&report),
+        );
         checkpoint::save(
             out,
             &Checkpoint {

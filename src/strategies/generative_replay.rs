@@ -6,9 +6,10 @@
 //! both), `ldm/stage-k` and `ltm/stage-k` (merged over tasks 1..k; LTM's temporary
 //! generator of task k in `ltm/stage-k/temporary`).
 //!
-//! Solvers: GRTP-D/T train a fresh task model on the merged generator's scenes only: for
-//! the current task's configurations (the paper's solver) and, by default, as many
-//! more per earlier task from its condition bank; GRTP-D+R/T+R fine-tune the previous
+//! Solvers: GRTP-D/T's task model learns the merged generator's scenes only. The
+//! paper's solver is a fresh model of the current task's configurations; by default
+//! (`solver_scenes = "every-task"`) it learns as many more per earlier task from the
+//! condition bank, continuing from the solver of the stage before. GRTP-D+R/T+R fine-tune the previous
 //! task model on the real new scenes plus scenes the previous merged generator draws
 //! from its condition bank (the old tasks' configurations). A merge is kept only when
 //! its solvers (of its current-task scenes alone, and GRTP-D/T's) are not far worse
@@ -26,7 +27,7 @@ use crate::generative::scenes::GanScenes;
 use crate::generative::store::{
     self as genstore, discriminator_bytes, load_generator, weight_bytes,
 };
-use crate::predictor::training::{train_with, Plain};
+use crate::predictor::training::train_with;
 use crate::predictor::{checkpoint, inference, Precision};
 use crate::scenes::Split;
 use crate::store::{self, Task};
@@ -111,7 +112,7 @@ fn merged(stage: &Stage, evolution: Evolution, k: usize) -> Result<PathBuf> {
             stage.quiet,
         )?;
     }
-    Ok(if verdict(stage, k, &dir)?.kept {
+    Ok(if verdict(stage, evolution, k, &dir)?.kept {
         dir
     } else {
         previous
@@ -142,11 +143,14 @@ pub struct MergeVerdict {
     /// learned the merged generator's scenes of it alone ([`solver`] with
     /// [`SolverScenes::Current`]).
     pub current_solver_rmse_m: f64,
-    /// The same of GRTP-D/T's solver that also learned the bank's shares of the earlier
-    /// tasks (with `solver_scenes = "every-task"`); absent with `"current"`, where the
-    /// two solvers are one, and when the first solver already failed.
+    /// The same of GRTP-D/T's solver, which also learned the bank's shares of the
+    /// earlier tasks, continuing from the solver of the stage before (with
+    /// `solver_scenes = "every-task"`); absent with `"current"`, where the two solvers
+    /// are one, and when the first solver already failed. (Verdicts before 2026-12-25's
+    /// twelfth session named a solver trained afresh `every_task_solver_rmse_m`: they
+    /// are judged again.)
     #[serde(default)]
-    pub every_task_solver_rmse_m: Option<f64>,
+    pub continued_solver_rmse_m: Option<f64>,
     /// The Kalman CV's on the same scenes.
     pub cv_rmse_m: f64,
     /// The largest solver / CV ratio a kept merge may have (0: every merge is kept).
@@ -161,15 +165,16 @@ impl MergeVerdict {
     /// The larger of the solvers' RMSE over the Kalman CV's.
     pub fn worst_cv_ratio(&self) -> f64 {
         self.current_solver_rmse_m
-            .max(self.every_task_solver_rmse_m.unwrap_or(f64::NEG_INFINITY))
+            .max(self.continued_solver_rmse_m.unwrap_or(f64::NEG_INFINITY))
             / self.cv_rmse_m
     }
 
     /// Whether it was judged as a run with these settings judges.
     fn judged_as(&self, max_cv_ratio: f64, solver_scenes: SolverScenes) -> bool {
+        let first_failed = self.current_solver_rmse_m > self.max_cv_ratio * self.cv_rmse_m;
         let complete = solver_scenes == SolverScenes::Current
-            || self.every_task_solver_rmse_m.is_some()
-            || !self.kept;
+            || self.continued_solver_rmse_m.is_some()
+            || first_failed;
         self.max_cv_ratio == max_cv_ratio && self.solver_scenes == solver_scenes && complete
     }
 }
@@ -181,11 +186,12 @@ impl MergeVerdict {
 /// what the chain legitimately holds at that stage. Two solvers are judged, and both
 /// must pass: one of the merge's scenes of task `k` alone (the reference's solver), and
 /// with `solver_scenes = "every-task"` GRTP-D/T's own, which also learns the bank's
-/// shares of the earlier tasks (trained only when the first passes). Those shares lift
+/// shares of the earlier tasks, continuing from the stage before's (trained only when
+/// the first passes). Those shares lift
 /// it on task `k` too and hid a merge that learned task `k` poorly (seed 1's LDM merge
 /// of urban-merge: 5.95 m alone, 5.08 m with the bank, CV 4.45 m). A task without
 /// validation scenes keeps its merge.
-fn verdict(stage: &Stage, k: usize, dir: &Path) -> Result<MergeVerdict> {
+fn verdict(stage: &Stage, evolution: Evolution, k: usize, dir: &Path) -> Result<MergeVerdict> {
     let task = &stage.tasks[k];
     let max_cv_ratio = stage.settings.merge_max_cv_ratio;
     let solver_scenes = stage.settings.solver_scenes;
@@ -194,7 +200,7 @@ fn verdict(stage: &Stage, k: usize, dir: &Path) -> Result<MergeVerdict> {
         return Ok(MergeVerdict {
             task: task.manifest.name.clone(),
             current_solver_rmse_m: f64::NAN,
-            every_task_solver_rmse_m: None,
+            continued_solver_rmse_m: None,
             cv_rmse_m: f64::NAN,
             max_cv_ratio,
             solver_scenes,
@@ -208,7 +214,7 @@ fn verdict(stage: &Stage, k: usize, dir: &Path) -> Result<MergeVerdict> {
         return Ok(v);
     }
     let validation_rmse = |scenes: SolverScenes| -> Result<f64> {
-        let model_dir = solver(stage, k, dir, scenes)?;
+        let model_dir = solver(stage, evolution, k, dir, scenes)?;
         let (_vs, model, _) = checkpoint::load_model(&model_dir, stage.device, Precision::F32)?;
         Ok(inference::evaluate(&model, task, Split::Val, stage.device)?.last_rmse_m())
     };
@@ -216,7 +222,7 @@ fn verdict(stage: &Stage, k: usize, dir: &Path) -> Result<MergeVerdict> {
         .last_rmse_m();
     let bar = max_cv_ratio * cv_rmse_m;
     let current_solver_rmse_m = validation_rmse(SolverScenes::Current)?;
-    let every_task_solver_rmse_m = match solver_scenes {
+    let continued_solver_rmse_m = match solver_scenes {
         SolverScenes::EveryTask if current_solver_rmse_m <= bar => {
             Some(validation_rmse(SolverScenes::EveryTask)?)
         }
@@ -225,11 +231,11 @@ fn verdict(stage: &Stage, k: usize, dir: &Path) -> Result<MergeVerdict> {
     let verdict = MergeVerdict {
         task: task.manifest.name.clone(),
         current_solver_rmse_m,
-        every_task_solver_rmse_m,
+        continued_solver_rmse_m,
         cv_rmse_m,
         max_cv_ratio,
         solver_scenes,
-        kept: current_solver_rmse_m <= bar && every_task_solver_rmse_m.is_none_or(|r| r <= bar),
+        kept: current_solver_rmse_m <= bar && continued_solver_rmse_m.is_none_or(|r| r <= bar),
     };
     atomic::write_file(&dir.join(GUARD_FILE), &serde_json::to_vec_pretty(&verdict)?)?;
     if !verdict.kept && !stage.quiet {
@@ -252,15 +258,32 @@ fn read_verdict(dir: &Path) -> Option<MergeVerdict> {
     serde_json::from_slice(&std::fs::read(dir.join(GUARD_FILE)).ok()?).ok()
 }
 
-/// A task model for stage `k` learned from generator `gen` alone: a fresh model trained
-/// on scenes `gen` draws for task `k`'s training configurations (as the paper's solver)
-/// and, with [`SolverScenes::EveryTask`], one more share per earlier task drawn from its
-/// condition bank. GRTP-D/T's at stage `k` when the chain keeps `gen` after task `k`
-/// (with the run's `solver_scenes`), and the guard's (with `current`). Kept beside the
-/// generator (`solver-stage-<k + 1>[-every-task]/`), where both rows and the guard find
-/// it; the current task's share, which both learn, in `solver-stage-<k + 1>/replay`.
-fn solver(stage: &Stage, k: usize, gen: &Path, scenes: SolverScenes) -> Result<PathBuf> {
+/// A task model for stage `k` learned from generator `gen` alone, on scenes `gen` draws
+/// for task `k`'s training configurations: with [`SolverScenes::Current`] a fresh model
+/// (the paper's solver); with [`SolverScenes::EveryTask`] one more share per earlier
+/// task drawn from its condition bank, starting from the stage-`k − 1` solver of the
+/// generator `evolution` kept then. GRTP-D/T's at stage `k` when the chain keeps `gen`
+/// after task `k` (with the run's `solver_scenes`), and the guard's (with `current`).
+/// Kept beside the generator (`solver-stage-<k + 1>[-continued]/`), where both rows and
+/// the guard find it; the current task's share, which both learn, in
+/// `solver-stage-<k + 1>/replay`.
+fn solver(
+    stage: &Stage,
+    evolution: Evolution,
+    k: usize,
+    gen: &Path,
+    scenes: SolverScenes,
+) -> Result<PathBuf> {
     let root = solver_dir(gen, k, scenes);
+    // GRTP-D/T's solver continues from the one of the stage before, which learned the
+    // generator kept then (trained here if another row's job has not yet).
+    let start = match scenes {
+        SolverScenes::EveryTask if k > 0 => {
+            let previous = merged(stage, evolution, k - 1)?;
+            Some(solver(stage, evolution, k - 1, &previous, scenes)?)
+        }
+        _ => None,
+    };
     let task = &stage.tasks[k];
     // The current task's share is the same draw for both solvers, drawn once into the
     // guard's solver directory.
@@ -301,7 +324,7 @@ fn solver(stage: &Stage, k: usize, gen: &Path, scenes: SolverScenes) -> Result<P
         &stage.options_at(k),
         stage.device,
         stage.quiet,
-        &mut Plain,
+        &mut FineTune { from: start },
     )?;
     Ok(out)
 }
@@ -310,7 +333,7 @@ fn solver(stage: &Stage, k: usize, gen: &Path, scenes: SolverScenes) -> Result<P
 fn solver_dir(gen: &Path, k: usize, scenes: SolverScenes) -> PathBuf {
     gen.join(match scenes {
         SolverScenes::Current => format!("solver-stage-{}", k + 1),
-        SolverScenes::EveryTask => format!("solver-stage-{}-every-task", k + 1),
+        SolverScenes::EveryTask => format!("solver-stage-{}-continued", k + 1),
     })
 }
 
@@ -367,9 +390,13 @@ pub(super) fn run(strategy: Strategy, stage: &Stage) -> Result<StageOutcome> {
     let task = stage.task();
     let memory_dir = merged(stage, evolution, k)?;
     let model = match strategy {
-        Strategy::GrtpD | Strategy::GrtpT => {
-            solver(stage, k, &memory_dir, stage.settings.solver_scenes)?
-        }
+        Strategy::GrtpD | Strategy::GrtpT => solver(
+            stage,
+            evolution,
+            k,
+            &memory_dir,
+            stage.settings.solver_scenes,
+        )?,
         _ if k == 0 => stage.first_model()?,
         _ => {
             let old = merged(stage, evolution, k - 1)?;
@@ -459,10 +486,21 @@ mod tests {
         };
         assert!(!kept.judged_as(1.2, SolverScenes::EveryTask));
         let both = MergeVerdict {
-            every_task_solver_rmse_m: Some(5.08),
+            continued_solver_rmse_m: Some(5.08),
             ..kept
         };
         assert!(both.judged_as(1.2, SolverScenes::EveryTask));
         assert!((both.worst_cv_ratio() - 5.08 / 4.45).abs() < 1e-12);
+        // Eleventh session's verdicts judged a solver trained afresh: whether they kept
+        // the merge or not, the continued solver must judge again.
+        for kept in ["true", "false"] {
+            let fresh = written(&format!(
+                r#"{{"task": "u", "current_solver_rmse_m": 4.0, "every_task_solver_rmse_m": 5.08,
+                    "cv_rmse_m": 4.45, "max_cv_ratio": 1.2, "solver_scenes": "every-task",
+                    "kept": {kept}}}"#
+            ))
+            .unwrap();
+            assert!(!fresh.judged_as(1.2, SolverScenes::EveryTask));
+        }
     }
 }

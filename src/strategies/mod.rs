@@ -173,23 +173,27 @@ pub struct StrategySettings {
     /// RMSE at the last horizon on that task's real validation scenes; otherwise the
     /// chain keeps the previous generator (0: keep every merge).
     pub merge_max_cv_ratio: f64,
-    /// GRTP-D/T: what the solver of stage k learns from the merged generator.
+    /// GRTP-D/T: what the solver of stage k learns from the merged generator, and
+    /// what it starts from.
     pub solver_scenes: SolverScenes,
 }
 
-/// What GRTP-D/T's solver learns at stage k, all of it drawn from the merged generator.
+/// What GRTP-D/T's solver learns at stage k, all of it drawn from the merged generator,
+/// and what it starts from.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum SolverScenes {
     /// Scenes for task k's training configurations, and one more share of as many for
     /// each earlier task, drawn from the generator's condition bank (which holds every
-    /// task's configurations in equal parts): as many scenes as JT learns. On the
-    /// demo's seed 1 GRTP-D's worst task went from +121 % to +28–47 % over JT
-    /// (draws that differ in a few last bits, experiments.md, 2026-12-25).
+    /// task's configurations in equal parts): as many scenes as JT learns; starting
+    /// from the solver of stage k − 1. On the demo's seed 1 the shares took GRTP-D's
+    /// worst task from +121 % to +28–47 % over JT; the start took the mean of the
+    /// GRTP-D/T rows' five final RMSE from 4.39 to 4.17 m over seeds 1–3
+    /// (experiments.md, 2026-12-25).
     #[default]
     EveryTask,
-    /// Scenes for task k's training configurations only, as the reference code: the
-    /// earlier tasks' configurations are never replayed.
+    /// Scenes for task k's training configurations only, learned by a fresh model, as
+    /// the reference code: the earlier tasks' configurations are never replayed.
     Current,
 }
 
@@ -360,6 +364,9 @@ impl FineTune {
 impl Regime for FineTune {
     fn prepare(&mut self, vs: &mut VarStore) -> Result<()> {
         load_weights(vs, self.from.as_deref())
+    }
+    fn started_from(&self) -> Option<&Path> {
+        self.from.as_deref()
     }
 }
 
