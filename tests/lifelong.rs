@@ -299,8 +299,7 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
     run_chain();
     same_as_first(&results(&run));
 
-    // Two jobs at once (two processes of one thread each): the same numbers.
-    let parallel = d.join("run-jobs");
+    // Two jobs at once (two processes of one thread each).
     let in_jobs = |out: &Path| {
         grtp(&[
             "-q",
@@ -317,9 +316,8 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
             "2",
         ])
     };
-    ok(in_jobs(&parallel));
-    same_as_first(&results(&parallel));
-    // A job that fails stops the run with its error, and the same command resumes.
+    // A job that fails stops the run with its error, and the same command resumes to
+    // the numbers of the run in one process.
     // GRTP-T's LTM merges (`gan/ltm`, here a file) are in the child job, GRTP-D's LDM
     // ones in this process's, after the first task's generator.
     let failing = d.join("run-failing");
