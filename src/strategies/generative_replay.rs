@@ -9,9 +9,9 @@
 //! Solvers: GRTP-D/T's task model learns the merged generator's scenes only. The
 //! paper's solver is a fresh model of the current task's configurations; by default
 //! (`solver_scenes = "every-task"`) it learns as many more per earlier task from the
-//! condition bank, continuing from the solver of the stage before. GRTP-D+R/T+R fine-tune the previous
-//! task model on the real new scenes plus scenes the previous merged generator draws
-//! from its condition bank (the old tasks' configurations). A merge is kept only when
+//! condition bank, continuing from the solver of the stage before. GRTP-D+R/T+R
+//! fine-tune the previous task model on the real new scenes plus scenes the previous
+//! merged generator draws from its condition bank (the old tasks' configurations). A merge is kept only when
 //! its solvers (of its current-task scenes alone, and GRTP-D/T's) are not far worse
 //! than CV ([`verdict`]).
 
@@ -187,10 +187,9 @@ impl MergeVerdict {
 /// must pass: one of the merge's scenes of task `k` alone (the reference's solver), and
 /// with `solver_scenes = "every-task"` GRTP-D/T's own, which also learns the bank's
 /// shares of the earlier tasks, continuing from the stage before's (trained only when
-/// the first passes). Those shares lift
-/// it on task `k` too and hid a merge that learned task `k` poorly (seed 1's LDM merge
-/// of urban-merge: 5.95 m alone, 5.08 m with the bank, CV 4.45 m). A task without
-/// validation scenes keeps its merge.
+/// the first passes). Those shares lift it on task `k` too and hid a merge that learned
+/// task `k` poorly (seed 1's LDM merge of urban-merge: 5.95 m alone, 5.08 m with the
+/// bank, CV 4.45 m). A task without validation scenes keeps its merge.
 fn verdict(stage: &Stage, evolution: Evolution, k: usize, dir: &Path) -> Result<MergeVerdict> {
     let task = &stage.tasks[k];
     let max_cv_ratio = stage.settings.merge_max_cv_ratio;
