@@ -1,8 +1,9 @@
 //! Fault injection: `grtp train`, `grtp gan train` and `grtp lifelong` are aborted at
 //! every commit point of a small run (`GRTP_FAULT_AT_WRITE=N`: each rename, exchange
-//! and removal of a replaced version), then resumed; every resumed run must end with
-//! the uninterrupted run's weights and numbers, bit for bit, and leave no temporary
-//! file or directory behind.
+//! and removal of a replaced version) and resumed: one run killed at each point in
+//! turn, and fresh runs killed at a share of the points, each then resumed to the end.
+//! The resumed runs must end with the uninterrupted run's weights and numbers, bit for
+//! bit, and leave no temporary file or directory behind.
 
 mod common;
 
@@ -223,8 +224,9 @@ fn killed_at_every_commit_point_in_turn(work: &Path, out: &Path, args: &[String]
 /// Runs `args` (writing into `out`, inside `work`) uninterrupted, then from nothing
 /// aborted at commit point N = 1, 1 + `every`, 1 + 2·`every`, … and resumed each time,
 /// until a run passes no N-th point: each resumed run must end with the uninterrupted
-/// run's outputs. Returns the number of kill points checked. (Slower per point than
-/// [`killed_at_every_commit_point_in_turn`], which needs one process to count in.)
+/// run's outputs. Returns the number of kill points checked. Slower per point than
+/// [`killed_at_every_commit_point_in_turn`], but each resumed run goes on to the end;
+/// and the one scheme for two jobs, whose processes count their points apart.
 fn kill_points_resume_exactly(work: &Path, out: &Path, args: &[String], every: usize) -> usize {
     remove(out);
     check(&run(args, None), "the uninterrupted run");
@@ -310,7 +312,10 @@ fn train_resumes_exactly_from_every_kill_point() {
     ]);
     let points = killed_at_every_commit_point_in_turn(d, &out, &args);
     assert!(points >= 3, "{points} kill points");
-    eprintln!("train: {points} kill points, each resumed exactly");
+    // A resumed run that goes on to the end, from every third point.
+    let fresh = kill_points_resume_exactly(d, &out, &args, 3);
+    assert!(fresh >= 2, "{fresh} kill points");
+    eprintln!("train: {points} kill points in turn, and {fresh} resumed to the end");
 }
 
 #[test]
@@ -348,7 +353,10 @@ fn gan_train_resumes_exactly_from_every_kill_point() {
     ]);
     let points = killed_at_every_commit_point_in_turn(d, &out, &args);
     assert!(points >= 3, "{points} kill points");
-    eprintln!("gan train: {points} kill points, each resumed exactly");
+    // A resumed run that goes on to the end, from every third point.
+    let fresh = kill_points_resume_exactly(d, &out, &args, 3);
+    assert!(fresh >= 2, "{fresh} kill points");
+    eprintln!("gan train: {points} kill points in turn, and {fresh} resumed to the end");
 }
 
 /// A small chain (FT, ER and GRTP-T over two tasks, CKLD included) in `jobs` jobs of

@@ -393,6 +393,12 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
             .collect()
     };
     let learned = |model: &Path| data(model, "name");
+    // The model a model's training started from.
+    let started_from = |model: &Path| -> Value {
+        let card: Value =
+            serde_json::from_slice(&std::fs::read(model.join("model.json")).unwrap()).unwrap();
+        card["started_from"].clone()
+    };
     let drawn = |model: &Path| data(model, "tensors_blake3");
     let outcome = |run: &Path, row: &str| -> Value {
         let path = run.join(format!("strategies/{row}/stage-2/result.json"));
@@ -413,6 +419,16 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
         assert_eq!(v["solver_scenes"], "every-task", "{v}");
         let judged = run.join(format!("gan/{evolution}/stage-2/solver-stage-2/model"));
         assert_eq!(learned(&judged), ["autobahn-replay"]);
+        // The row's stage-2 solver, of the merge or (not kept) of the first generator,
+        // continued from its stage-1 solver.
+        let model = outcome(&run, row)["model"].as_str().unwrap().to_string();
+        assert_eq!(
+            started_from(Path::new(&model)),
+            run.join("gan/single/dense/solver-stage-1-continued/model")
+                .display()
+                .to_string(),
+            "{row}"
+        );
         let memory = outcome(&run, row)["memory"].as_str().unwrap().to_string();
         assert_eq!(
             memory.contains("was not kept"),
@@ -466,11 +482,6 @@ fn every_strategy_runs_the_chain_and_a_rerun_repeats_lost_stages_exactly() {
     assert_eq!(learned(&solver).len(), 2);
     // It continued from the stage-1 solver of the generator kept then, which started
     // afresh.
-    let started_from = |model: &Path| -> Value {
-        let card: Value =
-            serde_json::from_slice(&std::fs::read(model.join("model.json")).unwrap()).unwrap();
-        card["started_from"].clone()
-    };
     let first = run2.join("gan/single/dense/solver-stage-1-continued/model");
     assert_eq!(started_from(&solver), first.display().to_string());
     assert_eq!(started_from(&first), Value::Null);

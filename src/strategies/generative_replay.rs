@@ -11,9 +11,9 @@
 //! (`solver_scenes = "every-task"`) it learns as many more per earlier task from the
 //! condition bank, continuing from the solver of the stage before. GRTP-D+R/T+R
 //! fine-tune the previous task model on the real new scenes plus scenes the previous
-//! merged generator draws from its condition bank (the old tasks' configurations). A merge is kept only when
-//! its solvers (of its current-task scenes alone, and GRTP-D/T's) are not far worse
-//! than CV ([`verdict`]).
+//! merged generator draws from its condition bank (the old tasks' configurations). A
+//! merge is kept only when its solvers (of its current-task scenes alone, and
+//! GRTP-D/T's) are not far worse than CV ([`verdict`]).
 
 use super::{FineTune, SolverScenes, Stage, StageOutcome, Strategy};
 use crate::atomic;
@@ -283,6 +283,9 @@ fn solver(
         }
         _ => None,
     };
+    // The jobs of a chain that share this solver (GRTP-D and GRTP-T while neither has
+    // kept a merge) train it one at a time; a later one finds it finished.
+    let _training = atomic::Exclusive::wait(gen, &solver_name(k, scenes))?;
     let task = &stage.tasks[k];
     // The current task's share is the same draw for both solvers, drawn once into the
     // guard's solver directory.
@@ -330,10 +333,15 @@ fn solver(
 
 /// Where the stage-`k` solver of generator `gen` that learns `scenes` lives.
 fn solver_dir(gen: &Path, k: usize, scenes: SolverScenes) -> PathBuf {
-    gen.join(match scenes {
+    gen.join(solver_name(k, scenes))
+}
+
+/// The name of that directory (and of the lock its training holds in `gen`).
+fn solver_name(k: usize, scenes: SolverScenes) -> String {
+    match scenes {
         SolverScenes::Current => format!("solver-stage-{}", k + 1),
         SolverScenes::EveryTask => format!("solver-stage-{}-continued", k + 1),
-    })
+    }
 }
 
 /// Real training scenes a stage-`k` model learns from (the chain's cap, if any).
