@@ -133,8 +133,9 @@ fn same_contents(a: &Path, b: &Path) -> bool {
             .filter(|m| m.is_file())
             .map(|m| m.len())
     };
-    if size(a).is_none() || size(a) != size(b) {
-        return false;
+    match (size(a), size(b)) {
+        (Some(x), Some(y)) if x == y => {}
+        _ => return false,
     }
     let (Ok(mut fa), Ok(mut fb)) = (fs::File::open(a), fs::File::open(b)) else {
         return false;
